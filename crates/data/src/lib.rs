@@ -1,0 +1,1 @@
+//! clipgrasp-data (placeholder, see ARCHITECTURE.md).

@@ -1,0 +1,1 @@
+//! clipgrasp-encoder (placeholder, see ARCHITECTURE.md).

@@ -1,0 +1,1 @@
+//! clipgrasp-field (placeholder, see ARCHITECTURE.md).

@@ -1,0 +1,1 @@
+//! clipgrasp-grasp (placeholder, see ARCHITECTURE.md).

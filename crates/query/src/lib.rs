@@ -1,0 +1,1 @@
+//! clipgrasp-query (placeholder, see ARCHITECTURE.md).

@@ -1,0 +1,1 @@
+//! clipgrasp-synth (placeholder, see ARCHITECTURE.md).
