@@ -21,10 +21,23 @@ struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-enum Command {}
+enum Command {
+    /// Train a field of a run folder.
+    #[command(subcommand)]
+    Train(cmd::train::TrainCommand),
+    /// Render views of a trained radiance field (colour, depth, opacity PNGs).
+    Render(cmd::render::RenderArgs),
+    /// Evaluate a run against ground truth.
+    #[command(subcommand)]
+    Eval(cmd::eval::EvalCommand),
+}
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {}
+    match cli.command {
+        Command::Train(c) => cmd::train::run(c),
+        Command::Render(a) => cmd::render::run(a),
+        Command::Eval(c) => cmd::eval::run(c),
+    }
 }
 
 fn main() -> ExitCode {

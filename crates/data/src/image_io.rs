@@ -29,6 +29,72 @@ impl RgbImage {
     }
 }
 
+/// Premultiplied RGBA image (`rgb * alpha`, `alpha`), row-major, area-downscaled.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RgbaImage {
+    pub width: u32,
+    pub height: u32,
+    pub pixels: Vec<[f32; 4]>,
+}
+
+/// Loads `path` as premultiplied RGBA downsampled by `downscale` with a box filter
+/// (compositing on a background `bg` afterwards gives exactly [`load_rgb`] with `bg`).
+pub fn load_rgba(path: &Path, downscale: u32) -> Result<RgbaImage> {
+    let img = open(path)?;
+    let rgba = img.to_rgba32f();
+    let (w, h) = rgba.dimensions();
+    let k = check_downscale(path, w, h, downscale)?;
+    let (ow, oh) = (w / k, h / k);
+    let raw = rgba.as_raw();
+    let inv = 1.0 / (k * k) as f32;
+    let mut pixels = Vec::with_capacity((ow * oh) as usize);
+    for oy in 0..oh {
+        for ox in 0..ow {
+            let mut acc = [0.0f32; 4];
+            for dy in 0..k {
+                for dx in 0..k {
+                    let i = (((oy * k + dy) * w + ox * k + dx) * 4) as usize;
+                    let a = raw[i + 3];
+                    for c in 0..3 {
+                        acc[c] += raw[i + c] * a;
+                    }
+                    acc[3] += a;
+                }
+            }
+            pixels.push(acc.map(|v| v * inv));
+        }
+    }
+    Ok(RgbaImage {
+        width: ow,
+        height: oh,
+        pixels,
+    })
+}
+
+fn open(path: &Path) -> Result<image::DynamicImage> {
+    image::open(path).map_err(|e| match e {
+        image::ImageError::IoError(source) => DataError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+        other => DataError::Image {
+            path: path.to_path_buf(),
+            message: other.to_string(),
+        },
+    })
+}
+
+fn check_downscale(path: &Path, w: u32, h: u32, downscale: u32) -> Result<u32> {
+    let k = downscale.max(1);
+    if w / k == 0 || h / k == 0 {
+        return Err(DataError::Image {
+            path: path.to_path_buf(),
+            message: format!("{w}x{h} image is smaller than the downscale factor {k}"),
+        });
+    }
+    Ok(k)
+}
+
 /// Loads `path`, composites alpha over `background`, and downsamples by `downscale` (>= 1)
 /// with a `k x k` box filter (the output is `floor(w / k) x floor(h / k)`).
 pub fn load_rgb(path: &Path, background: [f32; 3], downscale: u32) -> Result<RgbImage> {

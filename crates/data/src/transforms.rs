@@ -7,7 +7,7 @@ use glam::Vec3;
 use rayon::prelude::*;
 use serde::Deserialize;
 
-use crate::{image_io::load_rgb, DataError, Result, RgbImage};
+use crate::{image_io::load_rgb, image_io::load_rgba, DataError, Result, RgbImage, RgbaImage};
 
 /// Which on-disk format a dataset was read from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -230,6 +230,20 @@ pub fn load_transforms(path: &Path) -> Result<Dataset> {
     })
 }
 
+fn check_size(f: &Frame) -> Result<()> {
+    let (w, h) = image_size(&f.image_path)?;
+    if (w, h) != (f.camera.width, f.camera.height) {
+        return Err(DataError::SizeMismatch {
+            path: f.image_path.clone(),
+            got_w: w,
+            got_h: h,
+            want_w: f.camera.width,
+            want_h: f.camera.height,
+        });
+    }
+    Ok(())
+}
+
 impl Dataset {
     /// Loads every frame's image in parallel, composited on `background` and downscaled by
     /// `downscale`; returns the images with their cameras at that resolution. Fails on the first
@@ -242,18 +256,25 @@ impl Dataset {
         self.frames
             .par_iter()
             .map(|f| {
-                let (w, h) = image_size(&f.image_path)?;
-                if (w, h) != (f.camera.width, f.camera.height) {
-                    return Err(DataError::SizeMismatch {
-                        path: f.image_path.clone(),
-                        got_w: w,
-                        got_h: h,
-                        want_w: f.camera.width,
-                        want_h: f.camera.height,
-                    });
-                }
-                let img = load_rgb(&f.image_path, background, downscale)?;
-                Ok((f.camera.downscaled(downscale), img))
+                check_size(f)?;
+                Ok((
+                    f.camera.downscaled(downscale),
+                    load_rgb(&f.image_path, background, downscale)?,
+                ))
+            })
+            .collect()
+    }
+
+    /// Like [`Dataset::load_images`] but keeps the alpha channel (premultiplied RGBA).
+    pub fn load_images_rgba(&self, downscale: u32) -> Result<Vec<(Camera, RgbaImage)>> {
+        self.frames
+            .par_iter()
+            .map(|f| {
+                check_size(f)?;
+                Ok((
+                    f.camera.downscaled(downscale),
+                    load_rgba(&f.image_path, downscale)?,
+                ))
             })
             .collect()
     }

@@ -1,1 +1,5 @@
 //! One module per subcommand.
+
+pub mod eval;
+pub mod render;
+pub mod train;

@@ -1,0 +1,262 @@
+//! Checkpoints of the radiance field as safetensors, written atomically (temp file + rename).
+//!
+//! `rgb.safetensors`: tensors `density [nx, ny, nz]` and `sh [nx, ny, nz, 3 * (deg+1)^2]` (f32),
+//! metadata `format = clipgrasp-rgb-v1`, the grid box and voxel, SH degree, density shift and
+//! reference length, and the training state (`step`, `train_seconds`, `stage`).
+//! `rgb_optim.safetensors`: the Adam moments of the same grid, for `--resume` only.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use clipgrasp_core::Aabb;
+use glam::Vec3;
+use safetensors::{tensor::TensorView, Dtype, SafeTensors};
+
+use crate::grid::GridGeom;
+use crate::rgb::RadianceField;
+
+pub const FORMAT: &str = "clipgrasp-rgb-v1";
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("{path}: cannot read: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: not a clipgrasp radiance-field checkpoint: {message}")]
+    Invalid { path: PathBuf, message: String },
+}
+
+/// Training progress stored with the parameters.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TrainState {
+    pub step: u64,
+    pub train_seconds: f64,
+    pub stage: usize,
+}
+
+fn f32_bytes(v: &[f32]) -> &[u8] {
+    bytemuck::cast_slice(v)
+}
+
+/// Writes `tensors` + `meta` to `path` through `<path>.tmp` and a rename.
+pub fn write_atomic(
+    path: &Path,
+    tensors: &[(&str, Vec<usize>, &[f32])],
+    meta: HashMap<String, String>,
+) -> std::io::Result<()> {
+    let views: Vec<(String, TensorView<'_>)> = tensors
+        .iter()
+        .map(|(name, shape, data)| {
+            let view = TensorView::new(Dtype::F32, shape.clone(), f32_bytes(data))
+                .map_err(|e| std::io::Error::other(format!("tensor {name}: {e}")))?;
+            Ok((name.to_string(), view))
+        })
+        .collect::<std::io::Result<_>>()?;
+    let tmp = path.with_extension("safetensors.tmp");
+    safetensors::serialize_to_file(views, &Some(meta), &tmp)
+        .map_err(|e| std::io::Error::other(e.to_string()))?;
+    std::fs::rename(&tmp, path)
+}
+
+/// Saves the field and its training state.
+pub fn save_field(path: &Path, f: &RadianceField, state: TrainState) -> std::io::Result<()> {
+    let r = f.geom.res;
+    let m = f.geom.aabb.min;
+    let meta: HashMap<String, String> = [
+        ("format", FORMAT.to_string()),
+        ("aabb_min", format!("{} {} {}", m.x, m.y, m.z)),
+        ("voxel", f.geom.voxel.to_string()),
+        ("sh_degree", f.sh_degree.to_string()),
+        ("density_shift", f.density_shift.to_string()),
+        ("ref_len", f.ref_len.to_string()),
+        ("step", state.step.to_string()),
+        ("train_seconds", state.train_seconds.to_string()),
+        ("stage", state.stage.to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    write_atomic(
+        path,
+        &[
+            ("density", vec![r[0], r[1], r[2]], &f.density),
+            ("sh", vec![r[0], r[1], r[2], f.channels()], &f.sh),
+        ],
+        meta,
+    )
+}
+
+/// A memory-mapped safetensors file.
+pub struct Mapped {
+    path: PathBuf,
+    map: memmap2::Mmap,
+}
+
+impl Mapped {
+    pub fn open(path: &Path) -> Result<Self, CheckpointError> {
+        let file = std::fs::File::open(path).map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        // SAFETY: the file is opened read-only; clipgrasp replaces checkpoints by rename, never
+        // in place, so the mapped bytes do not change underneath us.
+        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            map,
+        })
+    }
+
+    fn invalid(&self, message: impl Into<String>) -> CheckpointError {
+        CheckpointError::Invalid {
+            path: self.path.clone(),
+            message: message.into(),
+        }
+    }
+
+    pub fn parse(&self) -> Result<(SafeTensors<'_>, HashMap<String, String>), CheckpointError> {
+        let (_, meta) =
+            SafeTensors::read_metadata(&self.map).map_err(|e| self.invalid(e.to_string()))?;
+        let meta = meta.metadata().clone().unwrap_or_default();
+        let st = SafeTensors::deserialize(&self.map).map_err(|e| self.invalid(e.to_string()))?;
+        Ok((st, meta))
+    }
+
+    /// Tensor `name` as f32 with the expected shape.
+    pub fn tensor(
+        &self,
+        st: &SafeTensors<'_>,
+        name: &str,
+        shape: &[usize],
+    ) -> Result<Vec<f32>, CheckpointError> {
+        let t = st
+            .tensor(name)
+            .map_err(|_| self.invalid(format!("missing tensor `{name}`")))?;
+        if t.dtype() != Dtype::F32 || t.shape() != shape {
+            return Err(self.invalid(format!(
+                "tensor `{name}` is {:?} {:?}, expected F32 {shape:?}",
+                t.dtype(),
+                t.shape()
+            )));
+        }
+        Ok(t.data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect())
+    }
+}
+
+fn meta_get<T: std::str::FromStr>(
+    m: &Mapped,
+    meta: &HashMap<String, String>,
+    key: &str,
+) -> Result<T, CheckpointError> {
+    meta.get(key)
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| m.invalid(format!("metadata `{key}` missing or malformed")))
+}
+
+/// Loads a field saved by [`save_field`].
+pub fn load_field(path: &Path) -> Result<(RadianceField, TrainState), CheckpointError> {
+    let m = Mapped::open(path)?;
+    let (st, meta) = m.parse()?;
+    if meta.get("format").map(String::as_str) != Some(FORMAT) {
+        return Err(m.invalid(format!(
+            "metadata `format` is {:?}, expected {FORMAT:?}",
+            meta.get("format")
+        )));
+    }
+    let min: Vec<f32> = meta
+        .get("aabb_min")
+        .map(|s| s.split(' ').filter_map(|v| v.parse().ok()).collect())
+        .unwrap_or_default();
+    if min.len() != 3 {
+        return Err(m.invalid("metadata `aabb_min` malformed"));
+    }
+    let voxel: f32 = meta_get(&m, &meta, "voxel")?;
+    let sh_degree: u32 = meta_get(&m, &meta, "sh_degree")?;
+    if sh_degree > 2 {
+        return Err(m.invalid(format!("sh_degree {sh_degree} > 2 is not supported")));
+    }
+    let dshape = st
+        .tensor("density")
+        .map_err(|_| m.invalid("missing tensor `density`"))?
+        .shape()
+        .to_vec();
+    if dshape.len() != 3 || dshape.iter().any(|&d| d < 2) {
+        return Err(m.invalid(format!(
+            "tensor `density` has shape {dshape:?}, expected [nx, ny, nz] with each >= 2"
+        )));
+    }
+    let res = [dshape[0], dshape[1], dshape[2]];
+    let minv = Vec3::new(min[0], min[1], min[2]);
+    let max = minv
+        + Vec3::new(
+            res[0] as f32 - 1.0,
+            res[1] as f32 - 1.0,
+            res[2] as f32 - 1.0,
+        ) * voxel;
+    let geom = GridGeom {
+        aabb: Aabb::new(minv, max),
+        res,
+        voxel,
+    };
+    let mut f = RadianceField::new(
+        geom,
+        sh_degree,
+        meta_get(&m, &meta, "density_shift")?,
+        meta_get(&m, &meta, "ref_len")?,
+    );
+    f.density = m.tensor(&st, "density", &dshape)?;
+    f.sh = m.tensor(&st, "sh", &[res[0], res[1], res[2], f.channels()])?;
+    let state = TrainState {
+        step: meta_get(&m, &meta, "step")?,
+        train_seconds: meta_get(&m, &meta, "train_seconds")?,
+        stage: meta_get(&m, &meta, "stage")?,
+    };
+    Ok((f, state))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_garbage_rejected() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let geom = GridGeom::with_voxel(Aabb::cube(0.5), 0.25);
+        let mut f = RadianceField::new(geom, 1, -2.5, 0.1);
+        f.density
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, v)| *v = i as f32);
+        f.sh.iter_mut()
+            .enumerate()
+            .for_each(|(i, v)| *v = -(i as f32));
+        let p = dir.path().join("rgb.safetensors");
+        let st = TrainState {
+            step: 7,
+            train_seconds: 1.5,
+            stage: 2,
+        };
+        save_field(&p, &f, st).expect("save");
+        let (g, s) = load_field(&p).expect("load");
+        assert_eq!(s, st);
+        assert_eq!(g.geom, f.geom);
+        assert_eq!(g.density, f.density);
+        assert_eq!(g.sh, f.sh);
+        assert_eq!((g.sh_degree, g.density_shift, g.ref_len), (1, -2.5, 0.1));
+        let bad = dir.path().join("bad.safetensors");
+        std::fs::write(&bad, b"garbage").expect("write");
+        let e = load_field(&bad)
+            .err()
+            .expect("garbage must fail")
+            .to_string();
+        assert!(e.contains("bad.safetensors"), "{e}");
+    }
+}

@@ -1,0 +1,682 @@
+//! The radiance field: a dense grid of raw density (post-activation, DVGO) and spherical
+//! harmonic colour coefficients (Plenoxels), rendered by ray marching with empty-space skipping
+//! and early ray termination. Forward and backward of one ray are fused in [`train_ray`]:
+//! samples are kept in a per-thread scratch buffer and gradients are scattered into a
+//! per-thread [`Grads`] buffer, so the hot loop allocates nothing and shares nothing.
+//!
+//! Density: `sigma = softplus(raw + shift) / ref_len` (per world unit), so
+//! `alpha = 1 - exp(-softplus(raw + shift) * step / ref_len)`.
+//! Colour: `c = sigmoid(sum_k Y_k(d) coef_k)` per channel, `d` the ray direction.
+
+use clipgrasp_core::{Aabb, Ray};
+use glam::Vec3;
+
+use crate::grid::{block_exit, trilinear_weights, Cell, GridGeom, Occupancy, Query};
+use crate::sh;
+
+/// Grid radiance field. `sh` is laid out `[point][channel r,g,b][basis]`.
+#[derive(Clone, Debug)]
+pub struct RadianceField {
+    pub geom: GridGeom,
+    /// Spherical harmonic degree of the colour (0, 1 or 2).
+    pub sh_degree: u32,
+    /// Raw (pre-activation) density per grid point.
+    pub density: Vec<f32>,
+    /// SH coefficients, `3 * (sh_degree + 1)^2` per grid point.
+    pub sh: Vec<f32>,
+    /// Added to the raw density before softplus (sets the initial opacity).
+    pub density_shift: f32,
+    /// Length unit of the density: `sigma = softplus(.) / ref_len`.
+    pub ref_len: f32,
+}
+
+/// How rays are marched.
+#[derive(Clone, Copy, Debug)]
+pub struct MarchParams {
+    /// Distance between samples (world units).
+    pub step: f32,
+    /// Samples whose weight `T * alpha` is below this are skipped (no colour evaluated).
+    pub weight_threshold: f32,
+    /// Stop when the transmittance falls below this.
+    pub min_transmittance: f32,
+    pub background: [f32; 3],
+}
+
+/// What a rendered ray returns.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RayOutput {
+    pub rgb: [f32; 3],
+    /// Accumulated opacity `1 - T_end`.
+    pub opacity: f32,
+    /// `sum_i w_i t_i` (not normalised by the opacity).
+    pub depth_sum: f32,
+}
+
+/// A kept sample of one ray (forward values needed by the backward pass).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Sample {
+    cell_base: u32,
+    frac: [f32; 3],
+    x: f32,
+    alpha: f32,
+    trans: f32,
+    rgb: [f32; 3],
+}
+
+/// Per-thread gradient accumulator with the list of grid points it touched.
+#[derive(Debug)]
+pub struct Grads {
+    pub density: Vec<f32>,
+    pub sh: Vec<f32>,
+    marks: Vec<u64>,
+    pub touched: Vec<u32>,
+    pub scratch: Vec<Sample>,
+}
+
+impl Grads {
+    pub fn new(field: &RadianceField) -> Self {
+        let n = field.geom.len();
+        Self {
+            density: vec![0.0; n],
+            sh: vec![0.0; field.sh.len()],
+            marks: vec![0; n.div_ceil(64)],
+            touched: Vec::new(),
+            scratch: Vec::with_capacity(1024),
+        }
+    }
+
+    #[inline(always)]
+    fn touch(&mut self, idx: u32) {
+        let (w, b) = ((idx >> 6) as usize, idx & 63);
+        let bit = 1u64 << b;
+        if self.marks[w] & bit == 0 {
+            self.marks[w] |= bit;
+            self.touched.push(idx);
+        }
+    }
+
+    /// Forgets which points were touched (the gradients themselves are zeroed by the optimiser).
+    pub fn clear_marks(&mut self) {
+        for &i in &self.touched {
+            self.marks[(i >> 6) as usize] = 0;
+        }
+        self.touched.clear();
+    }
+}
+
+#[inline(always)]
+fn softplus(x: f32) -> f32 {
+    if x > 20.0 {
+        x
+    } else {
+        x.exp().ln_1p()
+    }
+}
+
+#[inline(always)]
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// `shift` such that a raw density of 0 gives opacity `alpha` over a step of `step_over_ref`
+/// reference lengths.
+pub fn shift_for_alpha(alpha: f32, step_over_ref: f32) -> f32 {
+    ((1.0 - alpha).powf(-1.0 / step_over_ref) - 1.0).ln()
+}
+
+fn safe_recip(d: Vec3) -> Vec3 {
+    let f = |v: f32| {
+        if v.abs() < 1e-12 {
+            1e12f32.copysign(v)
+        } else {
+            1.0 / v
+        }
+    };
+    Vec3::new(f(d.x), f(d.y), f(d.z))
+}
+
+impl RadianceField {
+    /// A field over `geom` with all raw densities and coefficients 0.
+    pub fn new(geom: GridGeom, sh_degree: u32, density_shift: f32, ref_len: f32) -> Self {
+        let n = geom.len();
+        Self {
+            geom,
+            sh_degree,
+            density: vec![0.0; n],
+            sh: vec![0.0; n * 3 * sh::basis_len(sh_degree)],
+            density_shift,
+            ref_len,
+        }
+    }
+
+    pub fn channels(&self) -> usize {
+        3 * sh::basis_len(self.sh_degree)
+    }
+
+    /// Opacity over one step of `step` world units for a raw density.
+    #[inline(always)]
+    pub fn alpha(&self, raw: f32, step: f32) -> f32 {
+        1.0 - (-softplus(raw + self.density_shift) * step / self.ref_len).exp()
+    }
+
+    /// Raw density interpolated at a world point (`None` outside the grid).
+    pub fn raw_density_at(&self, p: Vec3) -> Option<f32> {
+        let c = self.geom.locate(p)?;
+        Some(self.raw_density(&c))
+    }
+
+    /// Physical density `sigma` (per world unit) at a world point; 0 outside the grid.
+    pub fn sigma_at(&self, p: Vec3) -> f32 {
+        self.raw_density_at(p)
+            .map_or(0.0, |r| softplus(r + self.density_shift) / self.ref_len)
+    }
+
+    #[inline(always)]
+    fn raw_density(&self, c: &Cell) -> f32 {
+        let w = trilinear_weights(c.frac);
+        let off = self.geom.corner_offsets();
+        let b = c.base as usize;
+        let mut v = 0.0;
+        for n in 0..8 {
+            v += w[n] * self.density[b + off[n] as usize];
+        }
+        v
+    }
+
+    /// Resamples every channel trilinearly onto `geom` (coarse-to-fine growth, box shrinking)
+    /// and changes the SH degree (new coefficients start at 0, the DC term is kept).
+    pub fn resampled(&self, geom: GridGeom, sh_degree: u32) -> Self {
+        use rayon::prelude::*;
+        let mut out = Self::new(geom, sh_degree, self.density_shift, self.ref_len);
+        let (src_n, dst_n) = (sh::basis_len(self.sh_degree), sh::basis_len(sh_degree));
+        let keep = src_n.min(dst_n);
+        let src_ch = 3 * src_n;
+        let dst_ch = 3 * dst_n;
+        let off = self.geom.corner_offsets();
+        let plane = geom.res[1] * geom.res[2];
+        out.density
+            .par_chunks_mut(plane)
+            .zip(out.sh.par_chunks_mut(plane * dst_ch))
+            .enumerate()
+            .for_each(|(i, (dens, shs))| {
+                for j in 0..geom.res[1] {
+                    for k in 0..geom.res[2] {
+                        let p = geom
+                            .point(i, j, k)
+                            .clamp(self.geom.aabb.min, self.geom.aabb.max);
+                        let local = j * geom.res[2] + k;
+                        let Some(c) = self.geom.locate(p) else {
+                            continue;
+                        };
+                        let w = trilinear_weights(c.frac);
+                        let mut d = 0.0;
+                        let dst = &mut shs[local * dst_ch..(local + 1) * dst_ch];
+                        for n in 0..8 {
+                            let idx = c.base as usize + off[n] as usize;
+                            d += w[n] * self.density[idx];
+                            for ch in 0..3 {
+                                for kk in 0..keep {
+                                    dst[ch * dst_n + kk] +=
+                                        w[n] * self.sh[idx * src_ch + ch * src_n + kk];
+                                }
+                            }
+                        }
+                        dens[local] = d;
+                    }
+                }
+            });
+        out
+    }
+
+    /// Box of the grid points whose opacity over `step` exceeds `alpha_threshold`, ignoring the
+    /// fraction `trim` of them at each end of each axis (isolated floaters do not stretch it);
+    /// `None` when there are none.
+    pub fn occupied_bounds(&self, step: f32, alpha_threshold: f32, trim: f64) -> Option<Aabb> {
+        let mut coords: [Vec<u32>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+        for (idx, &raw) in self.density.iter().enumerate() {
+            if self.alpha(raw, step) > alpha_threshold {
+                let c = self.geom.unflatten(idx);
+                for a in 0..3 {
+                    coords[a].push(c[a] as u32);
+                }
+            }
+        }
+        if coords[0].is_empty() {
+            return None;
+        }
+        let mut lo = [0usize; 3];
+        let mut hi = [0usize; 3];
+        for a in 0..3 {
+            let v = &mut coords[a];
+            v.sort_unstable();
+            let k = ((v.len() as f64 * trim) as usize).min(v.len() - 1);
+            lo[a] = v[k] as usize;
+            hi[a] = v[v.len() - 1 - k] as usize;
+        }
+        Some(Aabb::new(
+            self.geom.point(lo[0], lo[1], lo[2]),
+            self.geom.point(hi[0], hi[1], hi[2]),
+        ))
+    }
+
+    /// Occupancy for skipping: cells whose corner maximum gives opacity above `alpha_threshold`.
+    pub fn occupancy(&self, step: f32, alpha_threshold: f32) -> Occupancy {
+        Occupancy::from_values(&self.geom, &self.density, |raw| {
+            self.alpha(raw, step) > alpha_threshold
+        })
+    }
+
+    /// Renders one ray (no gradients). `jitter` in `[0, 1)` offsets the first sample.
+    pub fn render_ray(
+        &self,
+        occ: &Occupancy,
+        ray: &Ray,
+        mp: &MarchParams,
+        jitter: f32,
+    ) -> RayOutput {
+        match self.sh_degree {
+            0 => self.render_ray_impl::<3>(occ, ray, mp, jitter),
+            1 => self.render_ray_impl::<12>(occ, ray, mp, jitter),
+            _ => self.render_ray_impl::<27>(occ, ray, mp, jitter),
+        }
+    }
+
+    /// Marches `ray` through the occupied cells of the grid, calling `f(t, cell)` for each
+    /// sample; `f` returns `false` to stop (early termination).
+    #[inline(always)]
+    pub fn march(
+        &self,
+        occ: &Occupancy,
+        ray: &Ray,
+        step: f32,
+        jitter: f32,
+        mut f: impl FnMut(f32, &Cell) -> bool,
+    ) {
+        let Some((t0, t1)) = self.geom.aabb.intersect(ray) else {
+            return;
+        };
+        let inv_vox = 1.0 / self.geom.voxel;
+        let oq = (ray.origin - self.geom.aabb.min) * inv_vox;
+        let dq = ray.dir * inv_vox;
+        let inv_dq = safe_recip(dq);
+        let lim = [
+            self.geom.res[0] - 2,
+            self.geom.res[1] - 2,
+            self.geom.res[2] - 2,
+        ];
+        let (sk, sj, si) = (
+            1usize,
+            self.geom.res[2],
+            self.geom.res[1] * self.geom.res[2],
+        );
+        let mut t = t0 + jitter * step;
+        while t < t1 {
+            let q = oq + dq * t;
+            match occ.query(q) {
+                Query::Occupied => {}
+                Query::EmptyCell => {
+                    t += step;
+                    continue;
+                }
+                Query::EmptyBlock(b) => {
+                    let te = block_exit(b, oq, inv_dq);
+                    t += ((te - t) / step).ceil().max(1.0) * step;
+                    continue;
+                }
+            }
+            let qc = [q.x.max(0.0), q.y.max(0.0), q.z.max(0.0)];
+            let i = (qc[0] as usize).min(lim[0]);
+            let j = (qc[1] as usize).min(lim[1]);
+            let k = (qc[2] as usize).min(lim[2]);
+            let frac = [
+                (qc[0] - i as f32).clamp(0.0, 1.0),
+                (qc[1] - j as f32).clamp(0.0, 1.0),
+                (qc[2] - k as f32).clamp(0.0, 1.0),
+            ];
+            let cell = Cell {
+                base: (i * si + j * sj + k * sk) as u32,
+                frac,
+            };
+            if !f(t, &cell) {
+                return;
+            }
+            t += step;
+        }
+    }
+
+    #[inline(always)]
+    fn color<const CH: usize>(&self, cell: &Cell, w: &[f32; 8], basis: &[f32; 9]) -> [f32; 3] {
+        let off = self.geom.corner_offsets();
+        let mut acc = [0.0f32; CH];
+        for n in 0..8 {
+            let idx = (cell.base + off[n]) as usize * CH;
+            let row: &[f32; CH] = self.sh[idx..idx + CH].try_into().expect("CH-wide row");
+            for c in 0..CH {
+                acc[c] += w[n] * row[c];
+            }
+        }
+        let nsh = CH / 3;
+        let mut rgb = [0.0f32; 3];
+        for ch in 0..3 {
+            let mut l = 0.0;
+            for k in 0..nsh {
+                l += basis[k] * acc[ch * nsh + k];
+            }
+            rgb[ch] = sigmoid(l);
+        }
+        rgb
+    }
+
+    fn render_ray_impl<const CH: usize>(
+        &self,
+        occ: &Occupancy,
+        ray: &Ray,
+        mp: &MarchParams,
+        jitter: f32,
+    ) -> RayOutput {
+        let mut basis = [0.0f32; 9];
+        sh::eval::<9>(ray.dir, &mut basis);
+        let mut out = RayOutput::default();
+        let mut trans = 1.0f32;
+        self.march(occ, ray, mp.step, jitter, |t, cell| {
+            let alpha = self.alpha(self.raw_density(cell), mp.step);
+            let w = trans * alpha;
+            if w < mp.weight_threshold {
+                return true;
+            }
+            let rgb = self.color::<CH>(cell, &trilinear_weights(cell.frac), &basis);
+            for c in 0..3 {
+                out.rgb[c] += w * rgb[c];
+            }
+            out.depth_sum += w * t;
+            trans *= 1.0 - alpha;
+            trans > mp.min_transmittance
+        });
+        for c in 0..3 {
+            out.rgb[c] += trans * mp.background[c];
+        }
+        out.opacity = 1.0 - trans;
+        out
+    }
+}
+
+/// Fused forward + backward of one training ray against `target` under the loss
+/// `scale * |C - target|^2`; gradients are added to `grads`. Returns `|C - target|^2`.
+pub fn train_ray(
+    field: &RadianceField,
+    occ: &Occupancy,
+    ray: &Ray,
+    mp: &MarchParams,
+    jitter: f32,
+    target: [f32; 3],
+    scale: f32,
+    grads: &mut Grads,
+) -> f32 {
+    match field.sh_degree {
+        0 => train_ray_impl::<3>(field, occ, ray, mp, jitter, target, scale, grads),
+        1 => train_ray_impl::<12>(field, occ, ray, mp, jitter, target, scale, grads),
+        _ => train_ray_impl::<27>(field, occ, ray, mp, jitter, target, scale, grads),
+    }
+}
+
+fn train_ray_impl<const CH: usize>(
+    field: &RadianceField,
+    occ: &Occupancy,
+    ray: &Ray,
+    mp: &MarchParams,
+    jitter: f32,
+    target: [f32; 3],
+    scale: f32,
+    grads: &mut Grads,
+) -> f32 {
+    let mut basis = [0.0f32; 9];
+    sh::eval::<9>(ray.dir, &mut basis);
+    let mut scratch = std::mem::take(&mut grads.scratch);
+    scratch.clear();
+    let mut trans = 1.0f32;
+    let mut c_out = [0.0f32; 3];
+    field.march(occ, ray, mp.step, jitter, |_t, cell| {
+        let x = field.raw_density(cell) + field.density_shift;
+        let alpha = 1.0 - (-softplus(x) * mp.step / field.ref_len).exp();
+        let w = trans * alpha;
+        if w < mp.weight_threshold {
+            return true;
+        }
+        let rgb = field.color::<CH>(cell, &trilinear_weights(cell.frac), &basis);
+        for c in 0..3 {
+            c_out[c] += w * rgb[c];
+        }
+        scratch.push(Sample {
+            cell_base: cell.base,
+            frac: cell.frac,
+            x,
+            alpha,
+            trans,
+            rgb,
+        });
+        trans *= 1.0 - alpha;
+        trans > mp.min_transmittance
+    });
+    let mut err2 = 0.0;
+    let mut g = [0.0f32; 3];
+    for c in 0..3 {
+        c_out[c] += trans * mp.background[c];
+        let e = c_out[c] - target[c];
+        err2 += e * e;
+        g[c] = 2.0 * e * scale;
+    }
+    // Backward, back to front. `behind` is the colour seen behind sample i per unit
+    // transmittance (B_{i+1}); see `render::composite_backward`.
+    let off = field.geom.corner_offsets();
+    let nsh = CH / 3;
+    let step_over_ref = mp.step / field.ref_len;
+    let mut behind = mp.background;
+    for s in scratch.iter().rev() {
+        let w = s.trans * s.alpha;
+        let mut d_alpha = 0.0;
+        let mut d_logit = [0.0f32; 3];
+        for c in 0..3 {
+            d_alpha += g[c] * s.trans * (s.rgb[c] - behind[c]);
+            d_logit[c] = g[c] * w * s.rgb[c] * (1.0 - s.rgb[c]);
+            behind[c] = s.alpha * s.rgb[c] + (1.0 - s.alpha) * behind[c];
+        }
+        // alpha = 1 - exp(-softplus(x) k)  =>  d alpha / d x = (1 - alpha) k sigmoid(x)
+        let d_x = d_alpha * (1.0 - s.alpha) * step_over_ref * sigmoid(s.x);
+        let mut d_coef = [0.0f32; CH];
+        for ch in 0..3 {
+            for k in 0..nsh {
+                d_coef[ch * nsh + k] = d_logit[ch] * basis[k];
+            }
+        }
+        let tw = trilinear_weights(s.frac);
+        for n in 0..8 {
+            let idx = s.cell_base + off[n];
+            grads.touch(idx);
+            let i = idx as usize;
+            grads.density[i] += tw[n] * d_x;
+            let row: &mut [f32; CH] = (&mut grads.sh[i * CH..i * CH + CH])
+                .try_into()
+                .expect("CH-wide row");
+            for c in 0..CH {
+                row[c] += tw[n] * d_coef[c];
+            }
+        }
+    }
+    grads.scratch = scratch;
+    err2
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render;
+
+    fn small_field(sh_degree: u32) -> RadianceField {
+        let geom = GridGeom::with_voxel(Aabb::cube(1.0), 0.25);
+        let mut f = RadianceField::new(geom, sh_degree, shift_for_alpha(0.05, 0.5), 0.25);
+        // Deterministic pseudo-random values.
+        let mut s = 12345u64;
+        let mut next = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 33) as f32 / (1u64 << 31) as f32) * 2.0 - 1.0
+        };
+        for v in &mut f.density {
+            *v = 3.0 * next();
+        }
+        for v in &mut f.sh {
+            *v = next();
+        }
+        f
+    }
+
+    fn params() -> MarchParams {
+        MarchParams {
+            step: 0.1,
+            weight_threshold: 0.0,
+            min_transmittance: 0.0,
+            background: [1.0, 0.9, 0.8],
+        }
+    }
+
+    fn test_ray() -> Ray {
+        Ray {
+            origin: Vec3::new(-2.0, 0.13, -0.21),
+            dir: Vec3::new(1.0, 0.2, 0.35).normalize(),
+        }
+    }
+
+    #[test]
+    fn fused_forward_matches_reference_compositing() {
+        let f = small_field(1);
+        let occ = Occupancy::full(&f.geom);
+        let mp = params();
+        let ray = test_ray();
+        // Reference: collect alphas and colours with the same marcher, composite with `render`.
+        let mut alphas = vec![];
+        let mut cols = vec![];
+        let mut basis = [0.0f32; 9];
+        sh::eval::<9>(ray.dir, &mut basis);
+        f.march(&occ, &ray, mp.step, 0.3, |_, c| {
+            alphas.push(f.alpha(f.raw_density(c), mp.step));
+            cols.push(f.color::<12>(c, &trilinear_weights(c.frac), &basis));
+            true
+        });
+        assert!(alphas.len() > 10);
+        let want = render::composite(&alphas, &cols, mp.background);
+        let got = f.render_ray(&occ, &ray, &mp, 0.3);
+        for c in 0..3 {
+            assert!((want[c] - got.rgb[c]).abs() < 1e-5);
+        }
+        let mut g = Grads::new(&f);
+        let err = train_ray(&f, &occ, &ray, &mp, 0.3, [0.2, 0.4, 0.6], 1.0, &mut g);
+        let e: f32 = (0..3)
+            .map(|c| (got.rgb[c] - [0.2, 0.4, 0.6][c]).powi(2))
+            .sum();
+        assert!((err - e).abs() < 1e-5);
+    }
+
+    #[test]
+    fn fused_backward_matches_finite_differences() {
+        for deg in [0, 2] {
+            let mut f = small_field(deg);
+            let occ = Occupancy::full(&f.geom);
+            let mp = params();
+            let ray = test_ray();
+            let target = [0.3, 0.5, 0.1];
+            let mut g = Grads::new(&f);
+            train_ray(&f, &occ, &ray, &mp, 0.3, target, 1.0, &mut g);
+            assert!(!g.touched.is_empty());
+            let loss = |f: &RadianceField| {
+                let o = f.render_ray(&occ, &ray, &mp, 0.3);
+                (0..3)
+                    .map(|c| ((o.rgb[c] - target[c]) as f64).powi(2))
+                    .sum::<f64>()
+            };
+            let h = 1e-2f32;
+            let mut checked = 0;
+            for &idx in g.touched.iter().step_by(3) {
+                let i = idx as usize;
+                let orig = f.density[i];
+                f.density[i] = orig + h;
+                let lp = loss(&f);
+                f.density[i] = orig - h;
+                let lm = loss(&f);
+                f.density[i] = orig;
+                let fd = (lp - lm) / (2.0 * h as f64);
+                let an = g.density[i] as f64;
+                assert!(
+                    (fd - an).abs() < 2e-3 + 2e-2 * an.abs(),
+                    "deg {deg} density {i}: fd {fd} vs {an}"
+                );
+                let ch = f.channels();
+                for c in [0, ch / 2, ch - 1] {
+                    let j = i * ch + c;
+                    let orig = f.sh[j];
+                    f.sh[j] = orig + h;
+                    let lp = loss(&f);
+                    f.sh[j] = orig - h;
+                    let lm = loss(&f);
+                    f.sh[j] = orig;
+                    let fd = (lp - lm) / (2.0 * h as f64);
+                    let an = g.sh[j] as f64;
+                    assert!(
+                        (fd - an).abs() < 2e-3 + 2e-2 * an.abs(),
+                        "deg {deg} sh {j}: fd {fd} vs {an}"
+                    );
+                }
+                checked += 1;
+            }
+            assert!(checked > 5);
+        }
+    }
+
+    #[test]
+    fn empty_space_skipping_does_not_change_the_image() {
+        let mut f = small_field(0);
+        // Carve out most of the grid.
+        for (i, v) in f.density.iter_mut().enumerate() {
+            if i % 29 != 0 {
+                *v = -30.0;
+            }
+        }
+        let mp = MarchParams {
+            step: 0.05,
+            weight_threshold: 0.0,
+            min_transmittance: 0.0,
+            background: [1.0; 3],
+        };
+        let full = Occupancy::full(&f.geom);
+        let occ = f.occupancy(mp.step, 1e-9);
+        assert!(occ.fill_ratio() < 1.0);
+        let ray = test_ray();
+        let a = f.render_ray(&full, &ray, &mp, 0.5);
+        let b = f.render_ray(&occ, &ray, &mp, 0.5);
+        assert!(a.opacity > 0.01, "the ray must cross occupied cells: {a:?}");
+        for c in 0..3 {
+            assert!((a.rgb[c] - b.rgb[c]).abs() < 1e-4, "{a:?} vs {b:?}");
+        }
+    }
+
+    #[test]
+    fn resample_preserves_linear_fields() {
+        let geom = GridGeom::with_voxel(Aabb::cube(1.0), 0.5);
+        let mut f = RadianceField::new(geom, 0, 0.0, 1.0);
+        for i in 0..geom.res[0] {
+            for j in 0..geom.res[1] {
+                for k in 0..geom.res[2] {
+                    let p = geom.point(i, j, k);
+                    f.density[geom.index(i, j, k)] = p.x + 2.0 * p.y - p.z;
+                    f.sh[geom.index(i, j, k) * 3] = p.z;
+                }
+            }
+        }
+        let g = f.resampled(GridGeom::with_voxel(Aabb::cube(0.6), 0.1), 1);
+        assert_eq!(g.channels(), 12);
+        for p in [Vec3::new(0.1, -0.2, 0.3), Vec3::new(0.55, 0.5, -0.45)] {
+            let v = g.raw_density_at(p).expect("inside");
+            assert!((v - (p.x + 2.0 * p.y - p.z)).abs() < 1e-4, "{v}");
+        }
+    }
+}

@@ -1,0 +1,686 @@
+//! Training of the radiance field: random rays from all training images, fused per-ray
+//! forward/backward in parallel (one gradient buffer per rayon thread), sparse Adam on the grid
+//! points a batch touched, coarse-to-fine growth (a coarse grid over the scene box finds the
+//! occupied region; the grid then shrinks to it and grows, DVGO style), occupancy updates for
+//! empty-space skipping, and atomic checkpoints for `--resume`.
+//!
+//! The schedule runs on a progress `p in [0, 1]`: `p = max(step / max_steps, t / max_seconds)`,
+//! so a run given a time budget passes through every stage within it.
+
+use std::path::Path;
+use std::sync::Mutex;
+use std::time::Instant;
+
+use clipgrasp_core::{Aabb, Camera};
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{self, CheckpointError, TrainState};
+use crate::grid::{GridGeom, Occupancy};
+use crate::rgb::{shift_for_alpha, train_ray, Grads, MarchParams, RadianceField};
+
+/// Every knob of radiance-field training. Written next to the run as `rgb_config.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RgbConfig {
+    /// Seed of ray sampling and jitter.
+    pub seed: u64,
+    /// Number of optimisation steps of the full schedule.
+    pub max_steps: u64,
+    /// Optional time budget in seconds of training (data loading and checkpoint writes
+    /// excluded); the schedule is compressed to fit it.
+    pub max_seconds: Option<f64>,
+    /// Rays per step.
+    pub batch_rays: usize,
+    /// Background colour the images are composited on (and rendered with).
+    pub background: [f32; 3],
+    /// Train with a random background colour per ray, composited under the images' alpha
+    /// (as instant-ngp does): transparent pixels then cannot be explained by background-coloured
+    /// density. No effect on images without alpha.
+    pub random_background: bool,
+    /// Grid points of the coarse stage (over the whole scene box).
+    pub coarse_points: usize,
+    /// Steps of the coarse stage (fixed: it must learn the occupied region whatever the budget).
+    pub coarse_steps: u64,
+    /// SH degree of the coarse stage.
+    pub coarse_sh_degree: u32,
+    /// Grid points of each fine stage (over the occupied box found by the coarse stage).
+    pub fine_points: Vec<usize>,
+    /// Progress at which each fine stage starts (same length as `fine_points`, increasing); the
+    /// first fine stage never starts before `coarse_steps`.
+    pub fine_at: Vec<f64>,
+    /// SH degree of the fine stages (0, 1 or 2).
+    pub sh_degree: u32,
+    /// Ray-marching step in voxels of the current grid.
+    pub step_ratio: f32,
+    /// Opacity per coarse step of an untrained grid (sets the density shift).
+    pub alpha_init: f32,
+    /// Opacity threshold (per coarse step) of the occupied box computed after the coarse stage.
+    pub bbox_alpha_threshold: f32,
+    /// Fraction of the occupied points ignored at each end of each axis for that box.
+    pub bbox_trim: f64,
+    /// Margin, in coarse voxels, added around that box.
+    pub bbox_margin_voxels: f32,
+    /// Weight threshold below which samples are skipped in the fine stages (also the occupancy
+    /// threshold, which makes empty-space skipping lossless).
+    pub weight_threshold: f32,
+    /// Weight (and occupancy) threshold of the coarse stage; below `alpha_init`, so that only
+    /// space the coarse grid has learned to be empty is skipped.
+    pub coarse_weight_threshold: f32,
+    /// Early ray termination: stop when the transmittance falls below this.
+    pub min_transmittance: f32,
+    /// Steps between occupancy-grid updates.
+    pub occupancy_every: u64,
+    /// Adam learning rate of the raw density at the start of the schedule.
+    pub lr_density: f32,
+    /// Adam learning rate of the SH coefficients at the start of the schedule.
+    pub lr_sh: f32,
+    /// Learning rates decay exponentially to this factor at the end of the schedule.
+    pub lr_final_factor: f32,
+    pub adam_beta1: f32,
+    pub adam_beta2: f32,
+    pub adam_eps: f32,
+    /// Seconds between checkpoints.
+    pub checkpoint_every_s: f64,
+    /// Steps between log lines.
+    pub log_every: u64,
+}
+
+impl Default for RgbConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            max_steps: 12_000,
+            max_seconds: None,
+            batch_rays: 8192,
+            background: [1.0; 3],
+            random_background: true,
+            coarse_points: 64 * 64 * 64,
+            coarse_steps: 300,
+            coarse_sh_degree: 0,
+            fine_points: vec![1_000_000, 4_000_000],
+            fine_at: vec![0.0, 0.3],
+            sh_degree: 1,
+            step_ratio: 0.5,
+            alpha_init: 1e-4,
+            bbox_alpha_threshold: 1e-2,
+            bbox_trim: 1e-3,
+            bbox_margin_voxels: 2.0,
+            weight_threshold: 1e-4,
+            coarse_weight_threshold: 1e-5,
+            min_transmittance: 1e-4,
+            occupancy_every: 64,
+            lr_density: 0.3,
+            lr_sh: 0.1,
+            lr_final_factor: 0.1,
+            adam_beta1: 0.9,
+            adam_beta2: 0.99,
+            adam_eps: 1e-8,
+            checkpoint_every_s: 60.0,
+            log_every: 100,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("invalid config: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("{path}: cannot write: {source}")]
+    Write {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("no training ray crosses the scene box {min:?}..{max:?}: check the poses and the box")]
+    NoRays { min: [f32; 3], max: [f32; 3] },
+}
+
+impl RgbConfig {
+    pub fn validate(&self) -> Result<(), TrainError> {
+        let bad = |m: String| Err(TrainError::Config(m));
+        if self.fine_points.len() != self.fine_at.len() {
+            return bad(format!(
+                "fine_points has {} entries but fine_at has {}",
+                self.fine_points.len(),
+                self.fine_at.len()
+            ));
+        }
+        if self.fine_at.windows(2).any(|w| w[0] > w[1])
+            || self.fine_at.iter().any(|&p| !(0.0..=1.0).contains(&p))
+        {
+            return bad(format!(
+                "fine_at {:?} must increase within [0, 1]",
+                self.fine_at
+            ));
+        }
+        if self.sh_degree > 2 || self.coarse_sh_degree > 2 {
+            return bad("SH degrees above 2 are not supported".into());
+        }
+        if self.batch_rays == 0 || self.max_steps == 0 {
+            return bad("batch_rays and max_steps must be positive".into());
+        }
+        if self.max_seconds.is_some_and(|s| !(s > 0.0)) {
+            return bad("max_seconds must be positive".into());
+        }
+        if !(self.step_ratio > 0.0) || !(self.alpha_init > 0.0 && self.alpha_init < 1.0) {
+            return bad("step_ratio must be positive and alpha_init in (0, 1)".into());
+        }
+        Ok(())
+    }
+}
+
+/// Training images in memory: one contiguous buffer of premultiplied RGBA pixels, one camera
+/// per image.
+#[derive(Debug)]
+pub struct TrainImages {
+    pub cameras: Vec<Camera>,
+    /// Start of each image in `pixels` (plus the total at the end).
+    pub offsets: Vec<usize>,
+    pub pixels: Vec<[f32; 4]>,
+}
+
+impl TrainImages {
+    pub fn new(images: Vec<(Camera, clipgrasp_data::RgbaImage)>) -> Self {
+        let mut offsets = vec![0];
+        let mut pixels = Vec::with_capacity(images.iter().map(|(_, i)| i.pixels.len()).sum());
+        let mut cameras = Vec::with_capacity(images.len());
+        for (c, img) in images {
+            pixels.extend_from_slice(&img.pixels);
+            offsets.push(pixels.len());
+            cameras.push(c);
+        }
+        Self {
+            cameras,
+            offsets,
+            pixels,
+        }
+    }
+
+    /// Camera and pixel coordinates of a global pixel index.
+    #[inline]
+    fn locate(&self, g: usize) -> (usize, u32, u32) {
+        let img = self.offsets.partition_point(|&o| o <= g) - 1;
+        let local = g - self.offsets[img];
+        let w = self.cameras[img].width as usize;
+        (img, (local % w) as u32, (local / w) as u32)
+    }
+}
+
+struct Adam {
+    m_d: Vec<f32>,
+    v_d: Vec<f32>,
+    m_s: Vec<f32>,
+    v_s: Vec<f32>,
+    t: u64,
+}
+
+impl Adam {
+    fn new(f: &RadianceField) -> Self {
+        Self {
+            m_d: vec![0.0; f.density.len()],
+            v_d: vec![0.0; f.density.len()],
+            m_s: vec![0.0; f.sh.len()],
+            v_s: vec![0.0; f.sh.len()],
+            t: 0,
+        }
+    }
+}
+
+/// What one step did.
+#[derive(Clone, Copy, Debug)]
+pub struct StepStats {
+    pub mse: f64,
+    pub rays: usize,
+    pub seconds: f64,
+}
+
+/// The training loop state.
+pub struct Trainer {
+    pub cfg: RgbConfig,
+    pub field: RadianceField,
+    pub state: TrainState,
+    scene_aabb: Aabb,
+    data: TrainImages,
+    occ: Occupancy,
+    grads: Vec<Mutex<Grads>>,
+    adam: Adam,
+    pool: Vec<u32>,
+    rng: rand::rngs::SmallRng,
+}
+
+fn coarse_geom(cfg: &RgbConfig, scene: Aabb) -> GridGeom {
+    GridGeom::with_points(scene, cfg.coarse_points)
+}
+
+impl Trainer {
+    /// A fresh run over `scene_aabb`.
+    pub fn new(cfg: RgbConfig, data: TrainImages, scene_aabb: Aabb) -> Result<Self, TrainError> {
+        cfg.validate()?;
+        let geom = coarse_geom(&cfg, scene_aabb);
+        let ref_len = geom.voxel;
+        let shift = shift_for_alpha(cfg.alpha_init, cfg.step_ratio);
+        let field = RadianceField::new(geom, cfg.coarse_sh_degree, shift, ref_len);
+        Self::with_field(cfg, data, scene_aabb, field, TrainState::default())
+    }
+
+    /// Continues from the checkpoint in `run_dir` (Adam moments restored when present and
+    /// matching; otherwise they restart from zero).
+    pub fn resume(
+        cfg: RgbConfig,
+        data: TrainImages,
+        scene_aabb: Aabb,
+        run_dir: &Path,
+    ) -> Result<Self, TrainError> {
+        cfg.validate()?;
+        let (field, state) = checkpoint::load_field(&run_dir.join("rgb.safetensors"))?;
+        let mut t = Self::with_field(cfg, data, scene_aabb, field, state)?;
+        let optim = run_dir.join("rgb_optim.safetensors");
+        if optim.exists() {
+            let m = checkpoint::Mapped::open(&optim)?;
+            let (st, meta) = m.parse()?;
+            let n = t.field.density.len();
+            let ns = t.field.sh.len();
+            if meta.get("step").and_then(|s| s.parse::<u64>().ok()) == Some(state.step) {
+                t.adam.m_d = m.tensor(&st, "m_density", &[n])?;
+                t.adam.v_d = m.tensor(&st, "v_density", &[n])?;
+                t.adam.m_s = m.tensor(&st, "m_sh", &[ns])?;
+                t.adam.v_s = m.tensor(&st, "v_sh", &[ns])?;
+                t.adam.t = meta
+                    .get("adam_t")
+                    .and_then(|s| s.parse().ok())
+                    .unwrap_or(state.step);
+            } else {
+                tracing::warn!(
+                    "{}: from another step, Adam moments restart",
+                    optim.display()
+                );
+            }
+        }
+        Ok(t)
+    }
+
+    fn with_field(
+        cfg: RgbConfig,
+        data: TrainImages,
+        scene_aabb: Aabb,
+        field: RadianceField,
+        state: TrainState,
+    ) -> Result<Self, TrainError> {
+        let threads = rayon::current_num_threads();
+        let rng = rand::rngs::SmallRng::seed_from_u64(
+            cfg.seed ^ state.step.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
+        let mut t = Self {
+            occ: Occupancy::full(&field.geom),
+            grads: (0..threads)
+                .map(|_| Mutex::new(Grads::new(&field)))
+                .collect(),
+            adam: Adam::new(&field),
+            pool: Vec::new(),
+            cfg,
+            field,
+            state,
+            scene_aabb,
+            data,
+            rng,
+        };
+        t.rebuild_pool()?;
+        t.update_occupancy();
+        Ok(t)
+    }
+
+    /// Progress through the schedule, in `[0, 1]`.
+    pub fn progress(&self) -> f64 {
+        let by_steps = self.state.step as f64 / self.cfg.max_steps as f64;
+        let by_time = self
+            .cfg
+            .max_seconds
+            .map_or(0.0, |s| self.state.train_seconds / s);
+        by_steps.max(by_time).min(1.0)
+    }
+
+    pub fn done(&self) -> bool {
+        self.progress() >= 1.0
+    }
+
+    pub fn march_params(&self) -> MarchParams {
+        let coarse = self.state.stage == 0;
+        MarchParams {
+            step: self.cfg.step_ratio * self.field.geom.voxel,
+            weight_threshold: if coarse {
+                self.cfg.coarse_weight_threshold
+            } else {
+                self.cfg.weight_threshold
+            },
+            min_transmittance: self.cfg.min_transmittance,
+            background: self.cfg.background,
+        }
+    }
+
+    pub fn occupancy(&self) -> &Occupancy {
+        &self.occ
+    }
+
+    fn update_occupancy(&mut self) {
+        let mp = self.march_params();
+        self.occ = self.field.occupancy(mp.step, mp.weight_threshold);
+    }
+
+    /// Training pixels whose rays cross the field's box.
+    fn rebuild_pool(&mut self) -> Result<(), TrainError> {
+        let aabb = self.field.geom.aabb;
+        let d = &self.data;
+        let per_image: Vec<Vec<u32>> = (0..d.cameras.len())
+            .into_par_iter()
+            .map(|i| {
+                let c = &d.cameras[i];
+                let mut v = Vec::new();
+                for y in 0..c.height {
+                    for x in 0..c.width {
+                        if aabb.intersect(&c.pixel_ray(x, y)).is_some() {
+                            v.push((d.offsets[i] + (y * c.width + x) as usize) as u32);
+                        }
+                    }
+                }
+                v
+            })
+            .collect();
+        self.pool = per_image.concat();
+        if self.pool.is_empty() {
+            return Err(TrainError::NoRays {
+                min: aabb.min.to_array(),
+                max: aabb.max.to_array(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Moves to the stage the progress calls for (shrinking/growing the grid as needed).
+    fn advance_stage(&mut self) -> Result<(), TrainError> {
+        let p = self.progress();
+        let want = if self.state.step < self.cfg.coarse_steps {
+            0
+        } else {
+            self.cfg
+                .fine_at
+                .iter()
+                .filter(|&&a| a <= p)
+                .count()
+                .max(1)
+                .min(self.cfg.fine_points.len())
+        };
+        if want <= self.state.stage {
+            return Ok(());
+        }
+        let points = self.cfg.fine_points[want - 1];
+        let aabb = if self.state.stage == 0 {
+            let coarse_step = self.cfg.step_ratio * self.field.geom.voxel;
+            let margin = self.cfg.bbox_margin_voxels * self.field.geom.voxel;
+            match self.field.occupied_bounds(
+                coarse_step,
+                self.cfg.bbox_alpha_threshold,
+                self.cfg.bbox_trim,
+            ) {
+                Some(b) => b.expanded(margin).intersection(&self.scene_aabb),
+                None => self.scene_aabb,
+            }
+        } else {
+            self.field.geom.aabb
+        };
+        let geom = GridGeom::with_points(aabb, points);
+        tracing::info!(
+            "stage {want}: grid {}x{}x{} (voxel {:.4}) over {:?}..{:?}",
+            geom.res[0],
+            geom.res[1],
+            geom.res[2],
+            geom.voxel,
+            geom.aabb.min.to_array(),
+            geom.aabb.max.to_array()
+        );
+        self.field = self.field.resampled(geom, self.cfg.sh_degree);
+        self.state.stage = want;
+        self.adam = Adam::new(&self.field);
+        self.grads = (0..self.grads.len())
+            .map(|_| Mutex::new(Grads::new(&self.field)))
+            .collect();
+        self.rebuild_pool()?;
+        self.update_occupancy();
+        Ok(())
+    }
+
+    /// One optimisation step.
+    pub fn step(&mut self) -> Result<StepStats, TrainError> {
+        let start = Instant::now();
+        self.advance_stage()?;
+        if self.state.step % self.cfg.occupancy_every == 0 {
+            self.update_occupancy();
+        }
+        let b = self.cfg.batch_rays;
+        let batch: Vec<u32> = (0..b)
+            .map(|_| self.pool[self.rng.gen_range(0..self.pool.len())])
+            .collect();
+        let chunk_seed: u64 = self.rng.gen();
+        let mp = self.march_params();
+        let scale = 1.0 / (3.0 * b as f32);
+        let random_bg = self.cfg.random_background;
+        let (field, occ, data, grads) = (&self.field, &self.occ, &self.data, &self.grads);
+        let sse: f64 = batch
+            .par_chunks(128)
+            .enumerate()
+            .map(|(ci, rays)| {
+                let tid = rayon::current_thread_index().unwrap_or(0) % grads.len();
+                let mut g = grads[tid].lock().unwrap_or_else(|e| e.into_inner());
+                let mut rng = rand::rngs::SmallRng::seed_from_u64(
+                    chunk_seed ^ (ci as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
+                );
+                let mut sse = 0.0f64;
+                for &gidx in rays {
+                    let (img, x, y) = data.locate(gidx as usize);
+                    let ray = data.cameras[img].pixel_ray(x, y);
+                    let px = data.pixels[gidx as usize];
+                    let mut mp = mp;
+                    if random_bg {
+                        mp.background = [rng.gen::<f32>(), rng.gen::<f32>(), rng.gen::<f32>()];
+                    }
+                    let bg = mp.background;
+                    let target = [0, 1, 2].map(|c| px[c] + (1.0 - px[3]) * bg[c]);
+                    sse += train_ray(
+                        field,
+                        occ,
+                        &ray,
+                        &mp,
+                        rng.gen::<f32>(),
+                        target,
+                        scale,
+                        &mut g,
+                    ) as f64;
+                }
+                sse
+            })
+            .sum();
+        self.apply_adam();
+        self.state.step += 1;
+        let seconds = start.elapsed().as_secs_f64();
+        self.state.train_seconds += seconds;
+        Ok(StepStats {
+            mse: sse / (3 * b) as f64,
+            rays: b,
+            seconds,
+        })
+    }
+
+    fn lr_factor(&self) -> f32 {
+        self.cfg.lr_final_factor.powf(self.progress() as f32)
+    }
+
+    /// Sparse Adam over the union of touched points; gradients are summed over the per-thread
+    /// buffers and zeroed. Runs in parallel over disjoint index ranges.
+    fn apply_adam(&mut self) {
+        let f = self.lr_factor();
+        let mut bufs: Vec<&mut Grads> = self
+            .grads
+            .iter_mut()
+            .map(|m| m.get_mut().unwrap_or_else(|e| e.into_inner()))
+            .collect();
+        let mut touched: Vec<u32> = bufs
+            .iter()
+            .flat_map(|g| g.touched.iter().copied())
+            .collect();
+        for g in bufs.iter_mut() {
+            g.clear_marks();
+        }
+        if touched.is_empty() {
+            return;
+        }
+        touched.par_sort_unstable();
+        touched.dedup();
+        self.adam.t += 1;
+        let a = &mut self.adam;
+        let (b1, b2, eps) = (self.cfg.adam_beta1, self.cfg.adam_beta2, self.cfg.adam_eps);
+        let bc1 = 1.0 - b1.powi(a.t.min(i32::MAX as u64) as i32);
+        let bc2 = 1.0 - b2.powi(a.t.min(i32::MAX as u64) as i32);
+        let (lr_d, lr_s) = (self.cfg.lr_density * f / bc1, self.cfg.lr_sh * f / bc1);
+        let ch = self.field.channels();
+        let n = self.field.density.len();
+        // Split every array at the same point boundaries so each part owns a disjoint range.
+        let parts = (rayon::current_num_threads() * 4).max(1);
+        let mut bounds: Vec<usize> = (1..parts)
+            .map(|k| touched[k * touched.len() / parts] as usize)
+            .collect();
+        bounds.dedup();
+        let mut idx_parts = Vec::with_capacity(parts);
+        {
+            let mut rest: &[u32] = &touched;
+            for &bd in &bounds {
+                let cut = rest.partition_point(|&i| (i as usize) < bd);
+                let (a, b) = rest.split_at(cut);
+                idx_parts.push(a);
+                rest = b;
+            }
+            idx_parts.push(rest);
+        }
+        let split = |s, stride| split_at_bounds(s, &bounds, stride);
+        let dens = split(&mut self.field.density, 1);
+        let shs = split(&mut self.field.sh, ch);
+        let md = split(&mut a.m_d, 1);
+        let vd = split(&mut a.v_d, 1);
+        let ms = split(&mut a.m_s, ch);
+        let vs = split(&mut a.v_s, ch);
+        let mut gd: Vec<Vec<(usize, &mut [f32])>> = Vec::new();
+        let mut gs: Vec<Vec<(usize, &mut [f32])>> = Vec::new();
+        for g in bufs.iter_mut() {
+            let Grads { density, sh, .. } = &mut **g;
+            gd.push(split(density, 1));
+            gs.push(split(sh, ch));
+        }
+        let _ = n;
+        // Transpose buffer-major to part-major.
+        let mut gd_parts: Vec<Vec<&mut [f32]>> = (0..idx_parts.len()).map(|_| Vec::new()).collect();
+        let mut gs_parts: Vec<Vec<&mut [f32]>> = (0..idx_parts.len()).map(|_| Vec::new()).collect();
+        for v in gd {
+            for (k, (_, s)) in v.into_iter().enumerate() {
+                gd_parts[k].push(s);
+            }
+        }
+        for v in gs {
+            for (k, (_, s)) in v.into_iter().enumerate() {
+                gs_parts[k].push(s);
+            }
+        }
+        let work: Vec<_> = idx_parts
+            .into_iter()
+            .zip(dens)
+            .zip(shs)
+            .zip(md)
+            .zip(vd)
+            .zip(ms)
+            .zip(vs)
+            .zip(gd_parts)
+            .zip(gs_parts)
+            .collect();
+        work.into_par_iter().for_each(
+            |(
+                (((((((idx, (lo, dens)), (_, shs)), (_, md)), (_, vd)), (_, ms)), (_, vs)), mut gd),
+                mut gs,
+            )| {
+                let sq2 = bc2.sqrt();
+                for &i in idx {
+                    let l = i as usize - lo;
+                    let mut g = 0.0;
+                    for b in gd.iter_mut() {
+                        g += b[l];
+                        b[l] = 0.0;
+                    }
+                    md[l] = b1 * md[l] + (1.0 - b1) * g;
+                    vd[l] = b2 * vd[l] + (1.0 - b2) * g * g;
+                    dens[l] -= lr_d * md[l] / (vd[l].sqrt() / sq2 + eps);
+                    for c in 0..ch {
+                        let j = l * ch + c;
+                        let mut g = 0.0;
+                        for b in gs.iter_mut() {
+                            g += b[j];
+                            b[j] = 0.0;
+                        }
+                        ms[j] = b1 * ms[j] + (1.0 - b1) * g;
+                        vs[j] = b2 * vs[j] + (1.0 - b2) * g * g;
+                        shs[j] -= lr_s * ms[j] / (vs[j].sqrt() / sq2 + eps);
+                    }
+                }
+            },
+        );
+    }
+
+    /// Writes `rgb.safetensors` and `rgb_optim.safetensors` into `run_dir` atomically.
+    pub fn save(&self, run_dir: &Path) -> Result<(), TrainError> {
+        let p = run_dir.join("rgb.safetensors");
+        checkpoint::save_field(&p, &self.field, self.state).map_err(|source| {
+            TrainError::Write {
+                path: p.clone(),
+                source,
+            }
+        })?;
+        let o = run_dir.join("rgb_optim.safetensors");
+        let meta = [
+            ("step", self.state.step.to_string()),
+            ("adam_t", self.adam.t.to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        let (n, ns) = (self.field.density.len(), self.field.sh.len());
+        checkpoint::write_atomic(
+            &o,
+            &[
+                ("m_density", vec![n], &self.adam.m_d),
+                ("v_density", vec![n], &self.adam.v_d),
+                ("m_sh", vec![ns], &self.adam.m_s),
+                ("v_sh", vec![ns], &self.adam.v_s),
+            ],
+            meta,
+        )
+        .map_err(|source| TrainError::Write { path: o, source })
+    }
+}
+
+/// Splits `s` (rows of `stride` values, one per grid point) at the point indices `bounds`,
+/// returning each part with the index of its first point.
+fn split_at_bounds<'a>(
+    s: &'a mut [f32],
+    bounds: &[usize],
+    stride: usize,
+) -> Vec<(usize, &'a mut [f32])> {
+    let mut out = Vec::with_capacity(bounds.len() + 1);
+    let mut rest = s;
+    let mut lo = 0usize;
+    for &bd in bounds {
+        let (a, b) = std::mem::take(&mut rest).split_at_mut((bd - lo) * stride);
+        out.push((lo, a));
+        rest = b;
+        lo = bd;
+    }
+    out.push((lo, rest));
+    out
+}
