@@ -21,10 +21,15 @@ struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-enum Command {}
+enum Command {
+    /// Generate a ground-truth tabletop scene (images, depth, masks, boxes, transforms).
+    Synth(cmd::synth::SynthArgs),
+}
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {}
+    match cli.command {
+        Command::Synth(args) => cmd::synth::run(args),
+    }
 }
 
 fn main() -> ExitCode {

@@ -1,0 +1,368 @@
+//! End-to-end checks of the generated ground truth: determinism, metric depth of known
+//! primitives, mask/depth consistency, back-projection into the boxes, camera conventions of
+//! the written transforms files, and the descriptions.
+
+use std::fs;
+use std::path::Path;
+
+use glam::{Affine3A, Mat4, Vec3};
+use serde::Deserialize;
+
+use clipgrasp_core::{rigid_from_rows, Camera};
+use clipgrasp_synth::describe::Target;
+use clipgrasp_synth::gt::LightGt;
+use clipgrasp_synth::io::write_view;
+use clipgrasp_synth::objects::PartGeom;
+use clipgrasp_synth::scene::{look_at, Placement};
+use clipgrasp_synth::shapes::{Shape, Solid};
+use clipgrasp_synth::{
+    describe_pixel, describe_window, read_depth_png, read_scene, read_view, render_view,
+    write_dataset, ClassKind, Colour, Scene, SynthConfig,
+};
+
+fn small(seed: u64, objects: usize, views: u32, size: u32) -> SynthConfig {
+    SynthConfig {
+        seed,
+        objects,
+        views,
+        size,
+        ..SynthConfig::default()
+    }
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in fs::read_dir(&d).expect("readable") {
+            let p = e.expect("entry").path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).expect("inside").display().to_string();
+                out.push((rel, fs::read(&p).expect("file")));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn same_seed_same_bytes_other_seed_other_scene() {
+    let a = tempfile::tempdir().expect("tmp");
+    let b = tempfile::tempdir().expect("tmp");
+    let c = tempfile::tempdir().expect("tmp");
+    let cfg = small(11, 4, 3, 40);
+    write_dataset(&cfg, a.path(), false, &|| {}).expect("a");
+    write_dataset(&cfg, b.path(), false, &|| {}).expect("b");
+    write_dataset(&small(12, 4, 3, 40), c.path(), false, &|| {}).expect("c");
+    let (fa, fb, fc) = (files(a.path()), files(b.path()), files(c.path()));
+    assert_eq!(fa.len(), 1 + 4 + 1 + 5 * 3, "marker, 4 transforms, scene.json, 5 maps x 3");
+    assert_eq!(fa, fb);
+    let scene_a = fa.iter().find(|f| f.0 == "scene.json").expect("scene");
+    let scene_c = fc.iter().find(|f| f.0 == "scene.json").expect("scene");
+    assert_ne!(scene_a.1, scene_c.1);
+    let img_a = fa.iter().find(|f| f.0.ends_with("frame_0001.png") && f.0.starts_with("images"));
+    let img_c = fc.iter().find(|f| f.0.ends_with("frame_0001.png") && f.0.starts_with("images"));
+    assert_ne!(img_a, img_c);
+}
+
+fn fixed_light() -> LightGt {
+    LightGt {
+        direction_to_light: Vec3::new(0.3, 0.2, 0.9).normalize(),
+        ambient: 0.35,
+        intensity: 1.0,
+        specular: 0.15,
+        shininess: 40.0,
+        background: [1.0; 3],
+    }
+}
+
+fn ball_at(centre: Vec3, r: f32) -> Placement {
+    Placement {
+        class: ClassKind::Ball,
+        colour: Colour::Red,
+        accent: None,
+        world_from_object: Mat4::from_translation(Vec3::new(centre.x, centre.y, 0.0)),
+        geoms: vec![PartGeom {
+            part: 0,
+            outer: Solid::new(Shape::Sphere { radius: r }),
+            inner: None,
+            object_from_local: Affine3A::from_translation(Vec3::new(0.0, 0.0, centre.z)),
+        }],
+    }
+}
+
+/// Exact (f64) z-depth of the pixel-centre ray on a sphere, if it hits.
+fn sphere_z_depth(cam: &Camera, u: u32, v: u32, c: Vec3, r: f32) -> Option<f64> {
+    let ray = cam.pixel_ray(u, v);
+    let o = ray.origin.as_dvec3();
+    let d = ray.dir.as_dvec3().normalize();
+    let oc = o - c.as_dvec3();
+    let b = oc.dot(d);
+    let disc = b * b - (oc.length_squared() - (r as f64).powi(2));
+    if disc < 0.0 {
+        return None;
+    }
+    let t = -b - disc.sqrt();
+    let forward = -cam.world_from_camera.z_axis.truncate().as_dvec3().normalize();
+    Some(t * d.dot(forward))
+}
+
+#[test]
+fn depth_of_known_primitives_within_a_millimetre() {
+    let (c, r) = (Vec3::new(0.05, -0.02, 0.06), 0.06);
+    let scene = Scene::from_placements(0, &[ball_at(c, r)], fixed_light());
+    let dir = tempfile::tempdir().expect("tmp");
+    for sub in ["images", "depth", "instance", "class", "part"] {
+        fs::create_dir_all(dir.path().join(sub)).expect("mkdir");
+    }
+    // Camera straight above at height 1.0 looking down (identity rotation looks down -Z),
+    // and an oblique look-at camera.
+    let cams = [
+        Camera::from_fov_x(65, 65, 0.7, Mat4::from_translation(Vec3::new(0.05, -0.02, 1.0))),
+        Camera::from_fov_x(64, 48, 0.9, look_at(Vec3::new(0.5, 0.4, 0.45), c)),
+    ];
+    for (k, cam) in cams.iter().enumerate() {
+        let view = render_view(&scene, cam, 1, k as u32);
+        write_view(dir.path(), k, &view).expect("write");
+        let depth = read_depth_png(&dir.path().join(format!("depth/frame_{k:04}.png")))
+            .expect("depth png");
+        let (mut n_ball, mut n_table) = (0, 0);
+        for v in 0..cam.height {
+            for u in 0..cam.width {
+                let i = (v * cam.width + u) as usize;
+                let got = depth.metres[i] as f64;
+                match view.instance[i] {
+                    2 => {
+                        let want = sphere_z_depth(cam, u, v, c, r).expect("ball pixel hits");
+                        assert!((got - want).abs() < 1e-3, "ball ({u},{v}): {got} vs {want}");
+                        n_ball += 1;
+                    }
+                    1 if k == 0 => {
+                        // The table top z = 0 is parallel to the image plane: z-depth 1.0.
+                        assert!((got - 1.0).abs() < 1e-3, "table ({u},{v}): {got}");
+                        n_table += 1;
+                    }
+                    _ => {}
+                }
+            }
+        }
+        assert!(n_ball > 50, "view {k}: ball covers {n_ball} px");
+        if k == 0 {
+            assert!(n_table > 1000);
+            // Centre pixel looks straight at the ball's top: depth 1 - 0.12.
+            let centre = (32 * 65 + 32) as usize;
+            assert!((depth.metres[centre] - (1.0 - (c.z + r))).abs() < 1e-3);
+        }
+    }
+}
+
+#[test]
+fn masks_agree_with_depth_and_back_projections_lie_in_boxes() {
+    for seed in [3u64, 4, 5] {
+        let dir = tempfile::tempdir().expect("tmp");
+        let cfg = small(seed, 6, 4, 96);
+        write_dataset(&cfg, dir.path(), false, &|| {}).expect("write");
+        let gt = read_scene(dir.path()).expect("scene.json");
+        let mut seen_parts = std::collections::HashSet::new();
+        for k in 0..gt.views.len() {
+            let view = read_view(dir.path(), &gt, k).expect("view");
+            for v in 0..view.height() {
+                for u in 0..view.width() {
+                    let i = (v * view.width() + u) as usize;
+                    let (inst, class, part) = (view.instance[i], view.class[i], view.part[i]);
+                    let d = view.depth[i];
+                    assert_eq!(inst == 0, d == 0.0, "seed {seed} view {k} ({u},{v})");
+                    assert_eq!(inst == 0, class == 0);
+                    assert_eq!(inst == 0, part == 0);
+                    let Some(p) = view.back_project(u, v) else {
+                        continue;
+                    };
+                    if inst == 1 {
+                        assert_eq!((class, part), (1, 1));
+                        assert!(gt.table.aabb.expanded(0.005).contains(p), "table {p}");
+                        continue;
+                    }
+                    let obj = gt.object(inst).expect("instance listed in scene.json");
+                    assert_eq!(class, obj.class_id);
+                    assert!(
+                        obj.aabb.expanded(0.005).contains(p),
+                        "seed {seed} view {k} ({u},{v}): {} point {p} outside {:?}",
+                        obj.class,
+                        obj.aabb
+                    );
+                    assert!(obj.obb.contains(p, 0.005));
+                    let pt = obj.parts.iter().find(|q| q.id == part).expect("part of object");
+                    assert!(
+                        pt.aabb.expanded(0.005).contains(p) && pt.obb.contains(p, 0.005),
+                        "{} {}: {p} outside {:?}",
+                        obj.class,
+                        pt.name,
+                        pt.aabb
+                    );
+                    seen_parts.insert(part);
+                    assert!(gt.scene_aabb[0].cmple(p).all() && p.cmple(gt.scene_aabb[1]).all());
+                }
+            }
+        }
+        assert!(seen_parts.len() >= 4, "seed {seed}: parts seen {seen_parts:?}");
+    }
+}
+
+#[derive(Deserialize)]
+struct NsFrame {
+    file_path: String,
+    transform_matrix: [[f32; 4]; 4],
+}
+
+#[derive(Deserialize)]
+struct NsTransforms {
+    fl_x: f32,
+    fl_y: f32,
+    cx: f32,
+    cy: f32,
+    w: u32,
+    h: u32,
+    scene_aabb: [[f32; 3]; 2],
+    frames: Vec<NsFrame>,
+}
+
+#[derive(Deserialize)]
+struct BlenderTransforms {
+    camera_angle_x: f32,
+    frames: Vec<NsFrame>,
+}
+
+#[test]
+fn camera_convention_round_trips_through_transforms_files() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = SynthConfig {
+        classes: Some(vec!["ball".into()]),
+        ..small(21, 3, 16, 80)
+    };
+    write_dataset(&cfg, dir.path(), false, &|| {}).expect("write");
+    let gt = read_scene(dir.path()).expect("scene");
+    let read = |f: &str| fs::read_to_string(dir.path().join(f)).expect("json");
+    let ns: NsTransforms = serde_json::from_str(&read("transforms.json")).expect("nerfstudio");
+    let train: BlenderTransforms =
+        serde_json::from_str(&read("transforms_train.json")).expect("blender train");
+    let test: BlenderTransforms =
+        serde_json::from_str(&read("transforms_test.json")).expect("blender test");
+    assert_eq!(ns.frames.len(), 16);
+    assert_eq!((train.frames.len(), test.frames.len()), (14, 2));
+    assert_eq!(ns.scene_aabb[0], gt.scene_aabb[0].to_array());
+    let mut checked = 0;
+    for (k, f) in ns.frames.iter().enumerate() {
+        assert!(dir.path().join(&f.file_path).is_file(), "{}", f.file_path);
+        let pose = rigid_from_rows(&f.transform_matrix).expect("rigid pose");
+        let cam = Camera {
+            width: ns.w,
+            height: ns.h,
+            fx: ns.fl_x,
+            fy: ns.fl_y,
+            cx: ns.cx,
+            cy: ns.cy,
+            distortion: None,
+            world_from_camera: pose,
+        };
+        // The Blender file of the same view gives the same camera.
+        let split = if k % 8 == 0 { &test } else { &train };
+        let bf = split
+            .frames
+            .iter()
+            .find(|b| format!("{}.png", b.file_path) == f.file_path)
+            .expect("view in its Blender split");
+        let bcam = Camera::from_fov_x(ns.w, ns.h, split.camera_angle_x, {
+            rigid_from_rows(&bf.transform_matrix).expect("rigid")
+        });
+        let view = read_view(dir.path(), &gt, k).expect("view");
+        for obj in &gt.objects {
+            let centre = obj.obb.center;
+            let r = obj.obb.half_extents.x;
+            let (uv, _) = cam.project(centre).expect("in front");
+            let (buv, _) = bcam.project(centre).expect("in front");
+            assert!((uv - buv).length() < 1e-2, "{uv} vs {buv}");
+            let (u, v) = (uv.x.floor() as u32, uv.y.floor() as u32);
+            let i = (v * ns.w + u) as usize;
+            if view.instance[i] != obj.id {
+                continue; // occluded by another ball
+            }
+            let want = sphere_z_depth(&cam, u, v, centre, r).expect("centre pixel hits");
+            assert!(
+                (view.depth[i] as f64 - want).abs() < 1e-3,
+                "view {k} ball {}: depth {} vs {want}",
+                obj.id,
+                view.depth[i]
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 40, "only {checked} of 48 ball centres visible");
+}
+
+#[test]
+fn descriptions_name_objects_parts_and_table() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = SynthConfig {
+        classes: Some(vec!["mug".into()]),
+        ..small(2, 2, 8, 128)
+    };
+    write_dataset(&cfg, dir.path(), false, &|| {}).expect("write");
+    let gt = read_scene(dir.path()).expect("scene");
+    let mugs: Vec<_> = gt.objects.iter().collect();
+    assert_eq!(mugs.len(), 2);
+    assert_ne!(mugs[0].colour, mugs[1].colour, "two mugs, two colours");
+    let handle_id = ClassKind::Mug.part_id(1);
+    let (mut handles, mut bodies, mut tables) = (0, 0, 0);
+    for k in 0..gt.views.len() {
+        let view = read_view(dir.path(), &gt, k).expect("view");
+        for v in 0..view.height() {
+            for u in 0..view.width() {
+                let i = (v * view.width() + u) as usize;
+                let d = describe_pixel(&gt, &view, u, v).expect("in image");
+                let obj = gt.object(view.instance[i]);
+                match (view.instance[i], view.part[i]) {
+                    (0, _) => assert_eq!(d.target, Target::Background),
+                    (1, _) => {
+                        assert_eq!(d.text, "the table");
+                        tables += 1;
+                    }
+                    (_, p) if p == handle_id => {
+                        assert_eq!(d.text, "the handle of a mug");
+                        let o = obj.expect("object");
+                        assert!(d.phrasings.contains(&format!("the handle of the {} mug", o.colour)));
+                        handles += 1;
+                    }
+                    _ => {
+                        let o = obj.expect("object");
+                        let want = clipgrasp_synth::describe::with_article(&format!("{} mug", o.colour));
+                        assert_eq!(d.text, want);
+                        assert!(d.phrasings.contains(&format!("the {} mug", o.colour)));
+                        assert!(d.phrasings.iter().any(|s| s.ends_with(&format!("{} object", o.colour))));
+                        bodies += 1;
+                    }
+                }
+            }
+        }
+        // The whole image is mostly table; a window around a mug's projected body is the mug.
+        let whole = describe_window(&gt, &view, 0, 0, view.width(), view.height()).expect("w");
+        assert_eq!(whole.text, "the table");
+        assert!(whole.fraction > 0.3 && whole.fraction <= 1.0);
+        let o = mugs[0];
+        let body_centre = o.parts[0].obb.center;
+        if let Some((uv, _)) = view.camera.project(body_centre) {
+            let (u, v) = (uv.x as i64 - 2, uv.y as i64 - 2);
+            if u >= 0 && v >= 0 {
+                let win = describe_window(&gt, &view, u as u32, v as u32, 5, 5).expect("w");
+                if win.instance == o.id {
+                    assert_eq!(win.target, Target::Object);
+                    assert!(win.text.ends_with(&format!("{} mug", o.colour)));
+                }
+            }
+        }
+    }
+    assert!(handles > 20 && bodies > 500 && tables > 10000, "{handles} {bodies} {tables}");
+    assert!(describe_pixel(&gt, &read_view(dir.path(), &gt, 0).expect("v"), 128, 0).is_err());
+}
