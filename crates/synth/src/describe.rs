@@ -65,7 +65,11 @@ pub fn describe_ids(scene: &SceneGt, instance: u16, part: u16) -> Description {
     if instance == 1 {
         return base(
             "the table",
-            vec!["the table".into(), "a wooden table".into(), "the table top".into()],
+            vec![
+                "the table".into(),
+                "a wooden table".into(),
+                "the table top".into(),
+            ],
             Target::Table,
         );
     }
@@ -181,19 +185,21 @@ pub fn describe_window(
         *per_instance.entry(i).or_default() += c;
     }
     // Most pixels; ties go to the lower id (BTreeMap order, first maximum wins).
-    let (instance, n_inst) = per_instance
-        .iter()
-        .fold((0u16, 0usize), |best, (&i, &c)| if c > best.1 { (i, c) } else { best });
-    let (part, n_part) = counts
-        .iter()
-        .filter(|((i, _), _)| *i == instance)
-        .fold((0u16, 0usize), |best, (&(_, p), &c)| {
+    let (instance, n_inst) =
+        per_instance.iter().fold(
+            (0u16, 0usize),
+            |best, (&i, &c)| if c > best.1 { (i, c) } else { best },
+        );
+    let (part, n_part) = counts.iter().filter(|((i, _), _)| *i == instance).fold(
+        (0u16, 0usize),
+        |best, (&(_, p), &c)| {
             if c > best.1 {
                 (p, c)
             } else {
                 best
             }
-        });
+        },
+    );
     let is_minor_part = scene
         .object(instance)
         .and_then(|o| o.parts.iter().find(|p| p.id == part))

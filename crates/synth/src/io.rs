@@ -127,11 +127,12 @@ pub fn prepare_dir(dir: &Path, force: bool) -> Result<(), SynthError> {
         }
         let mut entries = fs::read_dir(dir).map_err(|e| SynthError::io(dir, e))?;
         let empty = entries.next().is_none();
-        let ours = dir.join(MARKER).is_file() || dir.join("scene.json").is_file() && {
-            fs::read_to_string(dir.join("scene.json"))
-                .ok()
-                .is_some_and(|s| s.contains(gt::FORMAT))
-        };
+        let ours = dir.join(MARKER).is_file()
+            || dir.join("scene.json").is_file() && {
+                fs::read_to_string(dir.join("scene.json"))
+                    .ok()
+                    .is_some_and(|s| s.contains(gt::FORMAT))
+            };
         if !empty && !ours && !force {
             return Err(SynthError::NotSynthOutput {
                 path: dir.to_path_buf(),
@@ -193,7 +194,7 @@ fn class_table() -> Vec<ClassEntry> {
 
 /// Split of view `k`.
 pub fn split_of(cfg: &SynthConfig, k: usize) -> &'static str {
-    if k % cfg.test_every as usize == 0 {
+    if k.is_multiple_of(cfg.test_every as usize) {
         "test"
     } else {
         "train"

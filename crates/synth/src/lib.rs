@@ -27,7 +27,7 @@ pub mod shapes;
 
 pub use describe::{describe_ids, describe_pixel, describe_window, Description, Target};
 pub use error::SynthError;
-pub use gt::{ObjectGt, Obb, PartGt, SceneGt};
+pub use gt::{Obb, ObjectGt, PartGt, SceneGt};
 pub use io::{
     read_depth_png, read_scene, read_u16_png, read_view, view_camera, write_dataset, DepthMap,
     ViewGt,

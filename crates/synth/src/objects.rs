@@ -337,11 +337,7 @@ pub fn build(class: ClassKind, rng: &mut Rng) -> Vec<PartGeom> {
                 rng.range(0.03, 0.05),
                 rng.range(0.02, 0.05),
             );
-            vec![g(
-                0,
-                Shape::Cuboid { half },
-                at(0.0, 0.0, half.z),
-            )]
+            vec![g(0, Shape::Cuboid { half }, at(0.0, 0.0, half.z))]
         }
         ClassKind::Ball => {
             let r = rng.range(0.03, 0.045);
@@ -490,7 +486,11 @@ mod tests {
             }
             let lo = geoms
                 .iter()
-                .map(|g| crate::shapes::placed_box(&g.outer, &g.object_from_local).min.z)
+                .map(|g| {
+                    crate::shapes::placed_box(&g.outer, &g.object_from_local)
+                        .min
+                        .z
+                })
                 .fold(f32::INFINITY, f32::min);
             assert!(lo.abs() < 1e-4, "{k:?} bottom at {lo}");
         }

@@ -121,7 +121,11 @@ impl Scene {
         let plank_pos = p.y / 0.15 + 100.0;
         let plank = plank_pos.floor() as u64;
         let f = plank_pos - plank_pos.floor();
-        let seam = if !(0.02..=0.98).contains(&f) { 0.62 } else { 1.0 };
+        let seam = if !(0.02..=0.98).contains(&f) {
+            0.62
+        } else {
+            1.0
+        };
         let shade = 0.92 + 0.16 * ((mix64(seed ^ plank) >> 40) as f32 / (1u64 << 24) as f32);
         let light = Vec3A::new(0.80, 0.62, 0.43);
         let dark = Vec3A::new(0.68, 0.49, 0.32);

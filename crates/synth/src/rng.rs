@@ -26,7 +26,7 @@ pub fn hash_words(words: &[u64]) -> u64 {
 impl Rng {
     pub fn new(seed: u64) -> Self {
         Self {
-            state: mix64(seed ^ 0x5EED_0F_C11F_u64),
+            state: mix64(seed ^ 0x005E_ED0F_C11F_u64),
         }
     }
 
@@ -50,7 +50,7 @@ impl Rng {
 
     /// Uniform index in `0..n` (`n > 0`).
     pub fn index(&mut self, n: usize) -> usize {
-        ((self.next_u64() >> 11) as u128 * n as u128 >> 53) as usize
+        (((self.next_u64() >> 11) as u128 * n as u128) >> 53) as usize
     }
 
     /// `true` with probability `p`.

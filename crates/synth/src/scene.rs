@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use clipgrasp_core::{Aabb, Camera};
 
 use crate::error::SynthError;
-use crate::gt::{LightGt, ObjectGt, Obb, PartGt, TableGt};
+use crate::gt::{LightGt, Obb, ObjectGt, PartGt, TableGt};
 use crate::objects::{build, ClassKind, PartGeom, Tone};
 use crate::palette::{srgb_to_linear, Colour};
 use crate::rng::Rng;
@@ -293,7 +293,11 @@ pub struct Scene {
 }
 
 fn lin(c: [f32; 3]) -> Vec3A {
-    Vec3A::new(srgb_to_linear(c[0]), srgb_to_linear(c[1]), srgb_to_linear(c[2]))
+    Vec3A::new(
+        srgb_to_linear(c[0]),
+        srgb_to_linear(c[1]),
+        srgb_to_linear(c[2]),
+    )
 }
 
 /// Object-frame box of the object (all primitives) and of each part.
@@ -322,7 +326,11 @@ impl Scene {
     /// assigned 2, 3, ... in order.
     pub fn from_placements(seed: u64, placements: &[Placement], light: LightGt) -> Scene {
         let table_box = Aabb::new(
-            Vec3::new(-TABLE_HALF[0], -TABLE_HALF[1], TABLE_HEIGHT - TABLE_THICKNESS),
+            Vec3::new(
+                -TABLE_HALF[0],
+                -TABLE_HALF[1],
+                TABLE_HEIGHT - TABLE_THICKNESS,
+            ),
             Vec3::new(TABLE_HALF[0], TABLE_HALF[1], TABLE_HEIGHT),
         );
         let mut prims = vec![TaggedPrim {
@@ -495,7 +503,10 @@ impl Footprint {
 
     /// Whether the rectangles stay at least `gap` apart along some separating axis.
     pub fn separated(&self, other: &Footprint, gap: f32) -> bool {
-        let d = [other.centre[0] - self.centre[0], other.centre[1] - self.centre[1]];
+        let d = [
+            other.centre[0] - self.centre[0],
+            other.centre[1] - self.centre[1],
+        ];
         let proj = |f: &Footprint, n: [f32; 2]| {
             let [a, b] = f.axes();
             (a[0] * n[0] + a[1] * n[1]).abs() * f.half[0]
@@ -649,7 +660,7 @@ pub const LOOK_AT: Vec3 = Vec3::new(0.0, 0.0, 0.04);
 /// Cameras on a spiral over the upper hemisphere: view `k` at elevation
 /// `min + (max - min) (k + 0.5) / V`, azimuth `phase + k * golden angle`.
 pub fn cameras(cfg: &SynthConfig) -> Vec<Camera> {
-    let mut rng = Rng::new(cfg.seed ^ 0xCA3E_7A5);
+    let mut rng = Rng::new(cfg.seed ^ 0x0CA3_E7A5);
     let phase = rng.range(0.0, std::f32::consts::TAU);
     let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
     let (lo, hi) = (
@@ -661,7 +672,8 @@ pub fn cameras(cfg: &SynthConfig) -> Vec<Camera> {
             let el = lo + (hi - lo) * (k as f32 + 0.5) / cfg.views as f32;
             let az = phase + golden * k as f32;
             let eye = LOOK_AT
-                + cfg.camera_distance * Vec3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+                + cfg.camera_distance
+                    * Vec3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
             Camera::from_fov_x(
                 cfg.size,
                 cfg.size,
@@ -693,12 +705,18 @@ mod tests {
     fn validation_rejects_bad_values() {
         let ok = SynthConfig::default();
         assert_eq!(ok.validate().expect("default is valid").len(), 10);
-        let bad = SynthConfig { views: 0, ..ok.clone() };
+        let bad = SynthConfig {
+            views: 0,
+            ..ok.clone()
+        };
         assert!(matches!(
             bad.validate(),
             Err(SynthError::InvalidArgument { field: "views", .. })
         ));
-        let bad = SynthConfig { size: 0, ..ok.clone() };
+        let bad = SynthConfig {
+            size: 0,
+            ..ok.clone()
+        };
         assert!(bad.validate().is_err());
         let bad = SynthConfig {
             classes: Some(vec!["mug".into(), "teapot".into()]),
@@ -760,15 +778,12 @@ mod tests {
                 .objects
                 .iter()
                 .flat_map(|a| {
-                    scene
-                        .objects
-                        .iter()
-                        .filter(move |b| {
-                            b.id > a.id
-                                && b.class == a.class
-                                && b.colour == a.colour
-                                && a.class != "banana"
-                        })
+                    scene.objects.iter().filter(move |b| {
+                        b.id > a.id
+                            && b.class == a.class
+                            && b.colour == a.colour
+                            && a.class != "banana"
+                    })
                 })
                 .collect();
             assert!(same.is_empty(), "seed {seed}: same class and colour twice");

@@ -72,8 +72,16 @@ const FULL: Span = Span {
 };
 
 fn intersect_spans(a: Span, b: Span) -> Option<Span> {
-    let (t0, n0) = if a.t0 >= b.t0 { (a.t0, a.n0) } else { (b.t0, b.n0) };
-    let (t1, n1) = if a.t1 <= b.t1 { (a.t1, a.n1) } else { (b.t1, b.n1) };
+    let (t0, n0) = if a.t0 >= b.t0 {
+        (a.t0, a.n0)
+    } else {
+        (b.t0, b.n0)
+    };
+    let (t1, n1) = if a.t1 <= b.t1 {
+        (a.t1, a.n1)
+    } else {
+        (b.t1, b.n1)
+    };
     (t0 < t1).then_some(Span { t0, n0, t1, n1 })
 }
 
@@ -194,8 +202,16 @@ fn convex_span(shape: &Shape, o: Vec3A, d: Vec3A) -> Option<Span> {
                 out = Some(match out {
                     None => s,
                     Some(acc) => {
-                        let (t0, n0) = if s.t0 < acc.t0 { (s.t0, s.n0) } else { (acc.t0, acc.n0) };
-                        let (t1, n1) = if s.t1 > acc.t1 { (s.t1, s.n1) } else { (acc.t1, acc.n1) };
+                        let (t0, n0) = if s.t0 < acc.t0 {
+                            (s.t0, s.n0)
+                        } else {
+                            (acc.t0, acc.n0)
+                        };
+                        let (t1, n1) = if s.t1 > acc.t1 {
+                            (s.t1, s.n1)
+                        } else {
+                            (acc.t1, acc.n1)
+                        };
                         Span { t0, n0, t1, n1 }
                     }
                 });
@@ -293,7 +309,13 @@ impl Primitive {
 
     /// First entry of the ray into the primitive with `t_lo < t < t_hi`: `t` and the world
     /// normal pointing out of the material.
-    pub fn hit(&self, o_world: Vec3A, d_world: Vec3A, t_lo: f32, t_hi: f32) -> Option<(f32, Vec3A)> {
+    pub fn hit(
+        &self,
+        o_world: Vec3A,
+        d_world: Vec3A,
+        t_lo: f32,
+        t_hi: f32,
+    ) -> Option<(f32, Vec3A)> {
         let o = self.local_from_world.transform_point3a(o_world);
         let d = self.local_from_world.matrix3 * d_world;
         let (t, n) = self.hit_local(o, d, t_lo, t_hi)?;
@@ -322,7 +344,11 @@ impl Primitive {
             }
         }
         if b.t1 < a.t1 {
-            let (t, n) = if a.t0 > b.t1 { (a.t0, a.n0) } else { (b.t1, -b.n1) };
+            let (t, n) = if a.t0 > b.t1 {
+                (a.t0, a.n0)
+            } else {
+                (b.t1, -b.n1)
+            };
             return take(t, n);
         }
         None
@@ -334,9 +360,10 @@ pub fn local_box(solid: &Solid) -> Aabb {
     let b = match solid.shape {
         Shape::Sphere { radius } => Aabb::cube(radius),
         Shape::Ellipsoid { radii } => Aabb::new(-radii, radii),
-        Shape::Cylinder { radius, z0, z1 } => {
-            Aabb::new(Vec3::new(-radius, -radius, z0), Vec3::new(radius, radius, z1))
-        }
+        Shape::Cylinder { radius, z0, z1 } => Aabb::new(
+            Vec3::new(-radius, -radius, z0),
+            Vec3::new(radius, radius, z1),
+        ),
         Shape::Cuboid { half } => Aabb::new(-half, half),
         Shape::Capsule { radius, z0, z1 } => Aabb::new(
             Vec3::new(-radius, -radius, z0 - radius),
@@ -418,7 +445,7 @@ pub fn placed_box(solid: &Solid, outer_from_local: &Affine3A) -> Aabb {
         Shape::Ellipsoid { radii } => {
             // Half extent along world axis i: sqrt(sum_j (R_ij r_j)^2).
             let c = Vec3::from(outer_from_local.translation);
-            let rows = Mat3A::from(r).transpose();
+            let rows = r.transpose();
             let rr = Vec3A::from(radii);
             let e = Vec3::new(
                 (rows.x_axis * rr).length(),
@@ -560,8 +587,14 @@ mod tests {
             Vec3::new(0.2, -0.1, 0.0),
         );
         let b = placed_box(&s, &m);
-        assert!((b.min - Vec3::new(0.15, -0.15, 0.0)).length() < 1e-5, "{b:?}");
-        assert!((b.max - Vec3::new(0.25, -0.05, 0.1)).length() < 1e-5, "{b:?}");
+        assert!(
+            (b.min - Vec3::new(0.15, -0.15, 0.0)).length() < 1e-5,
+            "{b:?}"
+        );
+        assert!(
+            (b.max - Vec3::new(0.25, -0.05, 0.1)).length() < 1e-5,
+            "{b:?}"
+        );
     }
 
     #[test]

@@ -58,13 +58,21 @@ fn same_seed_same_bytes_other_seed_other_scene() {
     write_dataset(&cfg, b.path(), false, &|| {}).expect("b");
     write_dataset(&small(12, 4, 3, 40), c.path(), false, &|| {}).expect("c");
     let (fa, fb, fc) = (files(a.path()), files(b.path()), files(c.path()));
-    assert_eq!(fa.len(), 1 + 4 + 1 + 5 * 3, "marker, 4 transforms, scene.json, 5 maps x 3");
+    assert_eq!(
+        fa.len(),
+        1 + 4 + 1 + 5 * 3,
+        "marker, 4 transforms, scene.json, 5 maps x 3"
+    );
     assert_eq!(fa, fb);
     let scene_a = fa.iter().find(|f| f.0 == "scene.json").expect("scene");
     let scene_c = fc.iter().find(|f| f.0 == "scene.json").expect("scene");
     assert_ne!(scene_a.1, scene_c.1);
-    let img_a = fa.iter().find(|f| f.0.ends_with("frame_0001.png") && f.0.starts_with("images"));
-    let img_c = fc.iter().find(|f| f.0.ends_with("frame_0001.png") && f.0.starts_with("images"));
+    let img_a = fa
+        .iter()
+        .find(|f| f.0.ends_with("frame_0001.png") && f.0.starts_with("images"));
+    let img_c = fc
+        .iter()
+        .find(|f| f.0.ends_with("frame_0001.png") && f.0.starts_with("images"));
     assert_ne!(img_a, img_c);
 }
 
@@ -106,7 +114,12 @@ fn sphere_z_depth(cam: &Camera, u: u32, v: u32, c: Vec3, r: f32) -> Option<f64> 
         return None;
     }
     let t = -b - disc.sqrt();
-    let forward = -cam.world_from_camera.z_axis.truncate().as_dvec3().normalize();
+    let forward = -cam
+        .world_from_camera
+        .z_axis
+        .truncate()
+        .as_dvec3()
+        .normalize();
     Some(t * d.dot(forward))
 }
 
@@ -121,14 +134,19 @@ fn depth_of_known_primitives_within_a_millimetre() {
     // Camera straight above at height 1.0 looking down (identity rotation looks down -Z),
     // and an oblique look-at camera.
     let cams = [
-        Camera::from_fov_x(65, 65, 0.7, Mat4::from_translation(Vec3::new(0.05, -0.02, 1.0))),
+        Camera::from_fov_x(
+            65,
+            65,
+            0.7,
+            Mat4::from_translation(Vec3::new(0.05, -0.02, 1.0)),
+        ),
         Camera::from_fov_x(64, 48, 0.9, look_at(Vec3::new(0.5, 0.4, 0.45), c)),
     ];
     for (k, cam) in cams.iter().enumerate() {
         let view = render_view(&scene, cam, 1, k as u32);
         write_view(dir.path(), k, &view).expect("write");
-        let depth = read_depth_png(&dir.path().join(format!("depth/frame_{k:04}.png")))
-            .expect("depth png");
+        let depth =
+            read_depth_png(&dir.path().join(format!("depth/frame_{k:04}.png"))).expect("depth png");
         let (mut n_ball, mut n_table) = (0, 0);
         for v in 0..cam.height {
             for u in 0..cam.width {
@@ -194,7 +212,11 @@ fn masks_agree_with_depth_and_back_projections_lie_in_boxes() {
                         obj.aabb
                     );
                     assert!(obj.obb.contains(p, 0.005));
-                    let pt = obj.parts.iter().find(|q| q.id == part).expect("part of object");
+                    let pt = obj
+                        .parts
+                        .iter()
+                        .find(|q| q.id == part)
+                        .expect("part of object");
                     assert!(
                         pt.aabb.expanded(0.005).contains(p) && pt.obb.contains(p, 0.005),
                         "{} {}: {p} outside {:?}",
@@ -207,7 +229,10 @@ fn masks_agree_with_depth_and_back_projections_lie_in_boxes() {
                 }
             }
         }
-        assert!(seen_parts.len() >= 4, "seed {seed}: parts seen {seen_parts:?}");
+        assert!(
+            seen_parts.len() >= 4,
+            "seed {seed}: parts seen {seen_parts:?}"
+        );
     }
 }
 
@@ -332,15 +357,21 @@ fn descriptions_name_objects_parts_and_table() {
                     (_, p) if p == handle_id => {
                         assert_eq!(d.text, "the handle of a mug");
                         let o = obj.expect("object");
-                        assert!(d.phrasings.contains(&format!("the handle of the {} mug", o.colour)));
+                        assert!(d
+                            .phrasings
+                            .contains(&format!("the handle of the {} mug", o.colour)));
                         handles += 1;
                     }
                     _ => {
                         let o = obj.expect("object");
-                        let want = clipgrasp_synth::describe::with_article(&format!("{} mug", o.colour));
+                        let want =
+                            clipgrasp_synth::describe::with_article(&format!("{} mug", o.colour));
                         assert_eq!(d.text, want);
                         assert!(d.phrasings.contains(&format!("the {} mug", o.colour)));
-                        assert!(d.phrasings.iter().any(|s| s.ends_with(&format!("{} object", o.colour))));
+                        assert!(d
+                            .phrasings
+                            .iter()
+                            .any(|s| s.ends_with(&format!("{} object", o.colour))));
                         bodies += 1;
                     }
                 }
@@ -363,6 +394,9 @@ fn descriptions_name_objects_parts_and_table() {
             }
         }
     }
-    assert!(handles > 20 && bodies > 500 && tables > 10000, "{handles} {bodies} {tables}");
+    assert!(
+        handles > 20 && bodies > 500 && tables > 10000,
+        "{handles} {bodies} {tables}"
+    );
     assert!(describe_pixel(&gt, &read_view(dir.path(), &gt, 0).expect("v"), 128, 0).is_err());
 }
