@@ -400,3 +400,54 @@ fn descriptions_name_objects_parts_and_table() {
     );
     assert!(describe_pixel(&gt, &read_view(dir.path(), &gt, 0).expect("v"), 128, 0).is_err());
 }
+
+#[test]
+fn dataset_loaders_read_the_scene_with_the_same_cameras() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = SynthConfig {
+        classes: Some(vec!["ball".into()]),
+        ..small(33, 3, 9, 64)
+    };
+    write_dataset(&cfg, dir.path(), false, &|| {}).expect("write");
+    let gt = read_scene(dir.path()).expect("scene");
+    let all = clipgrasp_data::load_transforms(&dir.path().join("transforms.json"))
+        .expect("nerfstudio loader");
+    let train = clipgrasp_data::load_transforms(&dir.path().join("transforms_train.json"))
+        .expect("blender loader");
+    let test = clipgrasp_data::load_transforms(&dir.path().join("transforms_test.json"))
+        .expect("blender loader");
+    assert_eq!(all.frames.len(), 9);
+    assert_eq!((train.frames.len(), test.frames.len()), (7, 2));
+    let aabb = all.scene_aabb.expect("scene_aabb read");
+    assert_eq!([aabb.min, aabb.max], gt.scene_aabb);
+    assert_eq!(train.scene_aabb, Some(aabb));
+    let mut checked = 0;
+    for f in train.frames.iter().chain(&test.frames) {
+        assert!(f.image_path.is_file(), "{}", f.image_path.display());
+        let k: usize = f.stem.trim_start_matches("frame_").parse().expect("index");
+        let ns = &all.frames[k].camera;
+        // Both formats give the camera the renderer used.
+        let ours = clipgrasp_synth::view_camera(&gt, k).expect("camera");
+        for cam in [&f.camera, ns] {
+            assert_eq!((cam.width, cam.height), (64, 64));
+            assert!((cam.fx - ours.fx).abs() < 1e-3 && (cam.cx - ours.cx).abs() < 1e-6);
+            assert!(cam
+                .world_from_camera
+                .abs_diff_eq(ours.world_from_camera, 1e-6));
+        }
+        // Project each ball's centre with the loader's camera and find the ball there.
+        let view = read_view(dir.path(), &gt, k).expect("view");
+        for obj in &gt.objects {
+            let (uv, _) = f.camera.project(obj.obb.center).expect("in front");
+            let (u, v) = (uv.x as u32, uv.y as u32);
+            let i = (v * 64 + u) as usize;
+            if view.instance[i] == obj.id {
+                let want = sphere_z_depth(&f.camera, u, v, obj.obb.center, obj.obb.half_extents.x)
+                    .expect("hits");
+                assert!((view.depth[i] as f64 - want).abs() < 1e-3);
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 20, "{checked} of 27 ball centres found");
+}
