@@ -451,3 +451,102 @@ fn dataset_loaders_read_the_scene_with_the_same_cameras() {
     }
     assert!(checked >= 20, "{checked} of 27 ball centres found");
 }
+
+/// Bilinear sample of an RGB image at continuous pixel coordinates (centres at +0.5).
+fn bilinear(img: &image::RgbImage, x: f32, y: f32) -> [f32; 3] {
+    let (x, y) = (x - 0.5, y - 0.5);
+    let (x0, y0) = (x.floor().max(0.0) as u32, y.floor().max(0.0) as u32);
+    let (x0, y0) = (x0.min(img.width() - 2), y0.min(img.height() - 2));
+    let (fx, fy) = (
+        (x - x0 as f32).clamp(0.0, 1.0),
+        (y - y0 as f32).clamp(0.0, 1.0),
+    );
+    let mut out = [0.0; 3];
+    for (dx, dy, w) in [
+        (0, 0, (1.0 - fx) * (1.0 - fy)),
+        (1, 0, fx * (1.0 - fy)),
+        (0, 1, (1.0 - fx) * fy),
+        (1, 1, fx * fy),
+    ] {
+        let p = img.get_pixel(x0 + dx, y0 + dy);
+        for c in 0..3 {
+            out[c] += w * p[c] as f32 / 255.0;
+        }
+    }
+    out
+}
+
+/// PSNR of test views against their two nearest train views, warped with ground-truth depth
+/// and poses (visible points only). `flip_v` mirrors the projection as a wrong convention.
+fn reprojection_psnr(dir: &Path, flip_v: bool) -> (f64, usize) {
+    let gt = read_scene(dir).expect("scene");
+    let rgb: Vec<image::RgbImage> = gt
+        .views
+        .iter()
+        .map(|v| image::open(dir.join(&v.rgb)).expect("png").to_rgb8())
+        .collect();
+    let views: Vec<_> = (0..gt.views.len())
+        .map(|k| read_view(dir, &gt, k).expect("view"))
+        .collect();
+    let (mut sq, mut n) = (0.0f64, 0usize);
+    for t in (0..gt.views.len()).filter(|&k| gt.views[k].split == "test") {
+        let origin = views[t].camera.origin();
+        let mut train: Vec<usize> = (0..gt.views.len())
+            .filter(|&k| gt.views[k].split == "train")
+            .collect();
+        train.sort_by(|&a, &b| {
+            let da = (views[a].camera.origin() - origin).length();
+            let db = (views[b].camera.origin() - origin).length();
+            da.total_cmp(&db)
+        });
+        let (w, h) = (views[t].width(), views[t].height());
+        for &j in &train[..2] {
+            let cam = &views[j].camera;
+            for v in 0..h {
+                for u in 0..w {
+                    let Some(p) = views[t].back_project(u, v) else {
+                        continue;
+                    };
+                    let Some((mut uv, z)) = cam.project(p) else {
+                        continue;
+                    };
+                    if flip_v {
+                        uv.y = h as f32 - uv.y;
+                    }
+                    if uv.x < 1.0 || uv.y < 1.0 || uv.x > w as f32 - 1.0 || uv.y > h as f32 - 1.0 {
+                        continue;
+                    }
+                    let k = (uv.y as u32 * w + uv.x as u32) as usize;
+                    if (views[j].depth[k] - z).abs() > 0.003 {
+                        continue; // occluded in the train view
+                    }
+                    let a = rgb[t].get_pixel(u, v);
+                    let b = bilinear(&rgb[j], uv.x, uv.y);
+                    for c in 0..3 {
+                        let e = (a[c] as f32 / 255.0 - b[c]) as f64;
+                        sq += e * e;
+                    }
+                    n += 1;
+                }
+            }
+        }
+    }
+    (10.0 * (3.0 * n as f64 / sq).log10(), n)
+}
+
+#[test]
+fn test_views_are_photo_consistent_with_train_views_through_depth_and_poses() {
+    // End-to-end check of poses, intrinsics and depth, and of how close to Lambertian the
+    // images are (what a radiance field needs): warp every test pixel into the nearest train
+    // views with the ground truth and compare colours.
+    let dir = tempfile::tempdir().expect("tmp");
+    write_dataset(&small(7, 5, 32, 160), dir.path(), false, &|| {}).expect("write");
+    let (psnr, n) = reprojection_psnr(dir.path(), false);
+    println!("reprojection PSNR {psnr:.2} dB over {n} pixels");
+    assert!(n > 50_000, "{n} consistent pixels");
+    assert!(psnr > 28.0, "reprojection PSNR {psnr:.2} dB");
+    // A wrong convention (image v mirrored) is caught.
+    let (bad, _) = reprojection_psnr(dir.path(), true);
+    println!("with v mirrored: {bad:.2} dB");
+    assert!(bad < psnr - 8.0, "mirrored {bad:.2} vs {psnr:.2}");
+}
