@@ -78,6 +78,20 @@ fn bad_arguments_exit_2_with_a_clear_error() {
     assert_bad(&["--out", o, "--spp", "0"], "samples_per_pixel", &out);
     assert_bad(&["--out", o, "--objects", "500"], "objects", &out);
     assert_bad(&["--views", "3"], "--out", &out);
+    assert_bad(
+        &[
+            "--out",
+            o,
+            "--objects",
+            "16",
+            "--classes",
+            "airplane",
+            "--views",
+            "1",
+        ],
+        "could not place 16 objects",
+        &out,
+    );
     assert!(!out.exists(), "bad arguments created the output folder");
 }
 

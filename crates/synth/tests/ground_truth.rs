@@ -55,7 +55,13 @@ fn same_seed_same_bytes_other_seed_other_scene() {
     let c = tempfile::tempdir().expect("tmp");
     let cfg = small(11, 4, 3, 40);
     write_dataset(&cfg, a.path(), false, &|| {}).expect("a");
-    write_dataset(&cfg, b.path(), false, &|| {}).expect("b");
+    // One worker thread instead of the default pool: same bytes (no scheduling effects).
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("pool")
+        .install(|| write_dataset(&cfg, b.path(), false, &|| {}))
+        .expect("b");
     write_dataset(&small(12, 4, 3, 40), c.path(), false, &|| {}).expect("c");
     let (fa, fb, fc) = (files(a.path()), files(b.path()), files(c.path()));
     assert_eq!(
