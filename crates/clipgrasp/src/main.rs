@@ -30,6 +30,8 @@ enum Command {
     /// Evaluate a run against ground truth.
     #[command(subcommand)]
     Eval(cmd::eval::EvalCommand),
+    /// Generate a ground-truth tabletop scene (images, depth, masks, boxes, transforms).
+    Synth(cmd::synth::SynthArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -37,6 +39,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(c) => cmd::train::run(c),
         Command::Render(a) => cmd::render::run(a),
         Command::Eval(c) => cmd::eval::run(c),
+        Command::Synth(args) => cmd::synth::run(args),
     }
 }
 

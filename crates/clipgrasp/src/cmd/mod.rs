@@ -3,3 +3,4 @@
 pub mod eval;
 pub mod render;
 pub mod train;
+pub mod synth;
