@@ -253,10 +253,10 @@ mod tests {
         assert_eq!((g.sh_degree, g.density_shift, g.ref_len), (1, -2.5, 0.1));
         let bad = dir.path().join("bad.safetensors");
         std::fs::write(&bad, b"garbage").expect("write");
-        let e = load_field(&bad)
-            .err()
-            .expect("garbage must fail")
-            .to_string();
+        let e = match load_field(&bad) {
+            Ok(_) => panic!("garbage must fail"),
+            Err(e) => e.to_string(),
+        };
         assert!(e.contains("bad.safetensors"), "{e}");
     }
 }

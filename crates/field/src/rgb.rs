@@ -95,6 +95,11 @@ impl Grads {
         }
     }
 
+    /// Bitset of the touched points (bit `i % 64` of word `i / 64`).
+    pub fn marks(&self) -> &[u64] {
+        &self.marks
+    }
+
     /// Forgets which points were touched (the gradients themselves are zeroed by the optimiser).
     pub fn clear_marks(&mut self) {
         for &i in &self.touched {
@@ -228,34 +233,70 @@ impl RadianceField {
         out
     }
 
-    /// Box of the grid points whose opacity over `step` exceeds `alpha_threshold`, ignoring the
-    /// fraction `trim` of them at each end of each axis (isolated floaters do not stretch it);
-    /// `None` when there are none.
-    pub fn occupied_bounds(&self, step: f32, alpha_threshold: f32, trim: f64) -> Option<Aabb> {
-        let mut coords: [Vec<u32>; 3] = [Vec::new(), Vec::new(), Vec::new()];
-        for (idx, &raw) in self.density.iter().enumerate() {
-            if self.alpha(raw, step) > alpha_threshold {
-                let c = self.geom.unflatten(idx);
+    /// Box of the grid points whose opacity over `step` exceeds `alpha_threshold`, keeping only
+    /// the 26-connected components of at least `min_component` times the size of the largest
+    /// one, so that isolated floaters do not stretch it; `None` when no point qualifies.
+    pub fn occupied_bounds(
+        &self,
+        step: f32,
+        alpha_threshold: f32,
+        min_component: f64,
+    ) -> Option<Aabb> {
+        let g = &self.geom;
+        let occ: Vec<bool> = self
+            .density
+            .iter()
+            .map(|&r| self.alpha(r, step) > alpha_threshold)
+            .collect();
+        let mut label = vec![u32::MAX; occ.len()];
+        let mut comps: Vec<(usize, [usize; 3], [usize; 3])> = Vec::new();
+        let mut stack = Vec::new();
+        for seed in 0..occ.len() {
+            if !occ[seed] || label[seed] != u32::MAX {
+                continue;
+            }
+            let id = comps.len() as u32;
+            let (mut n, mut lo, mut hi) = (0usize, [usize::MAX; 3], [0usize; 3]);
+            label[seed] = id;
+            stack.push(seed);
+            while let Some(i) = stack.pop() {
+                let c = g.unflatten(i);
+                n += 1;
                 for a in 0..3 {
-                    coords[a].push(c[a] as u32);
+                    lo[a] = lo[a].min(c[a]);
+                    hi[a] = hi[a].max(c[a]);
+                }
+                for dx in -1i64..=1 {
+                    for dy in -1i64..=1 {
+                        for dz in -1i64..=1 {
+                            let q = [c[0] as i64 + dx, c[1] as i64 + dy, c[2] as i64 + dz];
+                            if (0..3).any(|a| q[a] < 0 || q[a] >= g.res[a] as i64) {
+                                continue;
+                            }
+                            let j = g.index(q[0] as usize, q[1] as usize, q[2] as usize);
+                            if occ[j] && label[j] == u32::MAX {
+                                label[j] = id;
+                                stack.push(j);
+                            }
+                        }
+                    }
+                }
+            }
+            comps.push((n, lo, hi));
+        }
+        let largest = comps.iter().map(|c| c.0).max()?;
+        let (mut lo, mut hi) = ([usize::MAX; 3], [0usize; 3]);
+        for (n, clo, chi) in &comps {
+            if *n as f64 >= min_component * largest as f64 {
+                for a in 0..3 {
+                    lo[a] = lo[a].min(clo[a]);
+                    hi[a] = hi[a].max(chi[a]);
                 }
             }
         }
-        if coords[0].is_empty() {
-            return None;
-        }
-        let mut lo = [0usize; 3];
-        let mut hi = [0usize; 3];
-        for a in 0..3 {
-            let v = &mut coords[a];
-            v.sort_unstable();
-            let k = ((v.len() as f64 * trim) as usize).min(v.len() - 1);
-            lo[a] = v[k] as usize;
-            hi[a] = v[v.len() - 1 - k] as usize;
-        }
         Some(Aabb::new(
-            self.geom.point(lo[0], lo[1], lo[2]),
-            self.geom.point(hi[0], hi[1], hi[2]),
+            g.point(lo[0], lo[1], lo[2]),
+            g.point(hi[0], hi[1], hi[2]),
         ))
     }
 
@@ -635,11 +676,14 @@ mod tests {
     #[test]
     fn empty_space_skipping_does_not_change_the_image() {
         let mut f = small_field(0);
-        // Carve out most of the grid.
+        // Empty everywhere but a dense slab on the plane z = 0 (grid index k = 4).
+        let geom = f.geom;
         for (i, v) in f.density.iter_mut().enumerate() {
-            if i % 29 != 0 {
-                *v = -30.0;
-            }
+            *v = if geom.unflatten(i)[0] == 4 {
+                8.0
+            } else {
+                -30.0
+            };
         }
         let mp = MarchParams {
             step: 0.05,
@@ -653,10 +697,45 @@ mod tests {
         let ray = test_ray();
         let a = f.render_ray(&full, &ray, &mp, 0.5);
         let b = f.render_ray(&occ, &ray, &mp, 0.5);
+        let mut n = 0;
+        f.march(&full, &ray, mp.step, 0.5, |_, _| {
+            n += 1;
+            true
+        });
+        assert!(n > 10, "{n} samples");
         assert!(a.opacity > 0.01, "the ray must cross occupied cells: {a:?}");
         for c in 0..3 {
             assert!((a.rgb[c] - b.rgb[c]).abs() < 1e-4, "{a:?} vs {b:?}");
         }
+    }
+
+    #[test]
+    fn occupied_bounds_ignore_small_floaters() {
+        let geom = GridGeom::with_voxel(Aabb::cube(1.0), 0.1);
+        let mut f = RadianceField::new(geom, 0, -10.0, 0.1);
+        f.density.iter_mut().for_each(|v| *v = -20.0);
+        // A 4x4x4 block (the object) and one isolated opaque point (a floater).
+        for i in 5..9 {
+            for j in 5..9 {
+                for k in 5..9 {
+                    f.density[geom.index(i, j, k)] = 30.0;
+                }
+            }
+        }
+        f.density[geom.index(19, 1, 2)] = 30.0;
+        let b = f.occupied_bounds(0.05, 0.01, 0.05).expect("occupied");
+        assert!(
+            (b.min - geom.point(5, 5, 5)).length() < 1e-5
+                && (b.max - geom.point(8, 8, 8)).length() < 1e-5,
+            "{b:?}"
+        );
+        let all = f.occupied_bounds(0.05, 0.01, 0.0).expect("occupied");
+        assert!(
+            (all.max.x - geom.point(19, 0, 0).x).abs() < 1e-5,
+            "with no filtering the floater counts: {all:?}"
+        );
+        f.density.iter_mut().for_each(|v| *v = -20.0);
+        assert!(f.occupied_bounds(0.05, 0.01, 0.05).is_none());
     }
 
     #[test]

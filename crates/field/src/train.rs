@@ -58,8 +58,9 @@ pub struct RgbConfig {
     pub alpha_init: f32,
     /// Opacity threshold (per coarse step) of the occupied box computed after the coarse stage.
     pub bbox_alpha_threshold: f32,
-    /// Fraction of the occupied points ignored at each end of each axis for that box.
-    pub bbox_trim: f64,
+    /// Connected components of that occupied set smaller than this fraction of the largest
+    /// are ignored for the box (floaters).
+    pub bbox_min_component: f64,
     /// Margin, in coarse voxels, added around that box.
     pub bbox_margin_voxels: f32,
     /// Weight threshold below which samples are skipped in the fine stages (also the occupancy
@@ -105,7 +106,7 @@ impl Default for RgbConfig {
             step_ratio: 0.5,
             alpha_init: 1e-4,
             bbox_alpha_threshold: 1e-2,
-            bbox_trim: 1e-3,
+            bbox_min_component: 0.05,
             bbox_margin_voxels: 2.0,
             weight_threshold: 1e-4,
             coarse_weight_threshold: 1e-5,
@@ -159,13 +160,20 @@ impl RgbConfig {
         if self.sh_degree > 2 || self.coarse_sh_degree > 2 {
             return bad("SH degrees above 2 are not supported".into());
         }
-        if self.batch_rays == 0 || self.max_steps == 0 {
-            return bad("batch_rays and max_steps must be positive".into());
+        if self.batch_rays == 0
+            || self.max_steps == 0
+            || self.occupancy_every == 0
+            || self.log_every == 0
+        {
+            return bad(
+                "batch_rays, max_steps, occupancy_every and log_every must be positive".into(),
+            );
         }
-        if self.max_seconds.is_some_and(|s| !(s > 0.0)) {
+        if self.max_seconds.is_some_and(|s| s.is_nan() || s <= 0.0) {
             return bad("max_seconds must be positive".into());
         }
-        if !(self.step_ratio > 0.0) || !(self.alpha_init > 0.0 && self.alpha_init < 1.0) {
+        let valid = self.step_ratio > 0.0 && self.alpha_init > 0.0 && self.alpha_init < 1.0;
+        if !valid {
             return bad("step_ratio must be positive and alpha_init in (0, 1)".into());
         }
         Ok(())
@@ -422,7 +430,7 @@ impl Trainer {
             match self.field.occupied_bounds(
                 coarse_step,
                 self.cfg.bbox_alpha_threshold,
-                self.cfg.bbox_trim,
+                self.cfg.bbox_min_component,
             ) {
                 Some(b) => b.expanded(margin).intersection(&self.scene_aabb),
                 None => self.scene_aabb,
@@ -455,7 +463,7 @@ impl Trainer {
     pub fn step(&mut self) -> Result<StepStats, TrainError> {
         let start = Instant::now();
         self.advance_stage()?;
-        if self.state.step % self.cfg.occupancy_every == 0 {
+        if self.state.step.is_multiple_of(self.cfg.occupancy_every) {
             self.update_occupancy();
         }
         let b = self.cfg.batch_rays;
@@ -525,18 +533,23 @@ impl Trainer {
             .iter_mut()
             .map(|m| m.get_mut().unwrap_or_else(|e| e.into_inner()))
             .collect();
-        let mut touched: Vec<u32> = bufs
-            .iter()
-            .flat_map(|g| g.touched.iter().copied())
-            .collect();
+        // Sorted union of the touched points, read off the per-buffer bitsets.
+        let cap = bufs.iter().map(|g| g.touched.len()).max().unwrap_or(0);
+        let mut touched: Vec<u32> = Vec::with_capacity(cap);
+        let words = bufs.first().map_or(0, |g| g.marks().len());
+        for w in 0..words {
+            let mut m = bufs.iter().fold(0u64, |m, g| m | g.marks()[w]);
+            while m != 0 {
+                touched.push((w * 64) as u32 + m.trailing_zeros());
+                m &= m - 1;
+            }
+        }
         for g in bufs.iter_mut() {
             g.clear_marks();
         }
         if touched.is_empty() {
             return;
         }
-        touched.par_sort_unstable();
-        touched.dedup();
         self.adam.t += 1;
         let a = &mut self.adam;
         let (b1, b2, eps) = (self.cfg.adam_beta1, self.cfg.adam_beta2, self.cfg.adam_eps);

@@ -2,5 +2,5 @@
 
 pub mod eval;
 pub mod render;
-pub mod train;
 pub mod synth;
+pub mod train;

@@ -181,7 +181,7 @@ fn train_loop(t: &mut Trainer, out: &Path) -> Result<()> {
         rays_acc += s.rays;
         secs_acc += s.seconds;
         bar.set_position(t.state.step);
-        if t.state.step % t.cfg.log_every == 0 || t.done() {
+        if t.state.step.is_multiple_of(t.cfg.log_every) || t.done() {
             let psnr = clipgrasp_field::metrics::psnr_from_mse(sse_acc / n_acc as f64);
             let rays_per_s = rays_acc as f64 / secs_acc.max(1e-9);
             let p = t.progress();
