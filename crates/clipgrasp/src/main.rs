@@ -21,10 +21,15 @@ struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-enum Command {}
+enum Command {
+    /// Franka Panda kinematics: `panda fk <q1..q7>`, `panda ik <x y z qx qy qz qw>`.
+    Panda(cmd::panda::PandaArgs),
+}
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {}
+    match cli.command {
+        Command::Panda(a) => cmd::panda::run(a),
+    }
 }
 
 fn main() -> ExitCode {

@@ -17,7 +17,9 @@ fn main() {
     // Poses from uniformly random configurations (fixed generator, not the test's seed).
     let mut state: u64 = 99;
     let mut next = || {
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (state >> 11) as f64 / (1u64 << 53) as f64
     };
     let targets: Vec<_> = (0..n)

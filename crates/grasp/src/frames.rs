@@ -16,7 +16,9 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
 use serde::{Deserialize, Serialize};
 
 /// Errors of frame handling, carrying the path or value at fault.
@@ -78,12 +80,20 @@ impl Default for Similarity {
 impl Similarity {
     /// The identity.
     pub fn identity() -> Self {
-        Self { scale: 1.0, rotation: UnitQuaternion::identity(), translation: Vector3::zeros() }
+        Self {
+            scale: 1.0,
+            rotation: UnitQuaternion::identity(),
+            translation: Vector3::zeros(),
+        }
     }
 
     /// A rigid transform (scale 1).
     pub fn from_isometry(iso: &Isometry3<f64>) -> Self {
-        Self { scale: 1.0, rotation: iso.rotation, translation: iso.translation.vector }
+        Self {
+            scale: 1.0,
+            rotation: iso.rotation,
+            translation: iso.translation.vector,
+        }
     }
 
     /// The rigid part, when the scale is 1 (within 1e-9).
@@ -125,7 +135,11 @@ impl Similarity {
     /// The inverse transform.
     pub fn inverse(&self) -> Similarity {
         let r = self.rotation.inverse();
-        Similarity { scale: 1.0 / self.scale, rotation: r, translation: -(r * self.translation) / self.scale }
+        Similarity {
+            scale: 1.0 / self.scale,
+            rotation: r,
+            translation: -(r * self.translation) / self.scale,
+        }
     }
 
     /// Homogeneous matrix.
@@ -144,22 +158,34 @@ impl Similarity {
             return Err("has a non-finite entry".into());
         }
         let last = rows[3];
-        if last[0].abs() > 1e-9 || last[1].abs() > 1e-9 || last[2].abs() > 1e-9 || (last[3] - 1.0).abs() > 1e-9 {
+        if last[0].abs() > 1e-9
+            || last[1].abs() > 1e-9
+            || last[2].abs() > 1e-9
+            || (last[3] - 1.0).abs() > 1e-9
+        {
             return Err(format!("last row is {last:?}, expected [0, 0, 0, 1]"));
         }
         let a = Matrix3::from_fn(|r, c| rows[r][c]);
         let det = a.determinant();
         if det <= 1e-12 {
-            return Err(format!("3x3 block has determinant {det}, expected a positive scale cubed"));
+            return Err(format!(
+                "3x3 block has determinant {det}, expected a positive scale cubed"
+            ));
         }
         let scale = det.cbrt();
         let r = a / scale;
         let ortho = (r.transpose() * r - Matrix3::identity()).abs().max();
         if ortho > 1e-4 {
-            return Err(format!("3x3 block is not a scaled rotation (|R^T R - I| = {ortho:.2e})"));
+            return Err(format!(
+                "3x3 block is not a scaled rotation (|R^T R - I| = {ortho:.2e})"
+            ));
         }
         let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r));
-        Ok(Similarity { scale, rotation, translation: Vector3::new(rows[0][3], rows[1][3], rows[2][3]) })
+        Ok(Similarity {
+            scale,
+            rotation,
+            translation: Vector3::new(rows[0][3], rows[1][3], rows[2][3]),
+        })
     }
 }
 
@@ -193,7 +219,11 @@ impl SimilarityJson {
     pub fn to_similarity(&self) -> Result<Similarity, String> {
         match self {
             SimilarityJson::Matrix { matrix } => Similarity::from_rows(matrix),
-            SimilarityJson::Parts { scale, rotation_xyzw: q, translation: t } => {
+            SimilarityJson::Parts {
+                scale,
+                rotation_xyzw: q,
+                translation: t,
+            } => {
                 if !(scale.is_finite() && *scale > 0.0) {
                     return Err(format!("scale {scale} is not a positive number"));
                 }
@@ -201,8 +231,14 @@ impl SimilarityJson {
                 if !n.is_finite() || n < 1e-6 || t.iter().any(|v| !v.is_finite()) {
                     return Err(format!("rotation {q:?} / translation {t:?} is not usable"));
                 }
-                let rotation = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]));
-                Ok(Similarity { scale: *scale, rotation, translation: Vector3::new(t[0], t[1], t[2]) })
+                let rotation = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                    q[3], q[0], q[1], q[2],
+                ));
+                Ok(Similarity {
+                    scale: *scale,
+                    rotation,
+                    translation: Vector3::new(t[0], t[1], t[2]),
+                })
             }
         }
     }
@@ -241,28 +277,49 @@ impl Calibration {
     /// Parse from JSON text; `path` only names the source in errors.
     pub fn from_json_str(text: &str, path: &Path) -> Result<Calibration, FrameError> {
         let v: serde_json::Value =
-            serde_json::from_str(text).map_err(|source| FrameError::Json { path: path.to_path_buf(), source })?;
+            serde_json::from_str(text).map_err(|source| FrameError::Json {
+                path: path.to_path_buf(),
+                source,
+            })?;
         let get = |key: &'static str| -> Result<Option<Similarity>, FrameError> {
-            let found = v.get(key).or_else(|| v.get("calibration").and_then(|c| c.get(key)));
+            let found = v
+                .get(key)
+                .or_else(|| v.get("calibration").and_then(|c| c.get(key)));
             let Some(found) = found else { return Ok(None) };
-            let bad = |reason: String| FrameError::Bad { path: path.to_path_buf(), key, reason };
-            let j: SimilarityJson = serde_json::from_value(found.clone())
-                .map_err(|e| bad(format!("is neither {{matrix}} nor {{scale, rotation_xyzw, translation}}: {e}")))?;
+            let bad = |reason: String| FrameError::Bad {
+                path: path.to_path_buf(),
+                key,
+                reason,
+            };
+            let j: SimilarityJson = serde_json::from_value(found.clone()).map_err(|e| {
+                bad(format!(
+                    "is neither {{matrix}} nor {{scale, rotation_xyzw, translation}}: {e}"
+                ))
+            })?;
             j.to_similarity().map(Some).map_err(bad)
         };
         let world_from_nerf = get("world_from_nerf")?.unwrap_or_default();
-        let base = get("world_from_base")?.ok_or(FrameError::Missing { path: path.to_path_buf(), key: "world_from_base" })?;
+        let base = get("world_from_base")?.ok_or(FrameError::Missing {
+            path: path.to_path_buf(),
+            key: "world_from_base",
+        })?;
         let world_from_base = base.to_isometry().ok_or_else(|| FrameError::Bad {
             path: path.to_path_buf(),
             key: "world_from_base",
             reason: format!("has scale {}, a robot base must be rigid", base.scale),
         })?;
-        Ok(Calibration { world_from_nerf, world_from_base })
+        Ok(Calibration {
+            world_from_nerf,
+            world_from_base,
+        })
     }
 
     /// Read a calibration (or `scene.json`) file.
     pub fn load(path: &Path) -> Result<Calibration, FrameError> {
-        let text = std::fs::read_to_string(path).map_err(|source| FrameError::Io { path: path.to_path_buf(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| FrameError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Self::from_json_str(&text, path)
     }
 }
@@ -284,7 +341,10 @@ mod tests {
         // 90 degrees about z, scale 2, translate (1, 0, 0): (1, 0, 0) -> (1, 2, 0).
         let s = Similarity {
             scale: 2.0,
-            rotation: UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2),
+            rotation: UnitQuaternion::from_axis_angle(
+                &Vector3::z_axis(),
+                std::f64::consts::FRAC_PI_2,
+            ),
             translation: Vector3::new(1.0, 0.0, 0.0),
         };
         let p = s.point(&Point3::new(1.0, 0.0, 0.0));
@@ -295,7 +355,10 @@ mod tests {
     #[test]
     fn compose_inverse_and_matrix_agree() {
         let a = sample();
-        let b = Similarity { scale: 3.0, ..sample().inverse() };
+        let b = Similarity {
+            scale: 3.0,
+            ..sample().inverse()
+        };
         let p = Point3::new(0.1, 0.7, -0.3);
         let ab = a.compose(&b);
         assert!((ab.point(&p) - a.point(&b.point(&p))).norm() < 1e-12);
@@ -318,12 +381,36 @@ mod tests {
         // nerf (1, 0, 0) -> world (0.5, 0, 0.1) -> base (1.0, 0, 0.1).
         let p = c.base_from_nerf().point(&Point3::new(1.0, 0.0, 0.0));
         assert!((p - Point3::new(1.0, 0.0, 0.1)).norm() < 1e-12, "{p}");
-        let missing = Calibration::from_json_str(r#"{"world_from_nerf": {"matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}"#, path);
-        assert!(matches!(missing, Err(FrameError::Missing { key: "world_from_base", .. })));
-        let scaled = Calibration::from_json_str(r#"{"world_from_base": {"scale": 2, "rotation_xyzw": [0,0,0,1], "translation": [0,0,0]}}"#, path);
-        assert!(matches!(scaled, Err(FrameError::Bad { key: "world_from_base", .. })));
-        let shear = Calibration::from_json_str(r#"{"world_from_base": {"matrix": [[1,0.3,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}"#, path);
+        let missing = Calibration::from_json_str(
+            r#"{"world_from_nerf": {"matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}"#,
+            path,
+        );
+        assert!(matches!(
+            missing,
+            Err(FrameError::Missing {
+                key: "world_from_base",
+                ..
+            })
+        ));
+        let scaled = Calibration::from_json_str(
+            r#"{"world_from_base": {"scale": 2, "rotation_xyzw": [0,0,0,1], "translation": [0,0,0]}}"#,
+            path,
+        );
+        assert!(matches!(
+            scaled,
+            Err(FrameError::Bad {
+                key: "world_from_base",
+                ..
+            })
+        ));
+        let shear = Calibration::from_json_str(
+            r#"{"world_from_base": {"matrix": [[1,0.3,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}"#,
+            path,
+        );
         assert!(matches!(shear, Err(FrameError::Bad { .. })), "{shear:?}");
-        assert!(matches!(Calibration::from_json_str("{", path), Err(FrameError::Json { .. })));
+        assert!(matches!(
+            Calibration::from_json_str("{", path),
+            Err(FrameError::Json { .. })
+        ));
     }
 }

@@ -1,9 +1,20 @@
-//! clipgrasp-grasp: from a grounded region to a Franka Panda grasp.
+//! clipgrasp-grasp: from a grounded region to a Franka Panda pick.
 //!
-//! - [`panda`]: Franka Panda forward / inverse kinematics from the FCI documentation.
-//! - [`frames`]: similarity transforms (`world_from_nerf`, `world_from_base`) and calibration.
+//! - [`panda`]: Franka Panda forward / inverse kinematics (FCI documentation).
+//! - [`frames`]: similarity transforms (`world_from_nerf`, `world_from_base`), calibration.
+//! - [`scene`]: the [`scene::SceneGeometry`] trait the planner queries (occupancy, normals,
+//!   table) and an analytic implementation (boxes, cylinders) for ground truth and tests.
+//! - [`grasp`]: antipodal parallel-jaw candidates for the Franka Hand, scoring, collision and
+//!   reachability checks.
+//! - [`motion`]: pre-grasp → grasp → close → lift joint trajectory within velocity limits.
 //!
-//! Frames are named `<to>_from_<from>`; `base` is the robot's `panda_link0`.
+//! Frames are named `<to>_from_<from>`; `base` is the robot's `panda_link0`, `world` the
+//! metric frame shared by cameras and robot (+z up), `nerf` the run's reconstruction frame.
 
 pub mod frames;
+pub mod grasp;
+pub mod motion;
 pub mod panda;
+pub mod scene;
+
+pub use nalgebra;

@@ -47,13 +47,41 @@ pub struct DhRow {
 
 /// The Panda's modified DH table, joints 1..7 (FCI "Robot and interface specifications").
 pub const DH: [DhRow; DOF] = [
-    DhRow { a: 0.0, d: 0.333, alpha: 0.0 },
-    DhRow { a: 0.0, d: 0.0, alpha: -FRAC_PI_2 },
-    DhRow { a: 0.0, d: 0.316, alpha: FRAC_PI_2 },
-    DhRow { a: 0.0825, d: 0.0, alpha: FRAC_PI_2 },
-    DhRow { a: -0.0825, d: 0.384, alpha: -FRAC_PI_2 },
-    DhRow { a: 0.0, d: 0.0, alpha: FRAC_PI_2 },
-    DhRow { a: 0.088, d: 0.0, alpha: FRAC_PI_2 },
+    DhRow {
+        a: 0.0,
+        d: 0.333,
+        alpha: 0.0,
+    },
+    DhRow {
+        a: 0.0,
+        d: 0.0,
+        alpha: -FRAC_PI_2,
+    },
+    DhRow {
+        a: 0.0,
+        d: 0.316,
+        alpha: FRAC_PI_2,
+    },
+    DhRow {
+        a: 0.0825,
+        d: 0.0,
+        alpha: FRAC_PI_2,
+    },
+    DhRow {
+        a: -0.0825,
+        d: 0.384,
+        alpha: -FRAC_PI_2,
+    },
+    DhRow {
+        a: 0.0,
+        d: 0.0,
+        alpha: FRAC_PI_2,
+    },
+    DhRow {
+        a: 0.088,
+        d: 0.0,
+        alpha: FRAC_PI_2,
+    },
 ];
 
 /// Flange offset along the z axis of frame 7 (m), FCI table row "Flange".
@@ -66,7 +94,9 @@ pub const TCP_OFFSET: f64 = 0.1034;
 pub const HAND_YAW: f64 = -FRAC_PI_4;
 
 /// Lower joint position limits (rad), FCI "Limits for Panda".
-pub const Q_MIN: Joints = [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973];
+pub const Q_MIN: Joints = [
+    -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
+];
 
 /// Upper joint position limits (rad), FCI "Limits for Panda".
 pub const Q_MAX: Joints = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
@@ -75,7 +105,15 @@ pub const Q_MAX: Joints = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.89
 pub const DQ_MAX: Joints = [2.1750, 2.1750, 2.1750, 2.1750, 2.6100, 2.6100, 2.6100];
 
 /// The "ready" configuration used by Franka's examples (also our default IK seed).
-pub const Q_READY: Joints = [0.0, -FRAC_PI_4, 0.0, -3.0 * FRAC_PI_4, 0.0, FRAC_PI_2, FRAC_PI_4];
+pub const Q_READY: Joints = [
+    0.0,
+    -FRAC_PI_4,
+    0.0,
+    -3.0 * FRAC_PI_4,
+    0.0,
+    FRAC_PI_2,
+    FRAC_PI_4,
+];
 
 /// Which frame of the arm a pose refers to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -254,7 +292,12 @@ struct SeedResult {
     iterations: usize,
 }
 
-fn solve_from(target: &Isometry3<f64>, frame: EndFrame, seed: &Joints, o: &IkOptions) -> SeedResult {
+fn solve_from(
+    target: &Isometry3<f64>,
+    frame: EndFrame,
+    seed: &Joints,
+    o: &IkOptions,
+) -> SeedResult {
     let mut q = *seed;
     clamp_to_limits(&mut q);
     let mut q_mid = [0.0; DOF];
@@ -266,7 +309,8 @@ fn solve_from(target: &Isometry3<f64>, frame: EndFrame, seed: &Joints, o: &IkOpt
     let mut lambda = o.damping;
     let mut iterations = 0;
     let converged = |e: &SVector<f64, 6>| {
-        e.fixed_rows::<3>(0).norm() <= o.tol_position && e.fixed_rows::<3>(3).norm() <= o.tol_orientation
+        e.fixed_rows::<3>(0).norm() <= o.tol_position
+            && e.fixed_rows::<3>(3).norm() <= o.tol_orientation
     };
     while iterations < o.max_iterations && !converged(&e) {
         iterations += 1;
@@ -318,7 +362,12 @@ fn solve_from(target: &Isometry3<f64>, frame: EndFrame, seed: &Joints, o: &IkOpt
 
 /// Numeric inverse kinematics of `target` (`base_from_<frame>`), starting from `seed` (or
 /// [`Q_READY`]) and then from further deterministic seeds until one converges.
-pub fn ik(target: &Isometry3<f64>, frame: EndFrame, seed: Option<&Joints>, o: &IkOptions) -> IkSolution {
+pub fn ik(
+    target: &Isometry3<f64>,
+    frame: EndFrame,
+    seed: Option<&Joints>,
+    o: &IkOptions,
+) -> IkSolution {
     let mut rng = SplitMix(o.random_seed);
     let mut best: Option<SeedResult> = None;
     let mut iterations = 0;
@@ -347,9 +396,16 @@ pub fn ik(target: &Isometry3<f64>, frame: EndFrame, seed: Option<&Joints>, o: &I
             break;
         }
     }
-    let b = best.unwrap_or(SeedResult { q: Q_READY, err_p: f64::INFINITY, err_r: f64::INFINITY, iterations: 0 });
+    let b = best.unwrap_or(SeedResult {
+        q: Q_READY,
+        err_p: f64::INFINITY,
+        err_r: f64::INFINITY,
+        iterations: 0,
+    });
     IkSolution {
-        reachable: b.err_p <= o.tol_position && b.err_r <= o.tol_orientation && within_limits(&b.q, 0.0),
+        reachable: b.err_p <= o.tol_position
+            && b.err_r <= o.tol_orientation
+            && within_limits(&b.q, 0.0),
         q: b.q,
         position_error_m: b.err_p,
         orientation_error_deg: b.err_r.to_degrees(),
@@ -383,7 +439,15 @@ mod tests {
     #[test]
     fn far_pose_is_unreachable_and_within_limits() {
         let target = Isometry3::translation(2.0, 0.0, 0.5);
-        let s = ik(&target, EndFrame::Tcp, None, &IkOptions { seeds: 4, ..Default::default() });
+        let s = ik(
+            &target,
+            EndFrame::Tcp,
+            None,
+            &IkOptions {
+                seeds: 4,
+                ..Default::default()
+            },
+        );
         assert!(!s.reachable);
         assert!(within_limits(&s.q, 0.0));
         assert!(s.position_error_m > 0.5);

@@ -44,7 +44,12 @@ fn reference_fk(q: &Joints, tcp: bool) -> M4 {
         (0.0, 0.0, FRAC_PI_2),
         (0.088, 0.0, FRAC_PI_2),
     ];
-    let mut t = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+    let mut t = [
+        [1.0, 0.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+    ];
     for (i, &(a, d, alpha)) in table.iter().enumerate() {
         t = mul(&t, &craig(a, d, alpha, q[i]));
     }
@@ -119,7 +124,11 @@ fn single_joint_motions_by_hand() {
     let mut q = [0.0; DOF];
     q[1] = th;
     let (x, z) = (0.088, 0.926 - 0.333);
-    let expect = Vector3::new(x * th.cos() + z * th.sin(), 0.0, 0.333 - x * th.sin() + z * th.cos());
+    let expect = Vector3::new(
+        x * th.cos() + z * th.sin(),
+        0.0,
+        0.333 - x * th.sin() + z * th.cos(),
+    );
     let p = panda::fk(&q, EndFrame::Flange).translation.vector;
     assert!((p - expect).norm() < 1e-9, "{p} vs {expect}");
     // Joint 7 spins the flange about its own axis: position unchanged.
@@ -128,7 +137,10 @@ fn single_joint_motions_by_hand() {
     let f = panda::fk(&q, EndFrame::Flange);
     assert!((f.translation.vector - Vector3::new(0.088, 0.0, 0.926)).norm() < 1e-9);
     let x_axis = f.rotation * Vector3::x();
-    assert!((x_axis - Vector3::new(1.0_f64.cos(), -(1.0_f64.sin()), 0.0)).norm() < 1e-9, "{x_axis}");
+    assert!(
+        (x_axis - Vector3::new(1.0_f64.cos(), -(1.0_f64.sin()), 0.0)).norm() < 1e-9,
+        "{x_axis}"
+    );
 }
 
 #[test]
@@ -147,8 +159,18 @@ fn fk_matches_independent_reference() {
     let mut rng = Rng(7);
     for k in 0..200 {
         let q = rng.joints();
-        assert_pose_close(&panda::fk(&q, EndFrame::Flange), &reference_fk(&q, false), 1e-12, &format!("flange {k}"));
-        assert_pose_close(&panda::fk(&q, EndFrame::Tcp), &reference_fk(&q, true), 1e-12, &format!("tcp {k}"));
+        assert_pose_close(
+            &panda::fk(&q, EndFrame::Flange),
+            &reference_fk(&q, false),
+            1e-12,
+            &format!("flange {k}"),
+        );
+        assert_pose_close(
+            &panda::fk(&q, EndFrame::Tcp),
+            &reference_fk(&q, true),
+            1e-12,
+            &format!("tcp {k}"),
+        );
     }
 }
 
@@ -166,17 +188,35 @@ fn ik_round_trips_on_500_random_poses() {
         let target = panda::fk(&q_true, EndFrame::Tcp);
         let s = panda::ik(&target, EndFrame::Tcp, None, &o);
         iters += s.iterations;
-        assert!(panda::within_limits(&s.q, 0.0), "limits violated: {:?}", s.q);
+        assert!(
+            panda::within_limits(&s.q, 0.0),
+            "limits violated: {:?}",
+            s.q
+        );
         // Check the answer independently of the solver's own error report.
         let reached = reference_fk(&s.q, true);
-        let p_err = (Vector3::new(reached[0][3], reached[1][3], reached[2][3]) - target.translation.vector).norm();
+        let p_err = (Vector3::new(reached[0][3], reached[1][3], reached[2][3])
+            - target.translation.vector)
+            .norm();
         let r_reached = Rotation3::from_matrix_unchecked(Matrix3::new(
-            reached[0][0], reached[0][1], reached[0][2], reached[1][0], reached[1][1], reached[1][2],
-            reached[2][0], reached[2][1], reached[2][2],
+            reached[0][0],
+            reached[0][1],
+            reached[0][2],
+            reached[1][0],
+            reached[1][1],
+            reached[1][2],
+            reached[2][0],
+            reached[2][1],
+            reached[2][2],
         ));
-        let r_err = UnitQuaternion::from_rotation_matrix(&r_reached).angle_to(&target.rotation).to_degrees();
+        let r_err = UnitQuaternion::from_rotation_matrix(&r_reached)
+            .angle_to(&target.rotation)
+            .to_degrees();
         if s.reachable {
-            assert!(p_err <= 1e-3 && r_err <= 0.5, "claimed reachable but error {p_err} m {r_err} deg");
+            assert!(
+                p_err <= 1e-3 && r_err <= 0.5,
+                "claimed reachable but error {p_err} m {r_err} deg"
+            );
             solved += 1;
             worst_p = worst_p.max(p_err);
             worst_r = worst_r.max(r_err);
@@ -195,7 +235,12 @@ fn ik_round_trips_on_500_random_poses() {
 fn ik_flange_frame_and_seed() {
     let q_true = [0.4, 0.3, -0.2, -1.8, 0.1, 2.0, 0.5];
     let target = panda::fk(&q_true, EndFrame::Flange);
-    let s = panda::ik(&target, EndFrame::Flange, Some(&q_true), &IkOptions::default());
+    let s = panda::ik(
+        &target,
+        EndFrame::Flange,
+        Some(&q_true),
+        &IkOptions::default(),
+    );
     assert!(s.reachable);
     assert_eq!(s.seeds_tried, 1);
     assert_eq!(s.iterations, 0, "seeding with the answer needs no step");

@@ -1,0 +1,624 @@
+//! Parallel-jaw grasp candidates for the Franka Hand around a grounded region.
+//!
+//! Antipodal sampling in the spirit of the grasp-point detection the paper's robot experiment
+//! calls for (the paper hard-codes the object position and leaves automatic grasp points to
+//! future work): for each target surface point `p1` with outward normal `n1`, march through
+//! the occupancy along `-n1` to the far side `p2`; when `|p2 - p1|` fits the hand's 0.08 m
+//! opening and both normals lie inside the friction cone, the pair is a contact pair. Around
+//! the closing axis, approach directions are sampled; each candidate is scored by relevancy,
+//! antipodal quality, top-down preference and clearance, then checked for collision of the
+//! hand model (palm, two fingers, wrist) with the scene and the table, and for reachability by
+//! the Panda's inverse kinematics.
+//!
+//! Hand frame = the Panda TCP frame (`panda::EndFrame::Tcp`): z is the approach direction
+//! (out of the flange, toward the object), y the closing direction of the fingers.
+
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::panda::{self, EndFrame, IkOptions, IkSolution, Joints};
+use crate::scene::SceneGeometry;
+
+/// Franka Hand maximum opening between the fingers (m), Franka Hand datasheet.
+pub const MAX_OPENING: f64 = 0.08;
+
+/// A box of the hand's collision model, in the TCP frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HandBox {
+    /// Lower corner (m, TCP frame).
+    pub min: [f64; 3],
+    /// Upper corner (m, TCP frame).
+    pub max: [f64; 3],
+}
+
+/// Simple collision model of the Franka Hand (approximate dimensions of the hand body and the
+/// standard fingers, padded a few millimetres).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default)]
+pub struct HandModel {
+    /// Finger thickness along the closing axis y (m).
+    pub finger_thickness: f64,
+    /// Finger width along x (m).
+    pub finger_width: f64,
+    /// How far the fingertips reach past the TCP along z (m).
+    pub finger_tip: f64,
+    /// Finger length from the palm to the TCP (m).
+    pub finger_length: f64,
+    /// Palm (hand body) extents: x, y (across the jaw), z (height) (m).
+    pub palm: [f64; 3],
+    /// Wrist / flange block above the palm: half width (m) and height (m).
+    pub wrist: [f64; 2],
+    /// Spacing of the sample points on the boxes' surfaces (m).
+    pub sample_spacing: f64,
+}
+
+impl Default for HandModel {
+    fn default() -> Self {
+        Self {
+            finger_thickness: 0.012,
+            finger_width: 0.022,
+            finger_tip: 0.008,
+            finger_length: 0.046,
+            palm: [0.066, 0.206, 0.062],
+            wrist: [0.045, 0.10],
+            sample_spacing: 0.006,
+        }
+    }
+}
+
+impl HandModel {
+    /// The boxes at a given opening (finger gap, m), inflated by `margin`.
+    pub fn boxes(&self, opening: f64, margin: f64) -> Vec<HandBox> {
+        let g = 0.5 * opening;
+        let fx = 0.5 * self.finger_width;
+        let z_palm = -self.finger_length;
+        let [px, py, pz] = self.palm;
+        let mut b = vec![
+            // Fingers at y = +-(g .. g + thickness).
+            HandBox {
+                min: [-fx, g, z_palm],
+                max: [fx, g + self.finger_thickness, self.finger_tip],
+            },
+            HandBox {
+                min: [-fx, -g - self.finger_thickness, z_palm],
+                max: [fx, -g, self.finger_tip],
+            },
+            // Palm.
+            HandBox {
+                min: [-0.5 * px, -0.5 * py, z_palm - pz],
+                max: [0.5 * px, 0.5 * py, z_palm],
+            },
+            // Wrist.
+            HandBox {
+                min: [-self.wrist[0], -self.wrist[0], z_palm - pz - self.wrist[1]],
+                max: [self.wrist[0], self.wrist[0], z_palm - pz],
+            },
+        ];
+        for hb in &mut b {
+            for k in 0..3 {
+                hb.min[k] -= margin;
+                hb.max[k] += margin;
+            }
+        }
+        // Keep the inflated fingers off the object between them.
+        b[0].min[1] = g;
+        b[1].max[1] = -g;
+        b
+    }
+
+    /// Sample points on the surfaces and through the inside of the boxes (TCP frame).
+    pub fn sample_points(&self, opening: f64, margin: f64) -> Vec<Point3<f64>> {
+        let samples = HandSamples::new(self, margin);
+        let mut out = Vec::new();
+        samples.for_each(opening, |p| {
+            out.push(p);
+            false
+        });
+        out
+    }
+}
+
+/// The hand model's sample points at zero opening, split by part, so that any opening is a
+/// shift of the finger points (no allocation per candidate).
+#[derive(Clone, Debug)]
+pub struct HandSamples {
+    /// Points of the palm and wrist (TCP frame).
+    pub body: Vec<Point3<f64>>,
+    /// Points of the +y finger at zero opening.
+    pub finger_pos: Vec<Point3<f64>>,
+    /// Points of the -y finger at zero opening.
+    pub finger_neg: Vec<Point3<f64>>,
+}
+
+impl HandSamples {
+    /// Sample `hand` inflated by `margin`.
+    pub fn new(hand: &HandModel, margin: f64) -> Self {
+        let boxes = hand.boxes(0.0, margin);
+        Self {
+            finger_pos: box_points(&boxes[0], hand.sample_spacing),
+            finger_neg: box_points(&boxes[1], hand.sample_spacing),
+            body: boxes[2..]
+                .iter()
+                .flat_map(|b| box_points(b, hand.sample_spacing))
+                .collect(),
+        }
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.body.len() + self.finger_pos.len() + self.finger_neg.len()
+    }
+
+    /// Whether there are no points.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Calls `f` on every point at `opening` (TCP frame) until it returns true; returns
+    /// whether it did.
+    pub fn for_each(&self, opening: f64, mut f: impl FnMut(Point3<f64>) -> bool) -> bool {
+        let g = Vector3::new(0.0, 0.5 * opening, 0.0);
+        self.body.iter().any(|p| f(*p))
+            || self.finger_pos.iter().any(|p| f(p + g))
+            || self.finger_neg.iter().any(|p| f(p - g))
+    }
+}
+
+fn box_points(b: &HandBox, s: f64) -> Vec<Point3<f64>> {
+    let mut out = Vec::new();
+    {
+        let n: [usize; 3] =
+            std::array::from_fn(|k| (((b.max[k] - b.min[k]) / s).ceil() as usize).max(1));
+        for i in 0..=n[0] {
+            for j in 0..=n[1] {
+                for k in 0..=n[2] {
+                    // Surface of the box plus a coarse interior lattice.
+                    let on_surface =
+                        i == 0 || j == 0 || k == 0 || i == n[0] || j == n[1] || k == n[2];
+                    if !on_surface && (i + j + k) % 3 != 0 {
+                        continue;
+                    }
+                    let f = |idx: usize, axis: usize| {
+                        b.min[axis] + (b.max[axis] - b.min[axis]) * idx as f64 / n[axis] as f64
+                    };
+                    out.push(Point3::new(f(i, 0), f(j, 1), f(k, 2)));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Grasp planner settings.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default)]
+pub struct GraspConfig {
+    /// Number of grasps returned.
+    pub top_k: usize,
+    /// At most this many target points seed contact pairs (highest relevancy first).
+    pub max_seed_points: usize,
+    /// Approach directions sampled around each closing axis.
+    pub approaches: usize,
+    /// Friction coefficient of the contacts (cone half-angle `atan(mu)`).
+    pub friction: f64,
+    /// Minimum object width between the contacts (m).
+    pub min_width: f64,
+    /// Extra opening beyond the object width when approaching (m), capped at 0.08.
+    pub opening_margin: f64,
+    /// Step of the march through the occupancy to the far contact (m).
+    pub march_step: f64,
+    /// Fingertips must stay this far above the table (m).
+    pub table_clearance: f64,
+    /// Inflation of the hand model for the clearance score (m).
+    pub clearance_margin: f64,
+    /// Candidates (best first by the geometric score) passed to collision and IK checks.
+    pub max_checked: usize,
+    /// Score weight of relevancy (normalised over the target points).
+    pub w_relevancy: f64,
+    /// Score weight of antipodal quality.
+    pub w_antipodal: f64,
+    /// Score weight of the clearance.
+    pub w_clearance: f64,
+    /// Score weight of approaching from above.
+    pub w_top_down: f64,
+    /// Reject approaches whose direction points upward by more than this (dot with +z).
+    pub max_upward_approach: f64,
+    /// Inverse kinematics settings used for reachability.
+    pub ik: IkOptions,
+}
+
+impl Default for GraspConfig {
+    fn default() -> Self {
+        Self {
+            top_k: 5,
+            max_seed_points: 400,
+            approaches: 12,
+            friction: 0.5,
+            min_width: 0.004,
+            opening_margin: 0.02,
+            march_step: 0.001,
+            table_clearance: 0.005,
+            clearance_margin: 0.01,
+            max_checked: 300,
+            w_relevancy: 1.0,
+            w_antipodal: 1.0,
+            w_clearance: 0.5,
+            w_top_down: 0.5,
+            max_upward_approach: 0.2,
+            ik: IkOptions {
+                seeds: 12,
+                ..IkOptions::default()
+            },
+        }
+    }
+}
+
+/// A point of the grounded region (world frame) with its relevancy.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TargetPoint {
+    /// Position (world).
+    pub position: Point3<f64>,
+    /// Relevancy (any scale; normalised by the planner).
+    pub relevancy: f64,
+}
+
+/// One 6-DoF grasp.
+#[derive(Clone, Debug, Serialize)]
+pub struct Grasp {
+    /// Pose of the hand TCP in the world.
+    pub world_from_tcp: Isometry3<f64>,
+    /// Pose of the hand TCP in the robot base (`panda_link0`).
+    pub base_from_tcp: Isometry3<f64>,
+    /// Object width between the contacts (m), what the hand closes to.
+    pub width: f64,
+    /// Finger opening on approach (m), at most 0.08.
+    pub opening: f64,
+    /// The two contacts (world).
+    pub contacts: [Point3<f64>; 2],
+    /// Total score (higher is better).
+    pub score: f64,
+    /// Normalised relevancy of the seeding point, in [0, 1].
+    pub relevancy: f64,
+    /// Antipodal quality in [0, 1] (1: both normals along the closing axis).
+    pub antipodal: f64,
+    /// Fraction of the inflated hand model's samples that are free, in [0, 1].
+    pub clearance: f64,
+    /// How much the approach points down, in [0, 1].
+    pub top_down: f64,
+    /// The arm configuration reaching it.
+    pub ik: IkSolution,
+}
+
+/// Why no grasp came out.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum GraspError {
+    /// The target region is empty.
+    #[error("the target region has no points")]
+    NoTargetPoints,
+    /// No antipodal contact pair fits the hand.
+    #[error("no antipodal contact pair within {max_opening} m among {seeds} target points")]
+    NoContactPairs {
+        /// Target points tried.
+        seeds: usize,
+        /// The hand's opening (m).
+        max_opening: f64,
+    },
+    /// Every candidate collides or is out of reach.
+    #[error("{candidates} candidates, none collision-free and reachable ({colliding} collide, {unreachable} unreachable)")]
+    NoneFeasible {
+        /// Candidates checked.
+        candidates: usize,
+        /// How many collided.
+        colliding: usize,
+        /// How many were collision-free but unreachable.
+        unreachable: usize,
+    },
+}
+
+struct Candidate {
+    world_from_tcp: Isometry3<f64>,
+    width: f64,
+    contacts: [Point3<f64>; 2],
+    relevancy: f64,
+    antipodal: f64,
+    top_down: f64,
+    pre_score: f64,
+}
+
+/// Whether the hand at `world_from_tcp` with the given opening collides with the scene or the
+/// table. `ignore` skips occupied samples inside a box (used for the grasped object on lift).
+pub fn hand_collides(
+    scene: &dyn SceneGeometry,
+    hand: &HandSamples,
+    opening: f64,
+    world_from_tcp: &Isometry3<f64>,
+    table_clearance: f64,
+    ignore: Option<&(Point3<f64>, Point3<f64>)>,
+) -> bool {
+    let table = scene.table();
+    hand.for_each(opening, |p| {
+        let w = world_from_tcp * p;
+        if let Some(t) = &table {
+            if t.height(&w) < table_clearance {
+                return true;
+            }
+        }
+        if let Some((lo, hi)) = ignore {
+            if (0..3).all(|k| w[k] >= lo[k] && w[k] <= hi[k]) {
+                return false;
+            }
+        }
+        scene.occupied(&w)
+    })
+}
+
+fn free_fraction(
+    scene: &dyn SceneGeometry,
+    hand: &HandSamples,
+    opening: f64,
+    pose: &Isometry3<f64>,
+    table_clearance: f64,
+) -> f64 {
+    if hand.is_empty() {
+        return 1.0;
+    }
+    let table = scene.table();
+    let mut free = 0usize;
+    hand.for_each(opening, |p| {
+        let w = pose * p;
+        if table
+            .as_ref()
+            .is_none_or(|t| t.height(&w) >= table_clearance)
+            && !scene.occupied(&w)
+        {
+            free += 1;
+        }
+        false
+    });
+    free as f64 / hand.len() as f64
+}
+
+/// The TCP pose with approach `z` and closing axis `y` (orthonormalised) at `center`.
+fn tcp_pose(center: &Point3<f64>, y: &Vector3<f64>, z: &Vector3<f64>) -> Isometry3<f64> {
+    let x = y.cross(z).normalize();
+    let z = x.cross(y).normalize();
+    let rot = Rotation3::from_basis_unchecked(&[x, *y, z]);
+    Isometry3::from_parts(
+        Translation3::from(center.coords),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    )
+}
+
+fn candidates_from(
+    scene: &dyn SceneGeometry,
+    p1: &Point3<f64>,
+    relevancy: f64,
+    cfg: &GraspConfig,
+    out: &mut Vec<Candidate>,
+) {
+    let Some(n1) = scene.surface_normal(p1) else {
+        return;
+    };
+    if n1.norm() < 0.5 {
+        return;
+    }
+    let a = -n1.normalize();
+    // March inside the solid along a until it is left: the far contact.
+    let max_steps = ((MAX_OPENING + 0.01) / cfg.march_step).ceil() as usize;
+    let mut inside_seen = false;
+    let mut exit = None;
+    for k in 1..=max_steps {
+        let q = p1 + a * (k as f64 * cfg.march_step);
+        if scene.occupied(&q) {
+            inside_seen = true;
+        } else if inside_seen {
+            exit = Some(p1 + a * ((k as f64 - 0.5) * cfg.march_step));
+            break;
+        } else if k > 3 {
+            return; // the normal does not point out of a solid here
+        }
+    }
+    let Some(p2) = exit else { return };
+    let width = (p2 - p1).norm();
+    if width < cfg.min_width || width > MAX_OPENING {
+        return;
+    }
+    let Some(n2) = scene.surface_normal(&p2) else {
+        return;
+    };
+    // Friction cone: the closing axis must lie within atan(mu) of both normals.
+    let cone = cfg.friction.atan();
+    let ang1 = (-n1.normalize()).dot(&a).clamp(-1.0, 1.0).acos();
+    let ang2 = n2.normalize().dot(&a).clamp(-1.0, 1.0).acos();
+    let worst = ang1.max(ang2);
+    if worst > cone {
+        return;
+    }
+    let antipodal = 1.0 - worst / cone;
+    let center = Point3::from((p1.coords + p2.coords) * 0.5);
+    // Approach directions perpendicular to the closing axis.
+    let helper = if a.z.abs() < 0.9 {
+        Vector3::z()
+    } else {
+        Vector3::x()
+    };
+    let u = a.cross(&helper).normalize();
+    let v = a.cross(&u).normalize();
+    for i in 0..cfg.approaches {
+        let th = i as f64 / cfg.approaches as f64 * std::f64::consts::TAU;
+        let z = u * th.cos() + v * th.sin();
+        if z.z > cfg.max_upward_approach {
+            continue;
+        }
+        let top_down = (-z.z).max(0.0);
+        let pre_score =
+            cfg.w_relevancy * relevancy + cfg.w_antipodal * antipodal + cfg.w_top_down * top_down;
+        out.push(Candidate {
+            world_from_tcp: tcp_pose(&center, &a, &z),
+            width,
+            contacts: [*p1, p2],
+            relevancy,
+            antipodal,
+            top_down,
+            pre_score,
+        });
+    }
+}
+
+/// The finger opening used to approach an object of `width`.
+pub fn approach_opening(width: f64, cfg: &GraspConfig) -> f64 {
+    (width + cfg.opening_margin).min(MAX_OPENING)
+}
+
+/// Plan the top-K grasps on `target` (world frame), collision-free with `scene` and its table
+/// and reachable by the Panda mounted at `world_from_base`; best first.
+pub fn plan_grasps(
+    scene: &dyn SceneGeometry,
+    target: &[TargetPoint],
+    world_from_base: &Isometry3<f64>,
+    hand: &HandModel,
+    cfg: &GraspConfig,
+) -> Result<Vec<Grasp>, GraspError> {
+    if target.is_empty() {
+        return Err(GraspError::NoTargetPoints);
+    }
+    let (rmin, rmax) = target
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| {
+            (lo.min(t.relevancy), hi.max(t.relevancy))
+        });
+    let norm = |r: f64| {
+        if rmax - rmin > 1e-12 {
+            (r - rmin) / (rmax - rmin)
+        } else {
+            1.0
+        }
+    };
+    let mut order: Vec<usize> = (0..target.len()).collect();
+    order.sort_by(|&a, &b| target[b].relevancy.total_cmp(&target[a].relevancy));
+    // Spread the seeds over the region: a stride through the relevancy ranking.
+    let keep = (target.len() as f64 * 0.5)
+        .ceil()
+        .max(cfg.max_seed_points.min(target.len()) as f64) as usize;
+    let pool = &order[..keep.min(order.len())];
+    let stride = (pool.len() as f64 / cfg.max_seed_points.max(1) as f64).max(1.0);
+    let seeds: Vec<usize> = (0..cfg.max_seed_points.min(pool.len()))
+        .map(|i| pool[((i as f64 * stride) as usize).min(pool.len() - 1)])
+        .collect();
+    let mut cands: Vec<Candidate> = seeds
+        .par_iter()
+        .fold(Vec::new, |mut acc, &i| {
+            candidates_from(
+                scene,
+                &target[i].position,
+                norm(target[i].relevancy),
+                cfg,
+                &mut acc,
+            );
+            acc
+        })
+        .flatten()
+        .collect();
+    if cands.is_empty() {
+        return Err(GraspError::NoContactPairs {
+            seeds: seeds.len(),
+            max_opening: MAX_OPENING,
+        });
+    }
+    cands.sort_by(|a, b| b.pre_score.total_cmp(&a.pre_score));
+    cands.truncate(cfg.max_checked);
+    let base_from_world = world_from_base.inverse();
+    let flip = Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI),
+    );
+    let body = HandSamples::new(hand, 0.0);
+    let halo = HandSamples::new(hand, cfg.clearance_margin);
+    enum Outcome {
+        Collides,
+        Unreachable,
+        Ok(Box<Grasp>),
+    }
+    let outcomes: Vec<Outcome> = cands
+        .par_iter()
+        .map(|c| {
+            let opening = approach_opening(c.width, cfg);
+            if hand_collides(
+                scene,
+                &body,
+                opening,
+                &c.world_from_tcp,
+                cfg.table_clearance,
+                None,
+            ) {
+                return Outcome::Collides;
+            }
+            let clearance = free_fraction(
+                scene,
+                &halo,
+                opening,
+                &c.world_from_tcp,
+                cfg.table_clearance,
+            );
+            // The hand is symmetric under a half turn about the approach: try both.
+            let mut best: Option<(Isometry3<f64>, IkSolution)> = None;
+            for pose in [c.world_from_tcp, c.world_from_tcp * flip] {
+                let base_from_tcp = base_from_world * pose;
+                let s = panda::ik(&base_from_tcp, EndFrame::Tcp, None, &cfg.ik);
+                if s.reachable {
+                    let cost = joint_distance(&s.q, &panda::Q_READY);
+                    if best
+                        .as_ref()
+                        .is_none_or(|(_, b)| cost < joint_distance(&b.q, &panda::Q_READY))
+                    {
+                        best = Some((pose, s));
+                    }
+                }
+            }
+            let Some((pose, ik)) = best else {
+                return Outcome::Unreachable;
+            };
+            Outcome::Ok(Box::new(Grasp {
+                world_from_tcp: pose,
+                base_from_tcp: base_from_world * pose,
+                width: c.width,
+                opening,
+                contacts: c.contacts,
+                score: c.pre_score + cfg.w_clearance * clearance,
+                relevancy: c.relevancy,
+                antipodal: c.antipodal,
+                clearance,
+                top_down: c.top_down,
+                ik,
+            }))
+        })
+        .collect();
+    let (mut colliding, mut unreachable) = (0, 0);
+    let mut grasps = Vec::new();
+    for o in outcomes {
+        match o {
+            Outcome::Collides => colliding += 1,
+            Outcome::Unreachable => unreachable += 1,
+            Outcome::Ok(g) => grasps.push(*g),
+        }
+    }
+    if grasps.is_empty() {
+        return Err(GraspError::NoneFeasible {
+            candidates: cands.len(),
+            colliding,
+            unreachable,
+        });
+    }
+    grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
+    grasps.truncate(cfg.top_k.max(1));
+    Ok(grasps)
+}
+
+/// Largest absolute joint difference.
+pub fn joint_distance(a: &Joints, b: &Joints) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
