@@ -24,11 +24,14 @@ struct Cli {
 enum Command {
     /// Franka Panda kinematics: `panda fk <q1..q7>`, `panda ik <x y z qx qy qz qw>`.
     Panda(cmd::panda::PandaArgs),
+    /// Franka Hand grasps + Panda pick trajectory for a grounded region.
+    Grasp(cmd::grasp::GraspArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Panda(a) => cmd::panda::run(a),
+        Command::Grasp(a) => cmd::grasp::run(a),
     }
 }
 

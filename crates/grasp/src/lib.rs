@@ -6,15 +6,19 @@
 //!   table) and an analytic implementation (boxes, cylinders) for ground truth and tests.
 //! - [`grasp`]: antipodal parallel-jaw candidates for the Franka Hand, scoring, collision and
 //!   reachability checks.
+//! - [`grounding`]: reader of the `grounding.json` contract.
 //! - [`motion`]: pre-grasp → grasp → close → lift joint trajectory within velocity limits.
+//! - [`pick`]: grasps then motion in one call (CLI and ROS node).
 //!
 //! Frames are named `<to>_from_<from>`; `base` is the robot's `panda_link0`, `world` the
 //! metric frame shared by cameras and robot (+z up), `nerf` the run's reconstruction frame.
 
 pub mod frames;
 pub mod grasp;
+pub mod grounding;
 pub mod motion;
 pub mod panda;
+pub mod pick;
 pub mod scene;
 
 pub use nalgebra;

@@ -6,6 +6,7 @@
 //! All coordinates are in the metric `world` frame, +z up.
 
 use nalgebra::{Point3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
 
 /// A plane `{p : normal . (p - point) = 0}`; the side against `normal` is solid.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -42,8 +43,10 @@ pub trait SceneGeometry: Sync {
     }
 }
 
-/// An analytic solid.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// An analytic solid. JSON: `{"box": {"center": [..], "half": [..], "yaw": 0.0}}` or
+/// `{"cylinder": {"base": [..], "radius": r, "height": h}}`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Shape {
     /// A box with centre, half extents and a rotation about the world z axis (yaw, rad).
     Box {
@@ -52,6 +55,7 @@ pub enum Shape {
         /// Half extents along the box's own axes.
         half: Vector3<f64>,
         /// Rotation about +z.
+        #[serde(default)]
         yaw: f64,
     },
     /// An upright cylinder: base centre, radius, height.
@@ -216,13 +220,49 @@ impl Shape {
     }
 }
 
-/// Analytic scene: solids on an optional table plane.
-#[derive(Clone, Debug, Default)]
+/// Analytic scene: solids on an optional table plane (JSON: `{"shapes": [..], "table_z": 0.0}`).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct AnalyticScene {
     /// The objects.
     pub shapes: Vec<Shape>,
     /// Table top height (world z), if any.
+    #[serde(default)]
     pub table_z: Option<f64>,
+}
+
+impl AnalyticScene {
+    /// Check that every size is positive and finite; the message names the shape at fault.
+    pub fn validate(&self) -> Result<(), String> {
+        for (i, s) in self.shapes.iter().enumerate() {
+            let ok = match *s {
+                Shape::Box { center, half, yaw } => {
+                    center.iter().all(|v| v.is_finite())
+                        && half.iter().all(|v| v.is_finite() && *v > 0.0)
+                        && yaw.is_finite()
+                }
+                Shape::Cylinder {
+                    base,
+                    radius,
+                    height,
+                } => {
+                    base.iter().all(|v| v.is_finite())
+                        && radius.is_finite()
+                        && radius > 0.0
+                        && height.is_finite()
+                        && height > 0.0
+                }
+            };
+            if !ok {
+                return Err(format!(
+                    "shape {i} ({s:?}) has a non-positive or non-finite size"
+                ));
+            }
+        }
+        if self.table_z.is_some_and(|z| !z.is_finite()) {
+            return Err("table_z is not finite".into());
+        }
+        Ok(())
+    }
 }
 
 impl SceneGeometry for AnalyticScene {

@@ -1,0 +1,113 @@
+//! The whole grasp stage in one call: grasps on the target region, then the pick motion of the
+//! best grasp whose motion is feasible. Used by `clipgrasp grasp` and the ROS node.
+
+use nalgebra::{Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::frames::Calibration;
+use crate::grasp::{plan_grasps, Grasp, GraspConfig, GraspError, HandModel, TargetPoint};
+use crate::motion::{plan_motion, Motion, MotionConfig, MotionError};
+use crate::panda::Q_READY;
+use crate::scene::SceneGeometry;
+
+/// Settings of [`plan_pick`].
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PickConfig {
+    /// Hand collision model.
+    pub hand: HandModel,
+    /// Grasp planner.
+    pub grasp: GraspConfig,
+    /// Motion planner.
+    pub motion: MotionConfig,
+}
+
+/// Grasps plus the motion of the chosen one.
+#[derive(Clone, Debug, Serialize)]
+pub struct PickPlan {
+    /// The top grasps, best first.
+    pub grasps: Vec<Grasp>,
+    /// Index in `grasps` of the one the motion picks.
+    pub chosen: usize,
+    /// The motion.
+    pub motion: Motion,
+    /// Why better-scored grasps were passed over (their motion failed).
+    pub skipped: Vec<String>,
+}
+
+/// Why no pick came out.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum PickError {
+    /// No grasp.
+    #[error(transparent)]
+    Grasp(#[from] GraspError),
+    /// Grasps exist but none has a feasible motion; the reason of the best one.
+    #[error("{grasps} grasps, none with a feasible motion; best: {first}")]
+    Motion {
+        /// Grasps tried.
+        grasps: usize,
+        /// Motion error of the best grasp.
+        first: MotionError,
+    },
+}
+
+/// Plan the pick of `target` (world frame) in `scene`, robot placed by `calib`.
+pub fn plan_pick(
+    scene: &dyn SceneGeometry,
+    target: &[TargetPoint],
+    calib: &Calibration,
+    cfg: &PickConfig,
+) -> Result<PickPlan, PickError> {
+    let grasps = plan_grasps(scene, target, &calib.world_from_base, &cfg.hand, &cfg.grasp)?;
+    // Bounds of the grasped object, for the lift check: the high-relevancy half of the region.
+    let mut rel: Vec<f64> = target.iter().map(|t| t.relevancy).collect();
+    rel.sort_by(f64::total_cmp);
+    let cut = rel[rel.len() / 2];
+    let (mut lo, mut hi) = (
+        Point3::from(Vector3::repeat(f64::INFINITY)),
+        Point3::from(Vector3::repeat(f64::NEG_INFINITY)),
+    );
+    for t in target.iter().filter(|t| t.relevancy >= cut) {
+        lo = lo.inf(&t.position);
+        hi = hi.sup(&t.position);
+    }
+    let mut skipped = Vec::new();
+    let mut first_err = None;
+    for (i, g) in grasps.iter().enumerate() {
+        // The region's box always holds the contacts.
+        let b = (
+            lo.inf(&g.contacts[0]).inf(&g.contacts[1]),
+            hi.sup(&g.contacts[0]).sup(&g.contacts[1]),
+        );
+        match plan_motion(
+            scene,
+            g,
+            &calib.world_from_base,
+            &Q_READY,
+            &b,
+            &cfg.hand,
+            &cfg.grasp,
+            &cfg.motion,
+        ) {
+            Ok(motion) => {
+                return Ok(PickPlan {
+                    grasps,
+                    chosen: i,
+                    motion,
+                    skipped,
+                })
+            }
+            Err(e) => {
+                skipped.push(format!("grasp {i}: {e}"));
+                first_err.get_or_insert(e);
+            }
+        }
+    }
+    Err(PickError::Motion {
+        grasps: grasps.len(),
+        first: first_err.unwrap_or(MotionError::Discontinuous {
+            segment: "none",
+            jump: 0.0,
+        }),
+    })
+}
