@@ -8,6 +8,8 @@
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::grasp::TargetPoint;
+
 /// A plane `{p : normal . (p - point) = 0}`; the side against `normal` is solid.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Plane {
@@ -228,6 +230,10 @@ pub struct AnalyticScene {
     /// Table top height (world z), if any.
     #[serde(default)]
     pub table_z: Option<f64>,
+    /// Optional names of the shapes (same order), e.g. "red mug", for the ground-truth
+    /// grounding stand-in [`AnalyticScene::ground_truth_target`].
+    #[serde(default)]
+    pub names: Vec<String>,
 }
 
 impl AnalyticScene {
@@ -261,7 +267,65 @@ impl AnalyticScene {
         if self.table_z.is_some_and(|z| !z.is_finite()) {
             return Err("table_z is not finite".into());
         }
+        if !self.names.is_empty() && self.names.len() != self.shapes.len() {
+            return Err(format!(
+                "{} names for {} shapes",
+                self.names.len(),
+                self.shapes.len()
+            ));
+        }
         Ok(())
+    }
+
+    /// Ground-truth stand-in for the feature-field grounding: the shape whose name shares the
+    /// most words with `query` (case-insensitive), and its visible surface sampled every
+    /// `spacing` m at relevancy 1. Errors name the query when no shape or several tie.
+    pub fn ground_truth_target(
+        &self,
+        query: &str,
+        spacing: f64,
+    ) -> Result<(usize, Vec<TargetPoint>), String> {
+        let words = |t: &str| -> Vec<String> {
+            t.to_lowercase()
+                .split(|c: char| !c.is_alphanumeric())
+                .filter(|w| w.len() >= 2 && !matches!(*w, "the" | "a" | "an" | "of" | "on" | "to"))
+                .map(String::from)
+                .collect()
+        };
+        let q = words(query);
+        if q.is_empty() {
+            return Err(format!("query {query:?} has no words"));
+        }
+        let scores: Vec<usize> = self
+            .names
+            .iter()
+            .map(|n| words(n).iter().filter(|w| q.contains(w)).count())
+            .collect();
+        let best = scores.iter().copied().max().unwrap_or(0);
+        if best == 0 {
+            return Err(format!(
+                "no object matches {query:?} (known: {})",
+                self.names.join(", ")
+            ));
+        }
+        let hits: Vec<usize> = (0..scores.len()).filter(|&i| scores[i] == best).collect();
+        if hits.len() > 1 {
+            let names: Vec<&str> = hits.iter().map(|&i| self.names[i].as_str()).collect();
+            return Err(format!(
+                "query {query:?} is ambiguous between {}",
+                names.join(", ")
+            ));
+        }
+        let i = hits[0];
+        let pts = self.shapes[i]
+            .surface_points(spacing)
+            .into_iter()
+            .map(|p| TargetPoint {
+                position: p,
+                relevancy: 1.0,
+            })
+            .collect();
+        Ok((i, pts))
     }
 }
 
@@ -320,5 +384,24 @@ mod tests {
         for p in b.surface_points(0.01) {
             assert!(b.surface_distance(&p) < 1e-9);
         }
+        let scene = AnalyticScene {
+            shapes: vec![b, c],
+            table_z: Some(0.0),
+            names: vec!["red mug".into(), "blue can".into()],
+        };
+        let (i, pts) = scene
+            .ground_truth_target("pick up the Blue can!", 0.01)
+            .expect("match");
+        assert_eq!(i, 1);
+        assert!(pts.iter().all(|t| c.surface_distance(&t.position) < 1e-9));
+        assert!(scene
+            .ground_truth_target("the red can", 0.01)
+            .unwrap_err()
+            .contains("ambiguous"));
+        assert!(scene
+            .ground_truth_target("a banana", 0.01)
+            .unwrap_err()
+            .contains("no object"));
+        assert!(scene.ground_truth_target("  ", 0.01).is_err());
     }
 }

@@ -97,6 +97,7 @@ fn box_next_to_a_cylinder() {
     let scene = AnalyticScene {
         shapes: vec![target, neighbour],
         table_z: Some(0.0),
+        names: Vec::new(),
     };
     let grasps = plan_grasps(
         &scene,
@@ -131,6 +132,7 @@ fn too_wide_object_has_no_grasp() {
     let scene = AnalyticScene {
         shapes: vec![target],
         table_z: Some(0.0),
+        names: Vec::new(),
     };
     let r = plan_grasps(
         &scene,
@@ -161,6 +163,7 @@ fn out_of_reach_object_is_reported() {
     let scene = AnalyticScene {
         shapes: vec![target],
         table_z: Some(0.0),
+        names: Vec::new(),
     };
     let r = plan_grasps(
         &scene,
@@ -227,6 +230,7 @@ fn random_scene(rng: &mut Rng) -> AnalyticScene {
     AnalyticScene {
         shapes,
         table_z: Some(0.0),
+        names: Vec::new(),
     }
 }
 
@@ -285,6 +289,7 @@ fn motion_respects_limits_and_geometry() {
     let scene = AnalyticScene {
         shapes: vec![target, neighbour],
         table_z: Some(0.0),
+        names: Vec::new(),
     };
     let cfg = GraspConfig::default();
     let grasps = plan_grasps(
@@ -353,6 +358,7 @@ fn motion_respects_limits_and_geometry() {
     let blocked = AnalyticScene {
         shapes: vec![target, neighbour, blocker],
         table_z: Some(0.0),
+        names: Vec::new(),
     };
     let r = plan_motion(
         &blocked,
