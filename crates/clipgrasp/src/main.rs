@@ -26,12 +26,15 @@ enum Command {
     Panda(cmd::panda::PandaArgs),
     /// Franka Hand grasps + Panda pick trajectory for a grounded region.
     Grasp(cmd::grasp::GraspArgs),
+    /// ROS1 node: text queries in, grasp pose / trajectory / markers out (`--features ros`).
+    Ros(cmd::ros::RosArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Panda(a) => cmd::panda::run(a),
         Command::Grasp(a) => cmd::grasp::run(a),
+        Command::Ros(a) => cmd::ros::run(a),
     }
 }
 

@@ -396,12 +396,12 @@ mod tests {
         assert!(pts.iter().all(|t| c.surface_distance(&t.position) < 1e-9));
         assert!(scene
             .ground_truth_target("the red can", 0.01)
-            .unwrap_err()
-            .contains("ambiguous"));
+            .err()
+            .is_some_and(|e| e.contains("ambiguous")));
         assert!(scene
             .ground_truth_target("a banana", 0.01)
-            .unwrap_err()
-            .contains("no object"));
+            .err()
+            .is_some_and(|e| e.contains("no object")));
         assert!(scene.ground_truth_target("  ", 0.01).is_err());
     }
 }

@@ -1,3 +1,4 @@
 //! One module per subcommand.
 pub mod grasp;
 pub mod panda;
+pub mod ros;
