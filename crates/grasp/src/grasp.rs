@@ -540,72 +540,82 @@ pub fn plan_grasps(
         Unreachable,
         Ok(Box<Grasp>),
     }
-    let outcomes: Vec<Outcome> = cands
-        .par_iter()
-        .map(|c| {
-            let opening = approach_opening(c.width, cfg);
-            if hand_collides(
-                scene,
-                &body,
-                opening,
-                &c.world_from_tcp,
-                cfg.table_clearance,
-                None,
-            ) {
-                return Outcome::Collides;
-            }
-            let clearance = free_fraction(
-                scene,
-                &halo,
-                opening,
-                &c.world_from_tcp,
-                cfg.table_clearance,
-            );
-            // The hand is symmetric under a half turn about the approach: try both.
-            let mut best: Option<(Isometry3<f64>, IkSolution)> = None;
-            for pose in [c.world_from_tcp, c.world_from_tcp * flip] {
-                let base_from_tcp = base_from_world * pose;
-                let s = panda::ik(&base_from_tcp, EndFrame::Tcp, None, &cfg.ik);
-                if s.reachable {
-                    let cost = joint_distance(&s.q, &panda::Q_READY);
-                    if best
-                        .as_ref()
-                        .is_none_or(|(_, b)| cost < joint_distance(&b.q, &panda::Q_READY))
-                    {
-                        best = Some((pose, s));
-                    }
+    let check = |c: &Candidate| -> Outcome {
+        let opening = approach_opening(c.width, cfg);
+        if hand_collides(
+            scene,
+            &body,
+            opening,
+            &c.world_from_tcp,
+            cfg.table_clearance,
+            None,
+        ) {
+            return Outcome::Collides;
+        }
+        let clearance = free_fraction(
+            scene,
+            &halo,
+            opening,
+            &c.world_from_tcp,
+            cfg.table_clearance,
+        );
+        // The hand is symmetric under a half turn about the approach: try both.
+        let mut best: Option<(Isometry3<f64>, IkSolution)> = None;
+        for pose in [c.world_from_tcp, c.world_from_tcp * flip] {
+            let base_from_tcp = base_from_world * pose;
+            let s = panda::ik(&base_from_tcp, EndFrame::Tcp, None, &cfg.ik);
+            if s.reachable {
+                let cost = joint_distance(&s.q, &panda::Q_READY);
+                if best
+                    .as_ref()
+                    .is_none_or(|(_, b)| cost < joint_distance(&b.q, &panda::Q_READY))
+                {
+                    best = Some((pose, s));
                 }
             }
-            let Some((pose, ik)) = best else {
-                return Outcome::Unreachable;
-            };
-            Outcome::Ok(Box::new(Grasp {
-                world_from_tcp: pose,
-                base_from_tcp: base_from_world * pose,
-                width: c.width,
-                opening,
-                contacts: c.contacts,
-                score: c.pre_score + cfg.w_clearance * clearance,
-                relevancy: c.relevancy,
-                antipodal: c.antipodal,
-                clearance,
-                top_down: c.top_down,
-                ik,
-            }))
-        })
-        .collect();
-    let (mut colliding, mut unreachable) = (0, 0);
-    let mut grasps = Vec::new();
-    for o in outcomes {
-        match o {
-            Outcome::Collides => colliding += 1,
-            Outcome::Unreachable => unreachable += 1,
-            Outcome::Ok(g) => grasps.push(*g),
+        }
+        let Some((pose, ik)) = best else {
+            return Outcome::Unreachable;
+        };
+        Outcome::Ok(Box::new(Grasp {
+            world_from_tcp: pose,
+            base_from_tcp: base_from_world * pose,
+            width: c.width,
+            opening,
+            contacts: c.contacts,
+            score: c.pre_score + cfg.w_clearance * clearance,
+            relevancy: c.relevancy,
+            antipodal: c.antipodal,
+            clearance,
+            top_down: c.top_down,
+            ik,
+        }))
+    };
+    // Check in chunks, best geometric score first; stop once no remaining candidate can beat
+    // the k-th feasible grasp (its final score is at most pre_score + w_clearance).
+    let k = cfg.top_k.max(1);
+    let (mut colliding, mut unreachable, mut checked) = (0, 0, 0);
+    let mut grasps: Vec<Grasp> = Vec::new();
+    for chunk in cands.chunks(32) {
+        if grasps.len() >= k {
+            grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
+            if chunk[0].pre_score + cfg.w_clearance.max(0.0) < grasps[k - 1].score {
+                break;
+            }
+        }
+        let outcomes: Vec<Outcome> = chunk.par_iter().map(&check).collect();
+        checked += chunk.len();
+        for o in outcomes {
+            match o {
+                Outcome::Collides => colliding += 1,
+                Outcome::Unreachable => unreachable += 1,
+                Outcome::Ok(g) => grasps.push(*g),
+            }
         }
     }
     if grasps.is_empty() {
         return Err(GraspError::NoneFeasible {
-            candidates: cands.len(),
+            candidates: checked,
             colliding,
             unreachable,
         });
