@@ -360,6 +360,12 @@ fn solve_from(
     }
 }
 
+/// Upper bound on the distance from the shoulder (joint 2 axis point, `(0, 0, 0.333)`) to the
+/// flange origin: the sum of every link length and offset after it (triangle inequality).
+pub fn max_reach_flange() -> f64 {
+    DH[2].d + DH[3].a.abs() + DH[4].a.abs() + DH[4].d + DH[6].a.abs() + FLANGE_D
+}
+
 /// Numeric inverse kinematics of `target` (`base_from_<frame>`), starting from `seed` (or
 /// [`Q_READY`]) and then from further deterministic seeds until one converges.
 pub fn ik(
@@ -368,6 +374,26 @@ pub fn ik(
     seed: Option<&Joints>,
     o: &IkOptions,
 ) -> IkSolution {
+    // Sound early out: beyond the arm's longest possible stretch no seed can succeed.
+    let shoulder = Vector3::new(0.0, 0.0, DH[0].d);
+    let reach = max_reach_flange()
+        + if frame == EndFrame::Tcp {
+            TCP_OFFSET
+        } else {
+            0.0
+        };
+    let dist = (target.translation.vector - shoulder).norm();
+    if !dist.is_finite() || dist > reach {
+        let pose = fk(&Q_READY, frame);
+        return IkSolution {
+            reachable: false,
+            q: Q_READY,
+            position_error_m: (pose.translation.vector - target.translation.vector).norm(),
+            orientation_error_deg: pose.rotation.angle_to(&target.rotation).to_degrees(),
+            iterations: 0,
+            seeds_tried: 0,
+        };
+    }
     let mut rng = SplitMix(o.random_seed);
     let mut best: Option<SeedResult> = None;
     let mut iterations = 0;
@@ -433,6 +459,19 @@ mod tests {
                 assert!((j[(r, i)] - dp[r]).abs() < 1e-5, "linear {r},{i}");
                 assert!((j[(r + 3, i)] - dr[r]).abs() < 1e-5, "angular {r},{i}");
             }
+        }
+    }
+
+    #[test]
+    fn reach_bound_holds_on_random_configurations() {
+        let bound = max_reach_flange();
+        assert!((bound - 1.06).abs() < 1e-12, "{bound}");
+        let mut rng = SplitMix(11);
+        for _ in 0..2000 {
+            let p = fk(&random_joints(&mut rng), EndFrame::Flange)
+                .translation
+                .vector;
+            assert!((p - Vector3::new(0.0, 0.0, 0.333)).norm() <= bound);
         }
     }
 

@@ -192,7 +192,8 @@ impl Rng {
     }
 }
 
-fn random_scene(rng: &mut Rng) -> AnalyticScene {
+/// 2 to 4 graspable-size boxes and cylinders, at least `gap` apart (bounding boxes in plan).
+fn random_scene(rng: &mut Rng, gap: f64) -> AnalyticScene {
     let n = 2 + (rng.f() * 3.0) as usize;
     let mut shapes: Vec<Shape> = Vec::new();
     let mut tries = 0;
@@ -217,11 +218,10 @@ fn random_scene(rng: &mut Rng) -> AnalyticScene {
                 height: rng.range(0.05, 0.18),
             }
         };
-        // Keep at least 4 cm between objects' bounding boxes.
         let (lo, hi) = s.aabb();
         let clash = shapes.iter().any(|o| {
             let (olo, ohi) = o.aabb();
-            (0..2).all(|k| lo[k] < ohi[k] + 0.04 && olo[k] < hi[k] + 0.04)
+            (0..2).all(|k| lo[k] < ohi[k] + gap && olo[k] < hi[k] + gap)
         });
         if !clash {
             shapes.push(s);
@@ -236,11 +236,18 @@ fn random_scene(rng: &mut Rng) -> AnalyticScene {
 
 #[test]
 fn random_table_top_scenes_success_rate() {
-    let mut rng = Rng(31337);
+    // 4 cm apart (12 scenes), then cluttered: 2 cm apart (25 scenes), other seeds.
+    for (seed, gap, scenes) in [(31337, 0.04, 12), (4242, 0.02, 25)] {
+        success_rate(seed, gap, scenes);
+    }
+}
+
+fn success_rate(seed: u64, gap: f64, scenes: usize) {
+    let mut rng = Rng(seed);
     let (mut queries, mut ok) = (0, 0);
     let mut failures = Vec::new();
-    for _ in 0..12 {
-        let scene = random_scene(&mut rng);
+    for _ in 0..scenes {
+        let scene = random_scene(&mut rng, gap);
         for (i, target) in scene.shapes.iter().enumerate() {
             let others: Vec<Shape> = scene
                 .shapes
@@ -267,7 +274,10 @@ fn random_table_top_scenes_success_rate() {
         }
     }
     let rate = ok as f64 / queries as f64;
-    eprintln!("grasp success: {ok}/{queries} ({:.1} %)", 100.0 * rate);
+    eprintln!(
+        "grasp success, gap {gap} m: {ok}/{queries} ({:.1} %)",
+        100.0 * rate
+    );
     for f in &failures {
         eprintln!("  failed: {f}");
     }
