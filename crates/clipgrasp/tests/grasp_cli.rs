@@ -195,3 +195,24 @@ fn bad_inputs_exit_2_and_keep_old_output() {
         assert_eq!(std::fs::read_to_string(&o).expect("old output"), "previous");
     }
 }
+
+#[cfg(not(feature = "ros"))]
+#[test]
+fn ros_without_the_feature_says_how_to_build_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let geom = GEOMETRY.replacen(
+        "{\"table_z\"",
+        "{\"names\": [\"red can\", \"green box\"], \"table_z\"",
+        1,
+    );
+    let s = write(dir.path(), "geom.json", &geom);
+    let c = write(dir.path(), "calib.json", CALIB);
+    let (rc, err) = run(&["ros", "--scene-geometry", &s, "--calib", &c]);
+    assert_eq!(rc, 2);
+    assert!(err.contains("--features ros"), "{err}");
+    // Without names the node could not match any query: refused before connecting.
+    let s = write(dir.path(), "plain.json", GEOMETRY);
+    let (rc, err) = run(&["ros", "--scene-geometry", &s, "--calib", &c]);
+    assert_eq!(rc, 2);
+    assert!(err.contains("names"), "{err}");
+}
