@@ -32,6 +32,12 @@ enum Command {
     Eval(cmd::eval::EvalCommand),
     /// Generate a ground-truth tabletop scene (images, depth, masks, boxes, transforms).
     Synth(cmd::synth::SynthArgs),
+    /// Franka Panda kinematics: `panda fk <q1..q7>`, `panda ik <x y z qx qy qz qw>`.
+    Panda(cmd::panda::PandaArgs),
+    /// Franka Hand grasps + Panda pick trajectory for a grounded region.
+    Grasp(cmd::grasp::GraspArgs),
+    /// ROS1 node: text queries in, grasp pose / trajectory / markers out (`--features ros`).
+    Ros(cmd::ros::RosArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -40,6 +46,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Render(a) => cmd::render::run(a),
         Command::Eval(c) => cmd::eval::run(c),
         Command::Synth(args) => cmd::synth::run(args),
+        Command::Panda(a) => cmd::panda::run(a),
+        Command::Grasp(a) => cmd::grasp::run(a),
+        Command::Ros(a) => cmd::ros::run(a),
     }
 }
 

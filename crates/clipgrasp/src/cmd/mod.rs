@@ -4,3 +4,6 @@ pub mod eval;
 pub mod render;
 pub mod synth;
 pub mod train;
+pub mod grasp;
+pub mod panda;
+pub mod ros;
