@@ -188,6 +188,9 @@ pub struct TrainImages {
     /// Start of each image in `pixels` (plus the total at the end).
     pub offsets: Vec<usize>,
     pub pixels: Vec<[f32; 4]>,
+    /// Whether each image has any transparent pixel. Random backgrounds are used only for
+    /// images that do: an RGB image (alpha 1 everywhere, e.g. a JPEG) shows its real background.
+    pub has_alpha: Vec<bool>,
 }
 
 impl TrainImages {
@@ -195,15 +198,18 @@ impl TrainImages {
         let mut offsets = vec![0];
         let mut pixels = Vec::with_capacity(images.iter().map(|(_, i)| i.pixels.len()).sum());
         let mut cameras = Vec::with_capacity(images.len());
+        let mut has_alpha = Vec::with_capacity(images.len());
         for (c, img) in images {
             pixels.extend_from_slice(&img.pixels);
             offsets.push(pixels.len());
             cameras.push(c);
+            has_alpha.push(img.pixels.iter().any(|p| p[3] < 0.999));
         }
         Self {
             cameras,
             offsets,
             pixels,
+            has_alpha,
         }
     }
 
@@ -490,7 +496,7 @@ impl Trainer {
                     let ray = data.cameras[img].pixel_ray(x, y);
                     let px = data.pixels[gidx as usize];
                     let mut mp = mp;
-                    if random_bg {
+                    if random_bg && data.has_alpha[img] {
                         mp.background = [rng.gen::<f32>(), rng.gen::<f32>(), rng.gen::<f32>()];
                     }
                     let bg = mp.background;
