@@ -1,0 +1,119 @@
+//! Parity with transformers (fixtures made by `fixtures/make_fixtures.py`, see its header):
+//! the same random CLIP in the HF layout, image / text embeddings, MaskCLIP dense features,
+//! preprocessing and tokenizer ids.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use clipgrasp_encoder::preprocess::load_rgb;
+use clipgrasp_encoder::{Clip, ClipTokenizer};
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+}
+
+fn reference() -> std::collections::HashMap<String, Tensor> {
+    candle_core::safetensors::load(fixtures().join("reference.safetensors"), &Device::Cpu).unwrap()
+}
+
+fn max_abs(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+fn meta() -> serde_json::Value {
+    let s = std::fs::read_to_string(fixtures().join("reference.json")).unwrap();
+    serde_json::from_str(&s).unwrap()
+}
+
+fn clip() -> Clip {
+    Clip::from_dir(&fixtures().join("tiny-clip"), "tiny-clip").unwrap()
+}
+
+#[test]
+fn preprocessing_matches_clip_image_processor() {
+    let r = reference();
+    let c = clip();
+    let m = meta();
+    let names = m["images"].as_array().unwrap();
+    let want: Vec<f32> = r["pixel_values"].flatten_all().unwrap().to_vec1().unwrap();
+    let mut got = Vec::new();
+    for n in names {
+        let img = load_rgb(&fixtures().join("images").join(n.as_str().unwrap())).unwrap();
+        c.preprocess.apply(&img, &mut got);
+    }
+    let d = max_abs(&got, &want);
+    assert!(d <= 1e-5, "pixel values differ by {d}");
+}
+
+#[test]
+fn image_embeddings_match() {
+    let r = reference();
+    let c = clip();
+    let m = meta();
+    let imgs: Vec<_> = m["images"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| load_rgb(&fixtures().join("images").join(n.as_str().unwrap())).unwrap())
+        .collect();
+    let got: Vec<f32> = c.embed_images(&imgs).unwrap().concat();
+    let want: Vec<f32> = r["image_embeds"].flatten_all().unwrap().to_vec1().unwrap();
+    let d = max_abs(&got, &want);
+    assert!(d <= 1e-4, "image embeddings differ by {d}");
+}
+
+#[test]
+fn text_embeddings_and_ids_match() {
+    let r = reference();
+    let c = clip();
+    let m = meta();
+    let want = r["text_embeds"].to_vec2::<f32>().unwrap();
+    for (k, t) in m["texts"].as_array().unwrap().iter().enumerate() {
+        let (ids, e) = c.embed_text(t.as_str().unwrap()).unwrap();
+        let want_ids: Vec<u32> = m["text_ids"][k]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap() as u32)
+            .collect();
+        assert_eq!(ids, want_ids, "ids of {t}");
+        let d = max_abs(&e, &want[k]);
+        assert!(d <= 1e-4, "text embedding of {t} differs by {d}");
+    }
+}
+
+#[test]
+fn dense_maskclip_matches() {
+    let r = reference();
+    let c = clip();
+    let x = &r["dense_pixels"];
+    let fm = c.dense_from_pixels(x, 56, 40).unwrap();
+    assert_eq!((fm.h, fm.w, fm.dim), (5, 7, 24));
+    let want: Vec<f32> = r["dense_features"].flatten_all().unwrap().to_vec1().unwrap();
+    let d = max_abs(&fm.data, &want);
+    assert!(d <= 1e-4, "dense features differ by {d}");
+}
+
+#[test]
+fn tokenizer_matches_reference_cases() {
+    let t = ClipTokenizer::bundled().unwrap();
+    let s = std::fs::read_to_string(fixtures().join("tokenizer_cases.json")).unwrap();
+    let cases: Vec<serde_json::Value> = serde_json::from_str(&s).unwrap();
+    assert!(cases.len() >= 200);
+    let mut bad = Vec::new();
+    for c in &cases {
+        let text = c["text"].as_str().unwrap();
+        let want: Vec<u32> = c["ids"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap() as u32)
+            .collect();
+        let got = t.encode(text).unwrap();
+        if got != want {
+            bad.push(format!("{text:?}: got {got:?} want {want:?}"));
+        }
+    }
+    assert!(bad.is_empty(), "{} of {} differ:\n{}", bad.len(), cases.len(), bad.join("\n"));
+}
