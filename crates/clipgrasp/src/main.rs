@@ -21,10 +21,21 @@ struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-enum Command {}
+enum Command {
+    /// CLIP embeddings of texts or images (JSON lines).
+    Clip(cmd::clip::ClipArgs),
+    /// Per-pixel CLIP feature maps of a dataset (sliding window or dense MaskCLIP), cached.
+    Encode(cmd::encode::EncodeArgs),
+    /// Window-size comparison heatmaps of one image for one text (the paper's Fig. 3).
+    Heatmap2d(cmd::encode::Heatmap2dArgs),
+}
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {}
+    match cli.command {
+        Command::Clip(a) => cmd::clip::run(a),
+        Command::Encode(a) => cmd::encode::run_encode(a),
+        Command::Heatmap2d(a) => cmd::encode::run_heatmap2d(a),
+    }
 }
 
 fn main() -> ExitCode {
