@@ -30,7 +30,11 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 /// Cache file name for an image hash and an encoder identity.
 pub fn cache_file_name(image_sha: &str, model: &str, mode: &str, settings: &str) -> String {
     let key = sha256_hex(format!("{model}|{mode}|{settings}").as_bytes());
-    format!("{}-{}.safetensors", &image_sha[..16.min(image_sha.len())], &key[..12])
+    format!(
+        "{}-{}.safetensors",
+        &image_sha[..16.min(image_sha.len())],
+        &key[..12]
+    )
 }
 
 /// Write `path` atomically (`<name>.tmp` then rename).
@@ -47,7 +51,11 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// Save a feature map (f16) with metadata; `meta` adds to the geometry fields.
-pub fn save_feature_map(path: &Path, fm: &FeatureMap, meta: &HashMap<String, String>) -> Result<()> {
+pub fn save_feature_map(
+    path: &Path,
+    fm: &FeatureMap,
+    meta: &HashMap<String, String>,
+) -> Result<()> {
     let bytes: Vec<u8> = fm
         .data
         .iter()
@@ -95,7 +103,9 @@ pub fn load_feature_map(path: &Path) -> Result<LoadedFeatureMap> {
         .map_err(|_| bad("no tensor `features`".into()))?;
     let shape = t.shape().to_vec();
     if shape.len() != 3 {
-        return Err(bad(format!("`features` has shape {shape:?}, expected [h, w, D]")));
+        return Err(bad(format!(
+            "`features` has shape {shape:?}, expected [h, w, D]"
+        )));
     }
     let data: Vec<f32> = match t.dtype() {
         Dtype::F16 => t
@@ -108,7 +118,11 @@ pub fn load_feature_map(path: &Path) -> Result<LoadedFeatureMap> {
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect(),
-        d => return Err(bad(format!("`features` has dtype {d:?}, expected F16 or F32"))),
+        d => {
+            return Err(bad(format!(
+                "`features` has dtype {d:?}, expected F16 or F32"
+            )))
+        }
     };
     let num = |k: &str| -> Result<f32> {
         meta.get(k)

@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{EncoderError, Result};
 use crate::load::Clip;
 use crate::model::l2_normalize;
-use crate::preprocess::{normalize_into, resize_bicubic_pil};
+use crate::preprocess::{normalize_into, normalize_to_slice, resize_bicubic_pil};
 
 fn d_window() -> usize {
     40
@@ -142,7 +142,10 @@ impl FeatureMap {
 
     /// Pixel centre `(x, y)` of cell `(i, j)`.
     pub fn centre(&self, i: usize, j: usize) -> (f32, f32) {
-        ((j as f32 + 0.5) * self.cell_w, (i as f32 + 0.5) * self.cell_h)
+        (
+            (j as f32 + 0.5) * self.cell_w,
+            (i as f32 + 0.5) * self.cell_h,
+        )
     }
 
     /// Cosine similarity of every cell with a normalised embedding, `h * w` row-major.
@@ -227,14 +230,10 @@ impl Clip {
                         } else {
                             resize_bicubic_pil(&crop, input, input)
                         };
-                        let mut v = Vec::with_capacity(per);
-                        normalize_into(&r, 0, 0, input, input, &mean, &std, &mut v);
-                        dst.copy_from_slice(&v);
+                        normalize_to_slice(&r, 0, 0, input, input, &mean, &std, dst);
                     });
                 let x = Tensor::from_slice(&buf[..b * per], (b, 3, input, input), &Device::Cpu)?;
-                let e: Vec<f32> = l2_normalize(&vis.forward(&x)?)?
-                    .flatten_all()?
-                    .to_vec1()?;
+                let e: Vec<f32> = l2_normalize(&vis.forward(&x)?)?.flatten_all()?.to_vec1()?;
                 for (a, v) in acc[start * dim..(start + b) * dim].iter_mut().zip(&e) {
                     *a += v;
                 }
@@ -287,7 +286,16 @@ impl Clip {
             resize_bicubic_pil(img, tw, th)
         };
         let mut v = Vec::with_capacity(3 * tw * th);
-        normalize_into(&r, 0, 0, tw, th, &self.preprocess.mean, &self.preprocess.std, &mut v);
+        normalize_into(
+            &r,
+            0,
+            0,
+            tw,
+            th,
+            &self.preprocess.mean,
+            &self.preprocess.std,
+            &mut v,
+        );
         let x = Tensor::from_vec(v, (1, 3, th, tw), &Device::Cpu)?;
         self.dense_from_pixels(&x, iw, ih)
     }

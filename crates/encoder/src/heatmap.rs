@@ -9,9 +9,14 @@ use crate::features::FeatureMap;
 /// A compact polynomial approximation of the Turbo colormap (Mikhailov 2019), `t` in [0, 1].
 pub fn turbo(t: f32) -> [u8; 3] {
     let t = t.clamp(0.0, 1.0);
-    let r = 0.13572138 + t * (4.6153926 + t * (-42.66032 + t * (132.13108 + t * (-152.94239 + t * 59.28638))));
-    let g = 0.09140261 + t * (2.19418839 + t * (4.84296658 + t * (-14.18503333 + t * (4.27729857 + t * 2.82956604))));
-    let b = 0.1066733 + t * (12.64194608 + t * (-60.58204836 + t * (110.36276771 + t * (-89.90310912 + t * 27.34824973))));
+    let r = 0.13572138
+        + t * (4.6153926 + t * (-42.66032 + t * (132.13108 + t * (-152.94239 + t * 59.28638))));
+    let g = 0.09140261
+        + t * (2.19418839
+            + t * (4.84296658 + t * (-14.18503333 + t * (4.27729857 + t * 2.82956604))));
+    let b = 0.1066733
+        + t * (12.64194608
+            + t * (-60.58204836 + t * (110.36276771 + t * (-89.90310912 + t * 27.34824973))));
     let c = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
     [c(r), c(g), c(b)]
 }
@@ -24,8 +29,12 @@ pub fn heatmap_overlay(img: &RgbImage, fm: &FeatureMap, text: &[f32]) -> RgbImag
     let hi = sim.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let span = (hi - lo).max(1e-9);
     RgbImage::from_fn(img.width(), img.height(), |x, y| {
-        let j = ((x as f32 + 0.5) / fm.cell_w).floor().clamp(0.0, fm.w as f32 - 1.0) as usize;
-        let i = ((y as f32 + 0.5) / fm.cell_h).floor().clamp(0.0, fm.h as f32 - 1.0) as usize;
+        let j = ((x as f32 + 0.5) / fm.cell_w)
+            .floor()
+            .clamp(0.0, fm.w as f32 - 1.0) as usize;
+        let i = ((y as f32 + 0.5) / fm.cell_h)
+            .floor()
+            .clamp(0.0, fm.h as f32 - 1.0) as usize;
         let c = turbo((sim[i * fm.w + j] - lo) / span);
         let p = img.get_pixel(x, y).0;
         Rgb([
@@ -40,7 +49,8 @@ pub fn heatmap_overlay(img: &RgbImage, fm: &FeatureMap, text: &[f32]) -> RgbImag
 pub fn side_by_side(panels: &[RgbImage]) -> RgbImage {
     let gap = 4u32;
     let h = panels.iter().map(|p| p.height()).max().unwrap_or(1);
-    let w: u32 = panels.iter().map(|p| p.width()).sum::<u32>() + gap * panels.len().saturating_sub(1) as u32;
+    let w: u32 =
+        panels.iter().map(|p| p.width()).sum::<u32>() + gap * panels.len().saturating_sub(1) as u32;
     let mut out = RgbImage::from_pixel(w.max(1), h, Rgb([255, 255, 255]));
     let mut x0 = 0;
     for p in panels {

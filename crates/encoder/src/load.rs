@@ -166,8 +166,8 @@ pub fn hub_download(id: &str) -> Result<PathBuf> {
     let cache = hf_hub::Cache::from_env();
     let crepo = cache.model(id.to_string());
     if let Some(cfg) = crepo.get("config.json") {
-        let has_w = crepo.get("model.safetensors").is_some()
-            || crepo.get("pytorch_model.bin").is_some();
+        let has_w =
+            crepo.get("model.safetensors").is_some() || crepo.get("pytorch_model.bin").is_some();
         if has_w {
             if let Some(dir) = cfg.parent() {
                 return Ok(dir.to_path_buf());
@@ -176,7 +176,9 @@ pub fn hub_download(id: &str) -> Result<PathBuf> {
     }
     let offline = std::env::var("HF_HUB_OFFLINE").is_ok_and(|v| v == "1" || v == "true");
     if offline {
-        return Err(hint("HF_HUB_OFFLINE is set and it is not in the cache".into()));
+        return Err(hint(
+            "HF_HUB_OFFLINE is set and it is not in the cache".into(),
+        ));
     }
     let api = hf_hub::api::sync::ApiBuilder::from_env()
         .with_progress(true)

@@ -39,7 +39,10 @@ impl TensorStore {
     }
 
     fn check_present(&self, names: &[String]) -> Result<()> {
-        let missing: Vec<&String> = names.iter().filter(|n| !self.map.contains_key(*n)).collect();
+        let missing: Vec<&String> = names
+            .iter()
+            .filter(|n| !self.map.contains_key(*n))
+            .collect();
         if missing.is_empty() {
             return Ok(());
         }
@@ -153,8 +156,10 @@ fn activate(x: &Tensor, act: Activation) -> Result<Tensor> {
 #[derive(Debug, Clone)]
 struct Block {
     ln1: LayerNorm,
-    q: Linear,
-    k: Linear,
+    /// q, k, v projections fused into one `[C, 3C]` matmul, the query part pre-scaled by
+    /// `head_dim^-0.5` (as `CLIPAttention` scales the query).
+    qkv: Linear,
+    /// The value projection alone (MaskCLIP path).
     v: Linear,
     o: Linear,
     ln2: LayerNorm,
@@ -193,11 +198,25 @@ impl Block {
         eps: f64,
     ) -> Result<Self> {
         let lin = |n: &str, i, o| Linear::load(s, &format!("{prefix}.{n}"), i, o, true);
+        let scale = ((hidden / heads) as f64).powf(-0.5);
+        let q = lin("self_attn.q_proj", hidden, hidden)?;
+        let k = lin("self_attn.k_proj", hidden, hidden)?;
+        let v = lin("self_attn.v_proj", hidden, hidden)?;
+        let bias = |l: &Linear| {
+            l.b.clone()
+                .ok_or_else(|| EncoderError::Config("attention projection without bias".into()))
+        };
+        let qkv = Linear {
+            wt: Tensor::cat(&[(&q.wt * scale)?, k.wt.clone(), v.wt.clone()], 1)?.contiguous()?,
+            b: Some(Tensor::cat(
+                &[(bias(&q)? * scale)?, bias(&k)?, bias(&v)?],
+                0,
+            )?),
+        };
         Ok(Self {
             ln1: LayerNorm::load(s, &format!("{prefix}.layer_norm1"), hidden, eps)?,
-            q: lin("self_attn.q_proj", hidden, hidden)?,
-            k: lin("self_attn.k_proj", hidden, hidden)?,
-            v: lin("self_attn.v_proj", hidden, hidden)?,
+            qkv,
+            v,
             o: lin("self_attn.out_proj", hidden, hidden)?,
             ln2: LayerNorm::load(s, &format!("{prefix}.layer_norm2"), hidden, eps)?,
             fc1: lin("mlp.fc1", hidden, inter)?,
@@ -217,15 +236,16 @@ impl Block {
         let (b, t, c) = x.dims3()?;
         let hd = c / self.heads;
         let h = self.ln1.forward(x)?;
-        let scale = (hd as f64).powf(-0.5);
-        let split = |y: Tensor| -> Result<Tensor> {
-            Ok(y.reshape((b, t, self.heads, hd))?
-                .transpose(1, 2)?
-                .contiguous()?)
-        };
-        let q = split((self.q.forward(&h)? * scale)?)?;
-        let k = split(self.k.forward(&h)?)?;
-        let v = split(self.v.forward(&h)?)?;
+        // [B, T, 3, H, d] -> [3, B, H, T, d]: one copy for q, k and v
+        let qkv = self
+            .qkv
+            .forward(&h)?
+            .reshape((b, t, 3, self.heads, hd))?
+            .permute((2, 0, 3, 1, 4))?
+            .contiguous()?;
+        let q = qkv.get(0)?;
+        let k = qkv.get(1)?;
+        let v = qkv.get(2)?;
         let mut att = q.matmul(&k.t()?)?;
         if let Some(m) = mask {
             att = att.broadcast_add(m)?;
@@ -351,7 +371,12 @@ impl ClipModel {
                 "vision_model.embeddings.position_embedding.weight",
                 &[n + 1, v.hidden_size],
             )?,
-            pre_ln: LayerNorm::load(s, "vision_model.pre_layrnorm", v.hidden_size, v.layer_norm_eps)?,
+            pre_ln: LayerNorm::load(
+                s,
+                "vision_model.pre_layrnorm",
+                v.hidden_size,
+                v.layer_norm_eps,
+            )?,
             blocks: vblocks,
             post_ln: LayerNorm::load(
                 s,
@@ -359,7 +384,13 @@ impl ClipModel {
                 v.hidden_size,
                 v.layer_norm_eps,
             )?,
-            proj: Linear::load(s, "visual_projection", v.hidden_size, cfg.projection_dim, false)?,
+            proj: Linear::load(
+                s,
+                "visual_projection",
+                v.hidden_size,
+                cfg.projection_dim,
+                false,
+            )?,
             patch: p,
             image_size: v.image_size,
             hidden: v.hidden_size,
@@ -395,7 +426,13 @@ impl ClipModel {
                 t.hidden_size,
                 t.layer_norm_eps,
             )?,
-            proj: Linear::load(s, "text_projection", t.hidden_size, cfg.projection_dim, false)?,
+            proj: Linear::load(
+                s,
+                "text_projection",
+                t.hidden_size,
+                cfg.projection_dim,
+                false,
+            )?,
             eos_token_id: t.eos_token_id,
             max_positions: t.max_position_embeddings,
             vocab_size: t.vocab_size,
@@ -409,9 +446,18 @@ impl ClipModel {
 
     /// Random weights with `cfg`'s shapes (benchmarks only; not a trained model).
     pub fn random(cfg: ClipConfig, seed: u64) -> Result<Self> {
+        let map = Self::random_tensors(&cfg, seed)?;
+        let store = TensorStore::new(map, Path::new("<random>"))?;
+        Self::from_store(cfg, &store)
+    }
+
+    /// The tensors of [`ClipModel::random`], by their Hugging Face names.
+    pub fn random_tensors(cfg: &ClipConfig, seed: u64) -> Result<HashMap<String, Tensor>> {
         let mut map = HashMap::new();
         let dev = Device::Cpu;
-        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let mut state = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         let v = &cfg.vision;
         let t = &cfg.text;
         let mut shapes: Vec<(String, Vec<usize>)> = Vec::new();
@@ -456,13 +502,19 @@ impl ClipModel {
                 "vision_model.embeddings.patch_embedding.weight",
                 vec![vh, v.num_channels, v.patch_size, v.patch_size],
             ),
-            ("vision_model.embeddings.position_embedding.weight", vec![np + 1, vh]),
+            (
+                "vision_model.embeddings.position_embedding.weight",
+                vec![np + 1, vh],
+            ),
             ("vision_model.pre_layrnorm.weight", vec![vh]),
             ("vision_model.pre_layrnorm.bias", vec![vh]),
             ("vision_model.post_layernorm.weight", vec![vh]),
             ("vision_model.post_layernorm.bias", vec![vh]),
             ("visual_projection.weight", vec![cfg.projection_dim, vh]),
-            ("text_model.embeddings.token_embedding.weight", vec![t.vocab_size, th]),
+            (
+                "text_model.embeddings.token_embedding.weight",
+                vec![t.vocab_size, th],
+            ),
             (
                 "text_model.embeddings.position_embedding.weight",
                 vec![t.max_position_embeddings, th],
@@ -495,8 +547,7 @@ impl ClipModel {
                 .collect();
             map.insert(name, Tensor::from_vec(data, shape, &dev)?);
         }
-        let store = TensorStore::new(map, Path::new("<random>"))?;
-        Self::from_store(cfg, &store)
+        Ok(map)
     }
 
     /// Projection width (feature dimension).
@@ -584,7 +635,9 @@ impl VisionTower {
             .permute((0, 2, 4, 1, 3, 5))?
             .contiguous()?
             .reshape((b * gh * gw, c * p * p))?;
-        let x = patches.matmul(&self.patch_w)?.reshape((b, gh * gw, self.hidden))?;
+        let x = patches
+            .matmul(&self.patch_w)?
+            .reshape((b, gh * gw, self.hidden))?;
         let cls = self
             .class_emb
             .reshape((1, 1, self.hidden))?
@@ -647,7 +700,13 @@ impl TextTower {
         let x = self.tok_emb.index_select(&idx, 0)?;
         let x = (x + self.pos_emb.narrow(0, 0, t)?)?.unsqueeze(0)?;
         let mask: Vec<f32> = (0..t * t)
-            .map(|k| if k % t > k / t { f32::NEG_INFINITY } else { 0.0 })
+            .map(|k| {
+                if k % t > k / t {
+                    f32::NEG_INFINITY
+                } else {
+                    0.0
+                }
+            })
             .collect();
         let mask = Tensor::from_vec(mask, (t, t), &dev)?;
         let mut x = x;
@@ -675,4 +734,3 @@ pub fn l2_normalize(x: &Tensor) -> Result<Tensor> {
     let n = x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?;
     Ok(x.broadcast_div(&n.clamp(1e-12, f64::MAX)?)?)
 }
-

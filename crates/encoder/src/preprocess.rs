@@ -115,11 +115,13 @@ impl Preprocess {
         };
         let top = (nh - self.crop) / 2;
         let left = (nw - self.crop) / 2;
-        normalize_into(src, left, top, self.crop, self.crop, &self.mean, &self.std, out);
+        normalize_into(
+            src, left, top, self.crop, self.crop, &self.mean, &self.std, out,
+        );
     }
 }
 
-/// Write the `cw x ch` region at (`left`, `top`) of `img` as normalised CHW f32.
+/// Write the `cw x ch` region at (`left`, `top`) of `img` as normalised CHW f32, appended.
 pub fn normalize_into(
     img: &RgbImage,
     left: usize,
@@ -130,15 +132,34 @@ pub fn normalize_into(
     std: &[f32; 3],
     out: &mut Vec<f32>,
 ) {
+    let start = out.len();
+    out.resize(start + 3 * cw * ch, 0.0);
+    normalize_to_slice(img, left, top, cw, ch, mean, std, &mut out[start..]);
+}
+
+/// As [`normalize_into`], into a slice of exactly `3 * cw * ch` values.
+pub fn normalize_to_slice(
+    img: &RgbImage,
+    left: usize,
+    top: usize,
+    cw: usize,
+    ch: usize,
+    mean: &[f32; 3],
+    std: &[f32; 3],
+    dst: &mut [f32],
+) {
     let raw = img.as_raw();
     let w = img.width() as usize;
+    let plane = cw * ch;
     for c in 0..3 {
-        for y in top..top + ch {
+        let (m, s) = (mean[c], std[c]);
+        for (r, y) in (top..top + ch).enumerate() {
             let row = &raw[(y * w + left) * 3..(y * w + left + cw) * 3];
-            out.extend(row.chunks_exact(3).map(|px| {
+            let o = &mut dst[c * plane + r * cw..c * plane + (r + 1) * cw];
+            for (d, px) in o.iter_mut().zip(row.chunks_exact(3)) {
                 let v = (px[c] as f64 * (1.0 / 255.0)) as f32;
-                (v - mean[c]) / std[c]
-            }));
+                *d = (v - m) / s;
+            }
         }
     }
 }

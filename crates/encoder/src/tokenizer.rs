@@ -178,10 +178,8 @@ impl ClipTokenizer {
             .enumerate()
             .map(|(i, p)| (p, i))
             .collect();
-        let word_re = Regex::new(
-            r"'s|'t|'re|'ve|'m|'ll|'d|[\p{L}]+|[\p{N}]|[^\s\p{L}\p{N}]+",
-        )
-        .map_err(|e| EncoderError::Config(e.to_string()))?;
+        let word_re = Regex::new(r"'s|'t|'re|'ve|'m|'ll|'d|[\p{L}]+|[\p{N}]|[^\s\p{L}\p{N}]+")
+            .map_err(|e| EncoderError::Config(e.to_string()))?;
         Ok(Self {
             encoder,
             ranks,
@@ -195,7 +193,11 @@ impl ClipTokenizer {
 
     /// Size of the id space (largest id + 1).
     pub fn vocab_size(&self) -> usize {
-        self.encoder.values().copied().max().map_or(0, |m| m as usize + 1)
+        self.encoder
+            .values()
+            .copied()
+            .max()
+            .map_or(0, |m| m as usize + 1)
     }
 
     /// The normaliser of transformers' `CLIPTokenizer` (tokenizers backend): NFC, then
@@ -289,7 +291,9 @@ impl ClipTokenizer {
     /// Empty or whitespace-only text is an error.
     pub fn encode(&self, text: &str) -> Result<Vec<u32>> {
         if text.trim().is_empty() {
-            return Err(EncoderError::Invalid("empty text: nothing to encode".into()));
+            return Err(EncoderError::Invalid(
+                "empty text: nothing to encode".into(),
+            ));
         }
         let mut ids = vec![self.sot];
         let raw = self.encode_raw(text);
@@ -323,7 +327,10 @@ mod tests {
         let t = ClipTokenizer::bundled().unwrap();
         assert_eq!(t.vocab_size(), 49408);
         assert_eq!(t.encode("Hi there").unwrap(), vec![49406, 1883, 997, 49407]);
-        assert_eq!(t.encode("How are you?").unwrap(), vec![49406, 829, 631, 592, 286, 49407]);
+        assert_eq!(
+            t.encode("How are you?").unwrap(),
+            vec![49406, 829, 631, 592, 286, 49407]
+        );
     }
 
     #[test]

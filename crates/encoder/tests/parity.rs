@@ -18,7 +18,10 @@ fn reference() -> std::collections::HashMap<String, Tensor> {
 
 fn max_abs(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 fn meta() -> serde_json::Value {
@@ -90,7 +93,11 @@ fn dense_maskclip_matches() {
     let x = &r["dense_pixels"];
     let fm = c.dense_from_pixels(x, 56, 40).unwrap();
     assert_eq!((fm.h, fm.w, fm.dim), (5, 7, 24));
-    let want: Vec<f32> = r["dense_features"].flatten_all().unwrap().to_vec1().unwrap();
+    let want: Vec<f32> = r["dense_features"]
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
     let d = max_abs(&fm.data, &want);
     assert!(d <= 1e-4, "dense features differ by {d}");
 }
@@ -115,5 +122,11 @@ fn tokenizer_matches_reference_cases() {
             bad.push(format!("{text:?}: got {got:?} want {want:?}"));
         }
     }
-    assert!(bad.is_empty(), "{} of {} differ:\n{}", bad.len(), cases.len(), bad.join("\n"));
+    assert!(
+        bad.is_empty(),
+        "{} of {} differ:\n{}",
+        bad.len(),
+        cases.len(),
+        bad.join("\n")
+    );
 }

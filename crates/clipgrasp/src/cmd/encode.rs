@@ -101,7 +101,8 @@ fn frame_paths(data: &Path) -> anyhow::Result<Vec<(String, PathBuf)>> {
 
 /// Decode with alpha composited on white (the NeRF-synthetic convention).
 fn load_on_white(path: &Path) -> anyhow::Result<RgbImage> {
-    let img = image::open(path).with_context(|| format!("{}: cannot read image", path.display()))?;
+    let img =
+        image::open(path).with_context(|| format!("{}: cannot read image", path.display()))?;
     if !img.color().has_alpha() {
         return Ok(img.to_rgb8());
     }
@@ -189,7 +190,11 @@ pub fn run_encode(a: EncodeArgs) -> anyhow::Result<()> {
         )
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    pb.set_message(if a.mode == Mode::Window { "crops" } else { "images" });
+    pb.set_message(if a.mode == Mode::Window {
+        "crops"
+    } else {
+        "images"
+    });
     for (p, sha, dst) in &todo {
         let img = load_on_white(p)?;
         let fm = match a.mode {

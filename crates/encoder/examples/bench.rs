@@ -1,0 +1,107 @@
+//! Throughput of the encoder with random weights in ViT-B/32 or ViT-B/16 shapes (no download).
+//!
+//!     cargo run --release -p clipgrasp-encoder --example bench -- <b32|b16> <forward|baseline|window|dense> [N]
+//!
+//! baseline (build with `--features bench-baseline`): the same as forward with
+//! candle-transformers' CLIP (the reference point);
+//! forward: N images of 224x224 through the image tower in batches of 32 (images/s);
+//! window: the sliding-window encoder (window 40, stride 8) on a square image with N crops
+//! (crops/s, crop + resize + forward); dense: N MaskCLIP passes on an 800x800 image at input
+//! size 448 (images/s). Prints one JSON line.
+
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use clipgrasp_encoder::features::DenseParams;
+use clipgrasp_encoder::{Clip, ClipConfig, ClipModel, WindowParams};
+use image::RgbImage;
+
+fn cfg_of(arch: &str) -> ClipConfig {
+    match arch {
+        "b16" => ClipConfig::vit_b16(),
+        _ => ClipConfig::vit_b32(),
+    }
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let arch = args.get(1).map(String::as_str).unwrap_or("b32");
+    let what = args.get(2).map(String::as_str).unwrap_or("forward");
+    let n: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(64);
+    let clip = Clip::from_model(ClipModel::random(cfg_of(arch), 1)?, arch)?;
+    let img = |w: u32, h: u32| {
+        RgbImage::from_fn(w, h, |x, y| {
+            image::Rgb([(x * 7) as u8, (y * 5) as u8, ((x ^ y) * 3) as u8])
+        })
+    };
+    let threads = rayon::current_num_threads();
+    #[cfg(feature = "bench-baseline")]
+    if what == "baseline" {
+        // candle-transformers' CLIP image tower on the same random weights, same batches
+        use candle_transformers::models::clip as ct;
+        let map = ClipModel::random_tensors(&cfg_of(arch), 1)?;
+        let vb = candle_nn::VarBuilder::from_tensors(map, candle_core::DType::F32, &Device::Cpu);
+        let mut c = ct::ClipConfig::vit_base_patch32();
+        if arch == "b16" {
+            c.vision_config.patch_size = 16;
+        }
+        let m = ct::ClipModel::new(vb, &c)?;
+        let b = 32usize;
+        let x = Tensor::randn(0f32, 1f32, (b, 3, 224, 224), &Device::Cpu)?;
+        m.get_image_features(&x.narrow(0, 0, 2)?)?;
+        let t = Instant::now();
+        let mut done = 0;
+        while done < n {
+            let k = b.min(n - done);
+            m.get_image_features(&x.narrow(0, 0, k)?)?;
+            done += k;
+        }
+        let secs = t.elapsed().as_secs_f64();
+        println!(
+            "{}",
+            serde_json::json!({"arch": arch, "what": "baseline (candle-transformers clip)",
+                "count": n, "seconds": secs, "rate": n as f64 / secs, "unit": "images/s",
+                "threads": threads})
+        );
+        return Ok(());
+    }
+    let (count, secs, unit) = match what {
+        "forward" => {
+            let b = 32usize;
+            let x = Tensor::randn(0f32, 1f32, (b, 3, 224, 224), &Device::Cpu)?;
+            clip.model.vision.forward(&x.narrow(0, 0, 2)?)?; // warm-up
+            let t = Instant::now();
+            let mut done = 0;
+            while done < n {
+                let k = b.min(n - done);
+                clip.model.vision.forward(&x.narrow(0, 0, k)?)?;
+                done += k;
+            }
+            (n, t.elapsed().as_secs_f64(), "images/s")
+        }
+        "window" => {
+            let side = ((n as f64).sqrt().ceil() as u32).max(1) * 8;
+            let im = img(side, side);
+            let p = WindowParams::default();
+            let t = Instant::now();
+            let fm = clip.window_features(&im, &p, None)?;
+            (fm.h * fm.w, t.elapsed().as_secs_f64(), "crops/s")
+        }
+        _ => {
+            let im = img(800, 800);
+            let p = DenseParams::default();
+            clip.dense_features(&img(64, 64), &DenseParams { size: 64 })?;
+            let t = Instant::now();
+            for _ in 0..n {
+                clip.dense_features(&im, &p)?;
+            }
+            (n, t.elapsed().as_secs_f64(), "images/s")
+        }
+    };
+    println!(
+        "{}",
+        serde_json::json!({"arch": arch, "what": what, "count": count, "seconds": secs,
+            "rate": count as f64 / secs, "unit": unit, "threads": threads})
+    );
+    Ok(())
+}
