@@ -1,6 +1,8 @@
 //! The encoder's CLI end to end on the committed tiny random CLIP: `clip text|image` JSON,
 //! `encode` (window and dense, cache reuse, index.json), `heatmap2d`, and bad input -> exit 2.
 
+#![allow(clippy::unwrap_used)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

@@ -143,6 +143,7 @@ pub fn load_feature_map(path: &Path) -> Result<LoadedFeatureMap> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

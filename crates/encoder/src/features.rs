@@ -201,7 +201,7 @@ impl Clip {
         }
         let vis = &self.model.vision;
         let input = p.input_size.unwrap_or(vis.image_size);
-        if input == 0 || input % vis.patch != 0 {
+        if input == 0 || !input.is_multiple_of(vis.patch) {
             return Err(EncoderError::Invalid(format!(
                 "crop input size {input} must be a positive multiple of the patch size {}",
                 vis.patch
@@ -319,6 +319,7 @@ impl Clip {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -8,16 +8,28 @@ use crate::features::FeatureMap;
 
 /// A compact polynomial approximation of the Turbo colormap (Mikhailov 2019), `t` in [0, 1].
 pub fn turbo(t: f32) -> [u8; 3] {
-    let t = t.clamp(0.0, 1.0);
-    let r = 0.13572138
-        + t * (4.6153926 + t * (-42.66032 + t * (132.13108 + t * (-152.94239 + t * 59.28638))));
-    let g = 0.09140261
-        + t * (2.19418839
-            + t * (4.84296658 + t * (-14.18503333 + t * (4.27729857 + t * 2.82956604))));
-    let b = 0.1066733
-        + t * (12.64194608
-            + t * (-60.58204836 + t * (110.36276771 + t * (-89.90310912 + t * 27.34824973))));
-    let c = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+    let t = t.clamp(0.0, 1.0) as f64;
+    let poly = |c: [f64; 6]| c[0] + t * (c[1] + t * (c[2] + t * (c[3] + t * (c[4] + t * c[5]))));
+    let r = poly([
+        0.13572138, 4.6153926, -42.66032, 132.13108, -152.94239, 59.28638,
+    ]);
+    let g = poly([
+        0.09140261,
+        2.19418839,
+        4.84296658,
+        -14.18503333,
+        4.27729857,
+        2.82956604,
+    ]);
+    let b = poly([
+        0.1066733,
+        12.64194608,
+        -60.58204836,
+        110.36276771,
+        -89.90310912,
+        27.34824973,
+    ]);
+    let c = |v: f64| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
     [c(r), c(g), c(b)]
 }
 
@@ -61,6 +73,7 @@ pub fn side_by_side(panels: &[RgbImage]) -> RgbImage {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

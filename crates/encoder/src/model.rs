@@ -622,7 +622,7 @@ impl VisionTower {
     fn embed(&self, pixels: &Tensor) -> Result<(Tensor, usize, usize)> {
         let (b, c, h, w) = pixels.dims4()?;
         let p = self.patch;
-        if c != self.channels || h % p != 0 || w % p != 0 || h == 0 || w == 0 {
+        if c != self.channels || !h.is_multiple_of(p) || !w.is_multiple_of(p) || h == 0 || w == 0 {
             return Err(EncoderError::Invalid(format!(
                 "pixel batch {:?}: need {} channels and sides that are multiples of {p}",
                 pixels.dims(),

@@ -277,6 +277,7 @@ pub fn resize_bicubic_pil(img: &RgbImage, out_w: usize, out_h: usize) -> RgbImag
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

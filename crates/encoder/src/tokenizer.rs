@@ -318,6 +318,7 @@ fn parse_merges<'a>(lines: impl Iterator<Item = &'a str>) -> Vec<(String, String
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

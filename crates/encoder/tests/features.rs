@@ -2,6 +2,8 @@
 //! on the crop, geometry and normalisation hold, multi-scale averages, dense maps have the patch
 //! grid; loader errors name what is wrong.
 
+#![allow(clippy::unwrap_used)]
+
 use std::path::{Path, PathBuf};
 
 use clipgrasp_encoder::features::{window_crop, DenseParams};

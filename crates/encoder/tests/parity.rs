@@ -2,6 +2,8 @@
 //! the same random CLIP in the HF layout, image / text embeddings, MaskCLIP dense features,
 //! preprocessing and tokenizer ids.
 
+#![allow(clippy::unwrap_used)]
+
 use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
