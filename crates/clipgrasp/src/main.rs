@@ -38,6 +38,12 @@ enum Command {
     Grasp(cmd::grasp::GraspArgs),
     /// ROS1 node: text queries in, grasp pose / trajectory / markers out (`--features ros`).
     Ros(cmd::ros::RosArgs),
+    /// CLIP embeddings of texts or images (JSON lines).
+    Clip(cmd::clip::ClipArgs),
+    /// Per-pixel CLIP feature maps of a dataset (sliding window or dense MaskCLIP), cached.
+    Encode(cmd::encode::EncodeArgs),
+    /// Window-size comparison heatmaps of one image for one text (the paper's Fig. 3).
+    Heatmap2d(cmd::encode::Heatmap2dArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -49,6 +55,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Panda(a) => cmd::panda::run(a),
         Command::Grasp(a) => cmd::grasp::run(a),
         Command::Ros(a) => cmd::ros::run(a),
+        Command::Clip(a) => cmd::clip::run(a),
+        Command::Encode(a) => cmd::encode::run_encode(a),
+        Command::Heatmap2d(a) => cmd::encode::run_heatmap2d(a),
     }
 }
 

@@ -1,5 +1,7 @@
 //! One module per subcommand.
 
+pub mod clip;
+pub mod encode;
 pub mod eval;
 pub mod grasp;
 pub mod panda;
