@@ -72,16 +72,15 @@ pub fn load_rgba(path: &Path, downscale: u32) -> Result<RgbaImage> {
 }
 
 fn open(path: &Path) -> Result<image::DynamicImage> {
-    image::open(path).map_err(|e| match e {
-        image::ImageError::IoError(source) => DataError::Io {
-            path: path.to_path_buf(),
-            source,
-        },
-        other => DataError::Image {
-            path: path.to_path_buf(),
-            message: other.to_string(),
-        },
-    })
+    image::open(path).map_err(|e| image_error(path, e))
+}
+
+/// Maps an `image` error to [`DataError`] naming `path`.
+pub(crate) fn image_error(path: &Path, e: image::ImageError) -> DataError {
+    match e {
+        image::ImageError::IoError(source) => DataError::Io { path: path.to_path_buf(), source },
+        other => DataError::Image { path: path.to_path_buf(), message: other.to_string() },
+    }
 }
 
 fn check_downscale(path: &Path, w: u32, h: u32, downscale: u32) -> Result<u32> {
@@ -98,53 +97,13 @@ fn check_downscale(path: &Path, w: u32, h: u32, downscale: u32) -> Result<u32> {
 /// Loads `path`, composites alpha over `background`, and downsamples by `downscale` (>= 1)
 /// with a `k x k` box filter (the output is `floor(w / k) x floor(h / k)`).
 pub fn load_rgb(path: &Path, background: [f32; 3], downscale: u32) -> Result<RgbImage> {
-    let img = image::open(path).map_err(|e| match e {
-        image::ImageError::IoError(source) => DataError::Io {
-            path: path.to_path_buf(),
-            source,
-        },
-        other => DataError::Image {
-            path: path.to_path_buf(),
-            message: other.to_string(),
-        },
-    })?;
-    let rgba = img.to_rgba32f();
-    let (w, h) = rgba.dimensions();
-    let k = downscale.max(1);
-    let (ow, oh) = (w / k, h / k);
-    if ow == 0 || oh == 0 {
-        return Err(DataError::Image {
-            path: path.to_path_buf(),
-            message: format!("{w}x{h} image is smaller than the downscale factor {k}"),
-        });
-    }
-    let raw = rgba.as_raw();
-    let composite = |x: u32, y: u32| -> [f32; 3] {
-        let i = ((y * w + x) * 4) as usize;
-        let a = raw[i + 3];
-        [0, 1, 2].map(|c| raw[i + c] * a + background[c] * (1.0 - a))
-    };
-    let inv = 1.0 / (k * k) as f32;
-    let mut pixels = Vec::with_capacity((ow * oh) as usize);
-    for oy in 0..oh {
-        for ox in 0..ow {
-            let mut acc = [0.0f32; 3];
-            for dy in 0..k {
-                for dx in 0..k {
-                    let p = composite(ox * k + dx, oy * k + dy);
-                    for c in 0..3 {
-                        acc[c] += p[c];
-                    }
-                }
-            }
-            pixels.push(acc.map(|v| v * inv));
-        }
-    }
-    Ok(RgbImage {
-        width: ow,
-        height: oh,
-        pixels,
-    })
+    let rgba = load_rgba(path, downscale)?;
+    let pixels = rgba
+        .pixels
+        .iter()
+        .map(|p| [0, 1, 2].map(|c| p[c] + (1.0 - p[3]) * background[c]))
+        .collect();
+    Ok(RgbImage { width: rgba.width, height: rgba.height, pixels })
 }
 
 #[cfg(test)]

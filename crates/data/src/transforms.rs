@@ -7,7 +7,8 @@ use glam::Vec3;
 use rayon::prelude::*;
 use serde::Deserialize;
 
-use crate::{image_io::load_rgb, image_io::load_rgba, DataError, Result, RgbImage, RgbaImage};
+use crate::image_io::{image_error, load_rgb, load_rgba};
+use crate::{DataError, Result, RgbImage, RgbaImage};
 
 /// Which on-disk format a dataset was read from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -73,16 +74,7 @@ struct RawFrame {
 }
 
 fn image_size(path: &Path) -> Result<(u32, u32)> {
-    image::image_dimensions(path).map_err(|e| match e {
-        image::ImageError::IoError(source) => DataError::Io {
-            path: path.to_path_buf(),
-            source,
-        },
-        other => DataError::Image {
-            path: path.to_path_buf(),
-            message: other.to_string(),
-        },
-    })
+    image::image_dimensions(path).map_err(|e| image_error(path, e))
 }
 
 /// Reads a Blender or nerfstudio `transforms*.json`. Poses are validated (finite, rigid);
