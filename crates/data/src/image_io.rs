@@ -78,8 +78,14 @@ fn open(path: &Path) -> Result<image::DynamicImage> {
 /// Maps an `image` error to [`DataError`] naming `path`.
 pub(crate) fn image_error(path: &Path, e: image::ImageError) -> DataError {
     match e {
-        image::ImageError::IoError(source) => DataError::Io { path: path.to_path_buf(), source },
-        other => DataError::Image { path: path.to_path_buf(), message: other.to_string() },
+        image::ImageError::IoError(source) => DataError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+        other => DataError::Image {
+            path: path.to_path_buf(),
+            message: other.to_string(),
+        },
     }
 }
 
@@ -103,7 +109,11 @@ pub fn load_rgb(path: &Path, background: [f32; 3], downscale: u32) -> Result<Rgb
         .iter()
         .map(|p| [0, 1, 2].map(|c| p[c] + (1.0 - p[3]) * background[c]))
         .collect();
-    Ok(RgbImage { width: rgba.width, height: rgba.height, pixels })
+    Ok(RgbImage {
+        width: rgba.width,
+        height: rgba.height,
+        pixels,
+    })
 }
 
 #[cfg(test)]

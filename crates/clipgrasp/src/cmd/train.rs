@@ -27,7 +27,8 @@ pub struct RgbArgs {
     /// Downscale images by this integer factor (area filter).
     #[arg(long)]
     pub downscale: Option<u32>,
-    /// Training time budget in seconds (the schedule is compressed to fit).
+    /// Training time budget in seconds (the schedule is compressed to fit). Without
+    /// --max-steps, the step limit is lifted: the run trains for exactly this long.
     #[arg(long)]
     pub max_seconds: Option<f64>,
     /// Number of steps of the full schedule.
@@ -66,6 +67,9 @@ fn train_rgb(a: RgbArgs) -> Result<()> {
         }
         if let Some(s) = a.max_seconds {
             c.rgb.max_seconds = Some(s);
+            if a.max_steps.is_none() {
+                c.rgb.max_steps = u64::MAX;
+            }
         }
         if let Some(s) = a.max_steps {
             c.rgb.max_steps = s;
@@ -93,6 +97,10 @@ fn train_rgb(a: RgbArgs) -> Result<()> {
         };
         if let Some(s) = a.max_seconds {
             rgb.max_seconds = Some(s);
+            if a.max_steps.is_none() {
+                // A time budget alone means: train for that long, however many steps it takes.
+                rgb.max_steps = u64::MAX;
+            }
         }
         if let Some(s) = a.max_steps {
             rgb.max_steps = s;
@@ -156,15 +164,13 @@ struct LogLine {
 }
 
 fn train_loop(t: &mut Trainer, out: &Path) -> Result<()> {
-    let total = t.cfg.max_steps;
-    let bar = indicatif::ProgressBar::new(total);
+    // The bar shows schedule progress (steps or time, whichever is further along).
+    let bar = indicatif::ProgressBar::new(1000);
     bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    bar.set_position(t.state.step);
+    bar.set_position((t.progress() * 1000.0) as u64);
     let tty = std::io::stderr().is_terminal();
     let log_path = out.join("train_log.jsonl");
     let mut log = std::fs::OpenOptions::new()
@@ -180,7 +186,7 @@ fn train_loop(t: &mut Trainer, out: &Path) -> Result<()> {
         n_acc += 1;
         rays_acc += s.rays;
         secs_acc += s.seconds;
-        bar.set_position(t.state.step);
+        bar.set_position((t.progress() * 1000.0) as u64);
         if t.state.step.is_multiple_of(t.cfg.log_every) || t.done() {
             let psnr = clipgrasp_field::metrics::psnr_from_mse(sse_acc / n_acc as f64);
             let rays_per_s = rays_acc as f64 / secs_acc.max(1e-9);
@@ -191,8 +197,8 @@ fn train_loop(t: &mut Trainer, out: &Path) -> Result<()> {
                 0.0
             };
             bar.set_message(format!(
-                "{:.0} rays/s  psnr {psnr:.2}  stage {}  eta {:.0}s",
-                rays_per_s, t.state.stage, eta
+                "step {}  {:.0} rays/s  psnr {psnr:.2}  stage {}  eta {:.0}s",
+                t.state.step, rays_per_s, t.state.stage, eta
             ));
             let line = LogLine {
                 step: t.state.step,
