@@ -563,7 +563,6 @@ impl Trainer {
         let bc2 = 1.0 - b2.powi(a.t.min(i32::MAX as u64) as i32);
         let (lr_d, lr_s) = (self.cfg.lr_density * f / bc1, self.cfg.lr_sh * f / bc1);
         let ch = self.field.channels();
-        let n = self.field.density.len();
         // Split every array at the same point boundaries so each part owns a disjoint range.
         let parts = (rayon::current_num_threads() * 4).max(1);
         let mut bounds: Vec<usize> = (1..parts)
@@ -595,7 +594,6 @@ impl Trainer {
             gd.push(split(density, 1));
             gs.push(split(sh, ch));
         }
-        let _ = n;
         // Transpose buffer-major to part-major.
         let mut gd_parts: Vec<Vec<&mut [f32]>> = (0..idx_parts.len()).map(|_| Vec::new()).collect();
         let mut gs_parts: Vec<Vec<&mut [f32]>> = (0..idx_parts.len()).map(|_| Vec::new()).collect();
