@@ -20,6 +20,8 @@ pub enum Format {
 /// One posed image.
 #[derive(Clone, Debug)]
 pub struct Frame {
+    /// `file_path` as written in the JSON.
+    pub file_path: String,
     /// Image file, resolved against the JSON's folder.
     pub image_path: PathBuf,
     /// File name of the frame without extension (`r_12` for `./train/r_12`): names outputs.
@@ -197,6 +199,7 @@ pub fn load_transforms(path: &Path) -> Result<Dataset> {
             )));
         }
         frames.push(Frame {
+            file_path: f.file_path.clone(),
             image_path,
             stem,
             camera,

@@ -72,31 +72,14 @@ pub struct EncodeArgs {
 /// Frame image paths of a Blender or nerfstudio `transforms.json`, relative to its folder.
 /// Blender `file_path`s have no extension: `.png` is appended when the path as given is not a
 /// file. (Private stop-gap until the dataset crate's loader is used.)
+/// `(file_path as written, resolved image path)` of every frame of a transforms file.
 fn frame_paths(data: &Path) -> anyhow::Result<Vec<(String, PathBuf)>> {
-    let s = std::fs::read_to_string(data).with_context(|| format!("reading {}", data.display()))?;
-    let v: serde_json::Value =
-        serde_json::from_str(&s).with_context(|| format!("{}: invalid JSON", data.display()))?;
-    let frames = v
-        .get("frames")
-        .and_then(|f| f.as_array())
-        .with_context(|| format!("{}: no `frames` array", data.display()))?;
-    let root = data.parent().unwrap_or(Path::new("."));
-    let mut out = Vec::with_capacity(frames.len());
-    for (k, f) in frames.iter().enumerate() {
-        let fp = f
-            .get("file_path")
-            .and_then(|p| p.as_str())
-            .with_context(|| format!("{}: frame {k} has no file_path", data.display()))?;
-        let mut p = root.join(fp);
-        if !p.is_file() && p.extension().is_none() {
-            p = root.join(format!("{fp}.png"));
-        }
-        out.push((fp.to_string(), p));
-    }
-    if out.is_empty() {
-        bail!("{}: no frames", data.display());
-    }
-    Ok(out)
+    let ds = clipgrasp_data::load_transforms(data)?;
+    Ok(ds
+        .frames
+        .into_iter()
+        .map(|f| (f.file_path, f.image_path))
+        .collect())
 }
 
 /// Decode with alpha composited on white (the NeRF-synthetic convention).
