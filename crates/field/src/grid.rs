@@ -2,7 +2,7 @@
 //! them, as in DVGO: Sun et al., "Direct Voxel Grid Optimization", CVPR 2022) and the
 //! occupancy bitfield used to skip empty space while marching.
 
-use clipgrasp_core::Aabb;
+use clipgrasp_core::{Aabb, Ray};
 use glam::Vec3;
 
 /// Where the grid points are. Voxels are cubes of side [`GridGeom::voxel`]; point `(i, j, k)`
@@ -229,6 +229,74 @@ pub fn block_exit(b: [usize; 3], o: Vec3, inv_d: Vec3) -> f32 {
     let t0 = (lo - o) * inv_d;
     let t1 = (hi - o) * inv_d;
     t0.max(t1).min_element()
+}
+
+fn safe_recip(d: Vec3) -> Vec3 {
+    let f = |v: f32| {
+        if v.abs() < 1e-12 {
+            1e12f32.copysign(v)
+        } else {
+            1.0 / v
+        }
+    };
+    Vec3::new(f(d.x), f(d.y), f(d.z))
+}
+
+/// Marches `ray` through the occupied cells of `geom` at a fixed `step` (first sample at
+/// `t0 + jitter * step`, `t0` where the ray enters the box), jumping over empty cells and
+/// blocks, calling `f(t, cell)` for each sample; `f` returns `false` to stop (early
+/// termination).
+#[inline(always)]
+pub fn march(
+    geom: &GridGeom,
+    occ: &Occupancy,
+    ray: &Ray,
+    step: f32,
+    jitter: f32,
+    mut f: impl FnMut(f32, &Cell) -> bool,
+) {
+    let Some((t0, t1)) = geom.aabb.intersect(ray) else {
+        return;
+    };
+    let inv_vox = 1.0 / geom.voxel;
+    let oq = (ray.origin - geom.aabb.min) * inv_vox;
+    let dq = ray.dir * inv_vox;
+    let inv_dq = safe_recip(dq);
+    let lim = [geom.res[0] - 2, geom.res[1] - 2, geom.res[2] - 2];
+    let (sk, sj, si) = (1usize, geom.res[2], geom.res[1] * geom.res[2]);
+    let mut t = t0 + jitter * step;
+    while t < t1 {
+        let q = oq + dq * t;
+        match occ.query(q) {
+            Query::Occupied => {}
+            Query::EmptyCell => {
+                t += step;
+                continue;
+            }
+            Query::EmptyBlock(b) => {
+                let te = block_exit(b, oq, inv_dq);
+                t += ((te - t) / step).ceil().max(1.0) * step;
+                continue;
+            }
+        }
+        let qc = [q.x.max(0.0), q.y.max(0.0), q.z.max(0.0)];
+        let i = (qc[0] as usize).min(lim[0]);
+        let j = (qc[1] as usize).min(lim[1]);
+        let k = (qc[2] as usize).min(lim[2]);
+        let frac = [
+            (qc[0] - i as f32).clamp(0.0, 1.0),
+            (qc[1] - j as f32).clamp(0.0, 1.0),
+            (qc[2] - k as f32).clamp(0.0, 1.0),
+        ];
+        let cell = Cell {
+            base: (i * si + j * sj + k * sk) as u32,
+            frac,
+        };
+        if !f(t, &cell) {
+            return;
+        }
+        t += step;
+    }
 }
 
 #[cfg(test)]

@@ -11,7 +11,7 @@
 use clipgrasp_core::{Aabb, Ray};
 use glam::Vec3;
 
-use crate::grid::{block_exit, trilinear_weights, Cell, GridGeom, Occupancy, Query};
+use crate::grid::{trilinear_weights, Cell, GridGeom, Occupancy};
 use crate::sh;
 
 /// Grid radiance field. `sh` is laid out `[point][channel r,g,b][basis]`.
@@ -127,17 +127,6 @@ fn sigmoid(x: f32) -> f32 {
 /// reference lengths.
 pub fn shift_for_alpha(alpha: f32, step_over_ref: f32) -> f32 {
     ((1.0 - alpha).powf(-1.0 / step_over_ref) - 1.0).ln()
-}
-
-fn safe_recip(d: Vec3) -> Vec3 {
-    let f = |v: f32| {
-        if v.abs() < 1e-12 {
-            1e12f32.copysign(v)
-        } else {
-            1.0 / v
-        }
-    };
-    Vec3::new(f(d.x), f(d.y), f(d.z))
 }
 
 impl RadianceField {
@@ -323,7 +312,7 @@ impl RadianceField {
     }
 
     /// Marches `ray` through the occupied cells of the grid, calling `f(t, cell)` for each
-    /// sample; `f` returns `false` to stop (early termination).
+    /// sample; `f` returns `false` to stop (early termination). See [`crate::grid::march`].
     #[inline(always)]
     pub fn march(
         &self,
@@ -331,58 +320,9 @@ impl RadianceField {
         ray: &Ray,
         step: f32,
         jitter: f32,
-        mut f: impl FnMut(f32, &Cell) -> bool,
+        f: impl FnMut(f32, &Cell) -> bool,
     ) {
-        let Some((t0, t1)) = self.geom.aabb.intersect(ray) else {
-            return;
-        };
-        let inv_vox = 1.0 / self.geom.voxel;
-        let oq = (ray.origin - self.geom.aabb.min) * inv_vox;
-        let dq = ray.dir * inv_vox;
-        let inv_dq = safe_recip(dq);
-        let lim = [
-            self.geom.res[0] - 2,
-            self.geom.res[1] - 2,
-            self.geom.res[2] - 2,
-        ];
-        let (sk, sj, si) = (
-            1usize,
-            self.geom.res[2],
-            self.geom.res[1] * self.geom.res[2],
-        );
-        let mut t = t0 + jitter * step;
-        while t < t1 {
-            let q = oq + dq * t;
-            match occ.query(q) {
-                Query::Occupied => {}
-                Query::EmptyCell => {
-                    t += step;
-                    continue;
-                }
-                Query::EmptyBlock(b) => {
-                    let te = block_exit(b, oq, inv_dq);
-                    t += ((te - t) / step).ceil().max(1.0) * step;
-                    continue;
-                }
-            }
-            let qc = [q.x.max(0.0), q.y.max(0.0), q.z.max(0.0)];
-            let i = (qc[0] as usize).min(lim[0]);
-            let j = (qc[1] as usize).min(lim[1]);
-            let k = (qc[2] as usize).min(lim[2]);
-            let frac = [
-                (qc[0] - i as f32).clamp(0.0, 1.0),
-                (qc[1] - j as f32).clamp(0.0, 1.0),
-                (qc[2] - k as f32).clamp(0.0, 1.0),
-            ];
-            let cell = Cell {
-                base: (i * si + j * sj + k * sk) as u32,
-                frac,
-            };
-            if !f(t, &cell) {
-                return;
-            }
-            t += step;
-        }
+        crate::grid::march(&self.geom, occ, ray, step, jitter, f)
     }
 
     #[inline(always)]

@@ -16,6 +16,7 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::adam::split_at_bounds;
 use crate::checkpoint::{self, CheckpointError, TrainState};
 use crate::grid::{GridGeom, Occupancy};
 use crate::rgb::{shift_for_alpha, train_ray, Grads, MarchParams, RadianceField};
@@ -680,24 +681,4 @@ impl Trainer {
         )
         .map_err(|source| TrainError::Write { path: o, source })
     }
-}
-
-/// Splits `s` (rows of `stride` values, one per grid point) at the point indices `bounds`,
-/// returning each part with the index of its first point.
-fn split_at_bounds<'a>(
-    s: &'a mut [f32],
-    bounds: &[usize],
-    stride: usize,
-) -> Vec<(usize, &'a mut [f32])> {
-    let mut out = Vec::with_capacity(bounds.len() + 1);
-    let mut rest = s;
-    let mut lo = 0usize;
-    for &bd in bounds {
-        let (a, b) = std::mem::take(&mut rest).split_at_mut((bd - lo) * stride);
-        out.push((lo, a));
-        rest = b;
-        lo = bd;
-    }
-    out.push((lo, rest));
-    out
 }

@@ -23,6 +23,9 @@ pub enum Mode {
     Window,
     /// MaskCLIP dense features: one forward per image.
     Dense,
+    /// Ground truth of a generated scene (`--scene`): each cell gets the normalised mean of
+    /// the text embeddings of its ground-truth description's phrasings.
+    Oracle,
 }
 
 impl Mode {
@@ -30,6 +33,7 @@ impl Mode {
         match self {
             Mode::Window => "window",
             Mode::Dense => "dense",
+            Mode::Oracle => "oracle",
         }
     }
 }
@@ -37,13 +41,16 @@ impl Mode {
 /// `clipgrasp encode`
 #[derive(Args, Debug)]
 pub struct EncodeArgs {
-    /// Dataset `transforms.json` (Blender or nerfstudio layout).
-    #[arg(long)]
-    pub data: PathBuf,
+    /// Dataset `transforms.json` (Blender or nerfstudio layout); window and dense modes.
+    #[arg(long, required_unless_present = "scene")]
+    pub data: Option<PathBuf>,
+    /// Generated scene folder (with `scene.json`); oracle mode, every view is encoded.
+    #[arg(long, conflicts_with = "data")]
+    pub scene: Option<PathBuf>,
     /// Model folder (HF layout) or hub id.
     #[arg(long)]
     pub model: String,
-    /// window (paper) or dense (MaskCLIP).
+    /// window (paper), dense (MaskCLIP) or oracle (ground truth of a generated scene).
     #[arg(long, value_enum, default_value = "window")]
     pub mode: Mode,
     /// Window side in pixels.
@@ -83,7 +90,7 @@ fn frame_paths(data: &Path) -> anyhow::Result<Vec<(String, PathBuf)>> {
 }
 
 /// Decode with alpha composited on white (the NeRF-synthetic convention).
-fn load_on_white(path: &Path) -> anyhow::Result<RgbImage> {
+pub(crate) fn load_on_white(path: &Path) -> anyhow::Result<RgbImage> {
     let img =
         image::open(path).with_context(|| format!("{}: cannot read image", path.display()))?;
     if !img.color().has_alpha() {
@@ -99,7 +106,16 @@ fn load_on_white(path: &Path) -> anyhow::Result<RgbImage> {
 }
 
 pub fn run_encode(a: EncodeArgs) -> anyhow::Result<()> {
-    let frames = frame_paths(&a.data)?;
+    if a.mode == Mode::Oracle {
+        return super::oracle::run(&a);
+    }
+    let Some(data) = a.data.clone() else {
+        bail!(
+            "--data <transforms.json> is required in {} mode (--scene is for oracle mode)",
+            a.mode.name()
+        );
+    };
+    let frames = frame_paths(&data)?;
     for (_, p) in &frames {
         if !p.is_file() {
             bail!("frame image {} does not exist", p.display());
@@ -121,7 +137,7 @@ pub fn run_encode(a: EncodeArgs) -> anyhow::Result<()> {
     }
     let settings = match a.mode {
         Mode::Window => serde_json::to_value(&wp)?,
-        Mode::Dense => serde_json::to_value(&dp)?,
+        Mode::Dense | Mode::Oracle => serde_json::to_value(&dp)?,
     };
     let settings_s = settings.to_string();
     let clip = Clip::load(&a.model).with_context(|| format!("loading CLIP from {}", a.model))?;
@@ -164,7 +180,7 @@ pub fn run_encode(a: EncodeArgs) -> anyhow::Result<()> {
                 ((w as usize / a.stride) * (h as usize / a.stride) * wp.windows().len()) as u64
             })
             .sum(),
-        Mode::Dense => todo.len() as u64,
+        Mode::Dense | Mode::Oracle => todo.len() as u64,
     };
     let pb = ProgressBar::new(total);
     pb.set_style(
@@ -182,7 +198,7 @@ pub fn run_encode(a: EncodeArgs) -> anyhow::Result<()> {
         let img = load_on_white(p)?;
         let fm = match a.mode {
             Mode::Window => clip.window_features(&img, &wp, Some(&pb))?,
-            Mode::Dense => {
+            Mode::Dense | Mode::Oracle => {
                 let f = clip.dense_features(&img, &dp)?;
                 pb.inc(1);
                 f
@@ -206,7 +222,7 @@ pub fn run_encode(a: EncodeArgs) -> anyhow::Result<()> {
         "grid": "feature cell (i, j) (row, column) of a file is centred at pixel \
                  ((j + 0.5) * cell_w, (i + 0.5) * cell_h); cell_w, cell_h in each file's metadata \
                  (window mode: cell = stride)",
-        "data": a.data.display().to_string(),
+        "data": data.display().to_string(),
         "frames": index_frames,
     });
     write_atomic(

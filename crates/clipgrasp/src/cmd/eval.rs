@@ -1,4 +1,5 @@
-//! `clipgrasp eval rgb`: PSNR and SSIM of a trained radiance field on held-out views.
+//! `clipgrasp eval rgb`: PSNR and SSIM of a trained radiance field on held-out views;
+//! `clipgrasp eval grounding`: text grounding against a generated scene's ground truth.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -16,6 +17,33 @@ use super::render::{render_frame, save_view};
 pub enum EvalCommand {
     /// PSNR / SSIM of the radiance field against the images of a transforms file.
     Rgb(EvalRgbArgs),
+    /// Text grounding against a generated scene's ground truth, for every opacity mode.
+    Grounding(EvalGroundingArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct EvalGroundingArgs {
+    /// Run folder with both fields.
+    #[arg(long)]
+    pub run: PathBuf,
+    /// The generated scene the run was trained on (with `scene.json`).
+    #[arg(long)]
+    pub scene: PathBuf,
+    /// Queries file (JSON list of {text, minus?, kind, targets}); default: derived from scene.json.
+    #[arg(long)]
+    pub queries: Option<PathBuf>,
+    /// Relevancy: lerf or raw.
+    #[arg(long, default_value = "lerf")]
+    pub score: clipgrasp_query::Score,
+    /// Opacity modes to evaluate, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "product,feature,rgb")]
+    pub opacity: Vec<clipgrasp_field::feature::Opacity>,
+    /// Text encoder (default: the run's).
+    #[arg(long)]
+    pub model: Option<String>,
+    /// Output JSON (default: `<RUN>/eval_grounding.json`, plus `.md` beside it).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -60,7 +88,43 @@ struct EvalReport {
 pub fn run(cmd: EvalCommand) -> Result<()> {
     match cmd {
         EvalCommand::Rgb(a) => eval_rgb(a),
+        EvalCommand::Grounding(a) => eval_grounding(a),
     }
+}
+
+fn eval_grounding(a: EvalGroundingArgs) -> Result<()> {
+    use clipgrasp_query::eval::{evaluate, markdown, read_queries, EvalParams};
+    if a.opacity.is_empty() {
+        anyhow::bail!("--opacity: give at least one mode");
+    }
+    let engine = clipgrasp_query::QueryEngine::open(&a.run, a.model.as_deref())
+        .with_context(|| format!("opening {}", a.run.display()))?;
+    let queries = a.queries.as_deref().map(read_queries).transpose()?;
+    let params = EvalParams {
+        score: a.score,
+        modes: a.opacity.clone(),
+        ..EvalParams::default()
+    };
+    let t = Instant::now();
+    let report = evaluate(&engine, &a.scene, queries, &params, |line| {
+        eprintln!("{line}")
+    })?;
+    let out = a.out.unwrap_or_else(|| a.run.join("eval_grounding.json"));
+    write_json_atomic(&out, &report)?;
+    let md = markdown(&report);
+    let md_path = out.with_extension("md");
+    let tmp = md_path.with_extension("md.tmp");
+    std::fs::write(&tmp, &md)
+        .and_then(|_| std::fs::rename(&tmp, &md_path))
+        .with_context(|| format!("cannot write {}", md_path.display()))?;
+    println!("{md}");
+    eprintln!(
+        "evaluated in {:.1}s: {} and {}",
+        t.elapsed().as_secs_f64(),
+        out.display(),
+        md_path.display()
+    );
+    Ok(())
 }
 
 fn eval_rgb(a: EvalRgbArgs) -> Result<()> {

@@ -1,4 +1,5 @@
-//! `clipgrasp train rgb`: trains the radiance field of a run folder.
+//! `clipgrasp train rgb`: trains the radiance field of a run folder (`train feature`: see
+//! `train_feature.rs`).
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -14,6 +15,9 @@ use clipgrasp_field::train::{RgbConfig, TrainImages, Trainer};
 pub enum TrainCommand {
     /// Train the radiance field (density sigma1 + colour) on posed images.
     Rgb(RgbArgs),
+    /// Train the CLIP feature field (features + sigma2) on feature maps, against a trained
+    /// radiance field.
+    Feature(super::train_feature::FeatureArgs),
 }
 
 #[derive(Args, Debug)]
@@ -48,6 +52,7 @@ pub struct RgbArgs {
 pub fn run(cmd: TrainCommand) -> Result<()> {
     match cmd {
         TrainCommand::Rgb(a) => train_rgb(a),
+        TrainCommand::Feature(a) => super::train_feature::train_feature(a),
     }
 }
 

@@ -1,0 +1,600 @@
+//! Grounding evaluated against the ground truth of a generated scene (`scene.json` plus the
+//! instance and part maps of its test views), for every opacity mode.
+//!
+//! Prompts derived from `scene.json` (or read from a file):
+//! - class: "a {noun}", targets every object of the class;
+//! - colour + class: "a {colour} {noun}";
+//! - attribute: "a {colour} object", targets the objects of that main colour (objects whose
+//!   accent colour it is are neither positives nor negatives);
+//! - part: "the {part} of a {noun}" minus "a {noun}", targets that part of every object of the
+//!   class.
+//!
+//! Metrics:
+//! - 3D localisation: the highest-relevancy surface point lies in a target's oriented box grown
+//!   by `box_margin` (objects: the object box; parts: the part box);
+//! - 2D localisation (LERF's metric) on every test view where a target covers at least
+//!   `min_mask_pixels`: the highest-relevancy pixel lies in the target mask;
+//! - mIoU: the heatmap thresholded at half of the view's range against the target mask, mean
+//!   over (query, view) pairs; boundary IoU: the same restricted to the pixels within
+//!   `boundary_px` of the mask's edge (where sigma1 * sigma2 and sigma2 alone differ most);
+//! - attribute precision / recall: an object is retrieved when at least `attribute_fraction` of
+//!   its surface points are kept by the grounding.
+
+use std::collections::{BTreeMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clipgrasp_field::feature::Opacity;
+use clipgrasp_synth::gt::SceneGt;
+use clipgrasp_synth::io::{read_scene, read_view, ViewGt};
+use glam::Vec3;
+use serde::{Deserialize, Serialize};
+
+use crate::engine::{GroundRequest, QueryEngine, QueryError};
+use crate::ground::{threshold, GroundParams};
+use crate::relevancy::Score;
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Query(#[from] QueryError),
+    #[error(transparent)]
+    Synth(#[from] clipgrasp_synth::SynthError),
+    #[error("{path}: {message}")]
+    Queries { path: PathBuf, message: String },
+    #[error("the run {run} was not trained on the scene {scene}: {missing} of its {total} training images are not among the scene's views")]
+    OtherScene {
+        run: PathBuf,
+        scene: PathBuf,
+        missing: usize,
+        total: usize,
+    },
+    #[error("{path}: cannot read: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// What a query asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QueryKind {
+    Class,
+    ColourClass,
+    Attribute,
+    Part,
+}
+
+/// A target: an object, or one of its parts (global part id).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TargetRef {
+    pub instance: u16,
+    #[serde(default)]
+    pub part: Option<u16>,
+}
+
+/// One evaluation prompt and what it should find.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalQuery {
+    pub text: String,
+    #[serde(default)]
+    pub minus: Option<String>,
+    pub kind: QueryKind,
+    pub targets: Vec<TargetRef>,
+    /// Objects that count neither as positives nor negatives (attribute queries).
+    #[serde(default)]
+    pub ignore: Vec<u16>,
+}
+
+/// Evaluation settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalParams {
+    pub score: Score,
+    pub ground: GroundParams,
+    /// Margin of the target boxes for 3D localisation (world units).
+    pub box_margin: f32,
+    /// Views where the target covers fewer pixels are skipped for 2D metrics.
+    pub min_mask_pixels: usize,
+    /// Half-width in pixels of the boundary band.
+    pub boundary_px: i32,
+    /// Share of an object's surface points that must be kept for it to be retrieved.
+    pub attribute_fraction: f32,
+    pub modes: Vec<Opacity>,
+}
+
+impl Default for EvalParams {
+    fn default() -> Self {
+        Self {
+            score: Score::Lerf,
+            ground: GroundParams::default(),
+            box_margin: 0.01,
+            min_mask_pixels: 20,
+            boundary_px: 2,
+            attribute_fraction: 0.25,
+            modes: Opacity::ALL.to_vec(),
+        }
+    }
+}
+
+/// Prompts derived from a scene's ground truth (deduplicated, in a stable order).
+pub fn derive_queries(gt: &SceneGt) -> Vec<EvalQuery> {
+    let mut by_text: BTreeMap<String, EvalQuery> = BTreeMap::new();
+    let mut add = |text: String, minus: Option<String>, kind, t: TargetRef, ignore: Vec<u16>| {
+        let e = by_text.entry(text.clone()).or_insert_with(|| EvalQuery {
+            text,
+            minus,
+            kind,
+            targets: vec![],
+            ignore,
+        });
+        if !e.targets.contains(&t) {
+            e.targets.push(t);
+        }
+    };
+    let article = clipgrasp_synth::describe::with_article;
+    for o in &gt.objects {
+        let obj = TargetRef {
+            instance: o.id,
+            part: None,
+        };
+        add(article(&o.noun), None, QueryKind::Class, obj, vec![]);
+        add(
+            article(&format!("{} {}", o.colour, o.noun)),
+            None,
+            QueryKind::ColourClass,
+            obj,
+            vec![],
+        );
+        let ignore: Vec<u16> = gt
+            .objects
+            .iter()
+            .filter(|x| x.colour != o.colour && x.accent_colour.as_deref() == Some(&o.colour))
+            .map(|x| x.id)
+            .collect();
+        add(
+            article(&format!("{} object", o.colour)),
+            None,
+            QueryKind::Attribute,
+            obj,
+            ignore,
+        );
+        for p in o.parts.iter().filter(|p| !p.main) {
+            add(
+                format!("the {} of {}", p.name, article(&o.noun)),
+                Some(article(&o.noun)),
+                QueryKind::Part,
+                TargetRef {
+                    instance: o.id,
+                    part: Some(p.id),
+                },
+                vec![],
+            );
+        }
+    }
+    let mut v: Vec<EvalQuery> = by_text.into_values().collect();
+    v.sort_by(|a, b| a.kind.cmp(&b.kind).then(a.text.cmp(&b.text)));
+    v
+}
+
+/// Reads a queries file: a JSON list of [`EvalQuery`] or `{"queries": [...]}`.
+pub fn read_queries(path: &Path) -> Result<Vec<EvalQuery>, EvalError> {
+    let text = std::fs::read_to_string(path).map_err(|source| EvalError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    #[derive(Deserialize)]
+    struct Wrapped {
+        queries: Vec<EvalQuery>,
+    }
+    let q: Vec<EvalQuery> = serde_json::from_str(&text)
+        .or_else(|_| serde_json::from_str::<Wrapped>(&text).map(|w| w.queries))
+        .map_err(|e| EvalError::Queries {
+            path: path.to_path_buf(),
+            message: format!("not a list of queries ({{text, minus?, kind, targets}}): {e}"),
+        })?;
+    if q.iter().any(|q| q.text.trim().is_empty()) {
+        return Err(EvalError::Queries {
+            path: path.to_path_buf(),
+            message: "a query has an empty text".into(),
+        });
+    }
+    Ok(q)
+}
+
+/// Result of one query under one mode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct QueryResult {
+    pub text: String,
+    pub minus: Option<String>,
+    pub kind: QueryKind,
+    pub hit_3d: bool,
+    pub best_point: Option<[f32; 3]>,
+    pub hits_2d: usize,
+    pub views_2d: usize,
+    pub iou: Option<f32>,
+    pub ground_ms: f64,
+}
+
+/// Accuracy per query kind (`None` when there was no query of the kind).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ByKind {
+    pub class: Option<f32>,
+    pub colour_class: Option<f32>,
+    pub attribute: Option<f32>,
+    pub part: Option<f32>,
+    pub all: Option<f32>,
+}
+
+/// All metrics of one opacity mode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModeReport {
+    pub opacity: Opacity,
+    pub loc_3d: ByKind,
+    pub loc_2d: ByKind,
+    pub miou: Option<f32>,
+    pub boundary_iou: Option<f32>,
+    pub attribute_precision: Option<f32>,
+    pub attribute_recall: Option<f32>,
+    pub ground_ms_mean: f64,
+    pub ground_ms_max: f64,
+    pub heatmap_ms_mean: f64,
+    pub surface_points: usize,
+    pub queries: Vec<QueryResult>,
+}
+
+/// The whole evaluation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub run: PathBuf,
+    pub scene: PathBuf,
+    pub seed: u64,
+    pub model: String,
+    pub encoder_mode: String,
+    pub params: EvalParams,
+    pub queries: usize,
+    pub test_views: usize,
+    pub modes: Vec<ModeReport>,
+}
+
+fn mean(v: &[f32]) -> Option<f32> {
+    (!v.is_empty()).then(|| v.iter().sum::<f32>() / v.len() as f32)
+}
+
+fn frac(hits: &[(QueryKind, bool)], kind: Option<QueryKind>) -> Option<f32> {
+    let sel: Vec<f32> = hits
+        .iter()
+        .filter(|(k, _)| kind.is_none_or(|w| w == *k))
+        .map(|&(_, h)| if h { 1.0 } else { 0.0 })
+        .collect();
+    mean(&sel)
+}
+
+fn by_kind(hits: &[(QueryKind, bool)]) -> ByKind {
+    ByKind {
+        class: frac(hits, Some(QueryKind::Class)),
+        colour_class: frac(hits, Some(QueryKind::ColourClass)),
+        attribute: frac(hits, Some(QueryKind::Attribute)),
+        part: frac(hits, Some(QueryKind::Part)),
+        all: frac(hits, None),
+    }
+}
+
+fn target_box<'a>(gt: &'a SceneGt, t: &TargetRef) -> Option<&'a clipgrasp_synth::Obb> {
+    let o = gt.object(t.instance)?;
+    match t.part {
+        None => Some(&o.obb),
+        Some(pid) => o.parts.iter().find(|p| p.id == pid).map(|p| &p.obb),
+    }
+}
+
+fn target_mask(view: &ViewGt, q: &EvalQuery) -> Vec<bool> {
+    (0..view.instance.len())
+        .map(|k| {
+            q.targets
+                .iter()
+                .any(|t| view.instance[k] == t.instance && t.part.is_none_or(|p| view.part[k] == p))
+        })
+        .collect()
+}
+
+/// Pixels within `r` of a change of the mask.
+fn boundary_band(mask: &[bool], w: usize, h: usize, r: i32) -> Vec<bool> {
+    let mut band = vec![false; mask.len()];
+    for y in 0..h as i32 {
+        for x in 0..w as i32 {
+            let m = mask[y as usize * w + x as usize];
+            let mut edge = false;
+            'n: for dy in -r..=r {
+                for dx in -r..=r {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if nx >= 0
+                        && ny >= 0
+                        && nx < w as i32
+                        && ny < h as i32
+                        && mask[ny as usize * w + nx as usize] != m
+                    {
+                        edge = true;
+                        break 'n;
+                    }
+                }
+            }
+            band[y as usize * w + x as usize] = edge;
+        }
+    }
+    band
+}
+
+fn iou(pred: &[bool], mask: &[bool], within: Option<&[bool]>) -> Option<f32> {
+    let (mut i, mut u) = (0usize, 0usize);
+    for k in 0..mask.len() {
+        if within.is_some_and(|b| !b[k]) {
+            continue;
+        }
+        i += (pred[k] && mask[k]) as usize;
+        u += (pred[k] || mask[k]) as usize;
+    }
+    (u > 0).then(|| i as f32 / u as f32)
+}
+
+/// Checks that the run's training images are views of the scene.
+pub fn check_scene(engine: &QueryEngine, scene_dir: &Path, gt: &SceneGt) -> Result<(), EvalError> {
+    let mut shas = HashSet::new();
+    for v in &gt.views {
+        let p = scene_dir.join(&v.rgb);
+        let bytes = std::fs::read(&p).map_err(|source| EvalError::Io { path: p, source })?;
+        shas.insert(clipgrasp_encoder::cache::sha256_hex(&bytes));
+    }
+    let run = &engine.run.config.image_sha256;
+    let missing = run.iter().filter(|s| !shas.contains(*s)).count();
+    if missing > 0 {
+        return Err(EvalError::OtherScene {
+            run: engine.dir.clone(),
+            scene: scene_dir.to_path_buf(),
+            missing,
+            total: run.len(),
+        });
+    }
+    Ok(())
+}
+
+/// Runs the evaluation; `progress` is called with a line per finished stage.
+pub fn evaluate(
+    engine: &QueryEngine,
+    scene_dir: &Path,
+    queries: Option<Vec<EvalQuery>>,
+    params: &EvalParams,
+    mut progress: impl FnMut(&str),
+) -> Result<EvalReport, EvalError> {
+    let gt = read_scene(scene_dir)?;
+    check_scene(engine, scene_dir, &gt)?;
+    let queries = queries.unwrap_or_else(|| derive_queries(&gt));
+    let test: Vec<usize> = (0..gt.views.len())
+        .filter(|&k| gt.views[k].split == "test")
+        .collect();
+    let views: Vec<ViewGt> = test
+        .iter()
+        .map(|&k| read_view(scene_dir, &gt, k))
+        .collect::<Result<_, _>>()?;
+    let embedded: Vec<_> = queries
+        .iter()
+        .map(|q| engine.embed(&q.text, q.minus.as_deref(), &[]))
+        .collect::<Result<_, _>>()?;
+    let scorers: Vec<_> = embedded
+        .iter()
+        .map(|e| engine.scorer(e, params.score))
+        .collect::<Result<_, _>>()?;
+    let mut modes = Vec::new();
+    for &mode in &params.modes {
+        let cloud = engine.surface_cloud(mode);
+        progress(&format!(
+            "{mode}: surface cloud of {} points",
+            cloud.points.len()
+        ));
+        // 3D grounding per query.
+        let mut results: Vec<QueryResult> = Vec::new();
+        let mut tp_fp_fn = (0usize, 0usize, 0usize);
+        for (q, sc) in queries.iter().zip(&scorers) {
+            let mut req = GroundRequest::new(&q.text);
+            req.minus = q.minus.clone();
+            req.score = params.score;
+            req.opacity = mode;
+            req.params = params.ground.clone();
+            let g = engine.ground_with(&req, sc, &cloud, 0.0, Instant::now());
+            let best = g.best.as_ref().map(|b| b.point);
+            let hit_3d = best.is_some_and(|p| {
+                q.targets.iter().any(|t| {
+                    target_box(&gt, t)
+                        .is_some_and(|b| b.contains(Vec3::from_array(p), params.box_margin))
+                })
+            });
+            if q.kind == QueryKind::Attribute {
+                let scores = sc.score_all(&cloud.features, cloud.dim);
+                let thr = threshold(g.relevancy_range, params.ground.keep);
+                for o in &gt.objects {
+                    if q.ignore.contains(&o.id) {
+                        continue;
+                    }
+                    let (mut n, mut k) = (0usize, 0usize);
+                    for (p, &s) in cloud.points.iter().zip(&scores) {
+                        if o.obb.contains(Vec3::from_array(*p), params.box_margin) {
+                            n += 1;
+                            k += (s >= thr) as usize;
+                        }
+                    }
+                    let retrieved = n > 0 && k as f32 >= params.attribute_fraction * n as f32;
+                    let positive = q.targets.iter().any(|t| t.instance == o.id);
+                    match (retrieved, positive) {
+                        (true, true) => tp_fp_fn.0 += 1,
+                        (true, false) => tp_fp_fn.1 += 1,
+                        (false, true) => tp_fp_fn.2 += 1,
+                        _ => {}
+                    }
+                }
+            }
+            results.push(QueryResult {
+                text: q.text.clone(),
+                minus: q.minus.clone(),
+                kind: q.kind,
+                hit_3d,
+                best_point: best,
+                hits_2d: 0,
+                views_2d: 0,
+                iou: None,
+                ground_ms: g.timing_ms.ground,
+            });
+        }
+        // 2D metrics on the test views.
+        let mut ious: Vec<Vec<f32>> = vec![vec![]; queries.len()];
+        let mut bious = Vec::new();
+        let mut heat_ms = Vec::new();
+        for view in &views {
+            let t = Instant::now();
+            let fv = engine.run.render_features(&view.camera, mode);
+            heat_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            let (w, h) = (view.width() as usize, view.height() as usize);
+            for (qi, (q, sc)) in queries.iter().zip(&scorers).enumerate() {
+                let mask = target_mask(view, q);
+                if mask.iter().filter(|&&m| m).count() < params.min_mask_pixels {
+                    continue;
+                }
+                let scores = sc.score_all(&fv.features, fv.dim);
+                let (mut lo, mut hi, mut arg) = (f32::INFINITY, f32::NEG_INFINITY, 0usize);
+                for (k, &s) in scores.iter().enumerate() {
+                    lo = lo.min(s);
+                    if s > hi {
+                        hi = s;
+                        arg = k;
+                    }
+                }
+                let r = &mut results[qi];
+                r.views_2d += 1;
+                r.hits_2d += mask[arg] as usize;
+                let thr = threshold([lo, hi], 0.5);
+                let pred: Vec<bool> = scores.iter().map(|&s| s >= thr).collect();
+                if let Some(v) = iou(&pred, &mask, None) {
+                    ious[qi].push(v);
+                }
+                let band = boundary_band(&mask, w, h, params.boundary_px);
+                if let Some(v) = iou(&pred, &mask, Some(&band)) {
+                    bious.push(v);
+                }
+            }
+        }
+        for (r, v) in results.iter_mut().zip(&ious) {
+            r.iou = mean(v);
+        }
+        let hits3: Vec<(QueryKind, bool)> = results.iter().map(|r| (r.kind, r.hit_3d)).collect();
+        // 2D: each (query, view) pair counts once.
+        let mut hits2 = Vec::new();
+        for r in &results {
+            for k in 0..r.views_2d {
+                hits2.push((r.kind, k < r.hits_2d));
+            }
+        }
+        let all_ious: Vec<f32> = ious.iter().flatten().copied().collect();
+        let gms: Vec<f64> = results.iter().map(|r| r.ground_ms).collect();
+        let (tp, fp, fneg) = tp_fp_fn;
+        let report = ModeReport {
+            opacity: mode,
+            loc_3d: by_kind(&hits3),
+            loc_2d: by_kind(&hits2),
+            miou: mean(&all_ious),
+            boundary_iou: mean(&bious),
+            attribute_precision: (tp + fp > 0).then(|| tp as f32 / (tp + fp) as f32),
+            attribute_recall: (tp + fneg > 0).then(|| tp as f32 / (tp + fneg) as f32),
+            ground_ms_mean: gms.iter().sum::<f64>() / gms.len().max(1) as f64,
+            ground_ms_max: gms.iter().copied().fold(0.0, f64::max),
+            heatmap_ms_mean: heat_ms.iter().sum::<f64>() / heat_ms.len().max(1) as f64,
+            surface_points: cloud.points.len(),
+            queries: results,
+        };
+        progress(&format!(
+            "{mode}: 3D localisation {:.0}% (class {}, colour+class {}, part {}), 2D {:.0}%",
+            100.0 * report.loc_3d.all.unwrap_or(0.0),
+            pct(report.loc_3d.class),
+            pct(report.loc_3d.colour_class),
+            pct(report.loc_3d.part),
+            100.0 * report.loc_2d.all.unwrap_or(0.0)
+        ));
+        modes.push(report);
+    }
+    Ok(EvalReport {
+        run: engine.dir.clone(),
+        scene: scene_dir.to_path_buf(),
+        seed: gt.seed,
+        model: engine.run.config.model.clone(),
+        encoder_mode: engine.run.config.encoder_mode.clone(),
+        params: params.clone(),
+        queries: queries.len(),
+        test_views: views.len(),
+        modes,
+    })
+}
+
+fn pct(v: Option<f32>) -> String {
+    v.map_or("-".into(), |v| format!("{:.0}%", 100.0 * v))
+}
+
+/// The report as a markdown table (one row per opacity mode).
+pub fn markdown(r: &EvalReport) -> String {
+    let mut s = format!(
+        "Grounding on scene seed {} ({} queries, {} test views), features: {} ({}), score: {}\n\n",
+        r.seed, r.queries, r.test_views, r.model, r.encoder_mode, r.params.score
+    );
+    s += "| opacity | 3D class | 3D colour+class | 3D attribute | 3D part | 2D loc | mIoU | boundary IoU | attr. P | attr. R | ground ms (mean/max) | heatmap ms |\n";
+    s += "|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+    let f = |v: Option<f32>| v.map_or("-".into(), |v| format!("{v:.2}"));
+    for m in &r.modes {
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1}/{:.1} | {:.0} |\n",
+            m.opacity,
+            pct(m.loc_3d.class),
+            pct(m.loc_3d.colour_class),
+            pct(m.loc_3d.attribute),
+            pct(m.loc_3d.part),
+            pct(m.loc_2d.all),
+            f(m.miou),
+            f(m.boundary_iou),
+            f(m.attribute_precision),
+            f(m.attribute_recall),
+            m.ground_ms_mean,
+            m.ground_ms_max,
+            m.heatmap_ms_mean
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn iou_and_boundary_band_by_hand() {
+        // 4x1 strip: mask [1 1 0 0], prediction [0 1 1 0]: IoU = 1/3.
+        let mask = [true, true, false, false];
+        let pred = [false, true, true, false];
+        assert!((iou(&pred, &mask, None).unwrap_or(0.0) - 1.0 / 3.0).abs() < 1e-6);
+        let band = boundary_band(&mask, 4, 1, 1);
+        assert_eq!(band, vec![false, true, true, false]);
+        // Within the band: intersection {1}, union {1, 2}: 0.5.
+        assert!((iou(&pred, &mask, Some(&band)).unwrap_or(0.0) - 0.5).abs() < 1e-6);
+        assert_eq!(iou(&[false; 2], &[false; 2], None), None);
+    }
+
+    #[test]
+    fn kinds_are_averaged_separately() {
+        let hits = [
+            (QueryKind::Class, true),
+            (QueryKind::Class, false),
+            (QueryKind::Part, true),
+        ];
+        let b = by_kind(&hits);
+        assert_eq!(b.class, Some(0.5));
+        assert_eq!(b.part, Some(1.0));
+        assert_eq!(b.attribute, None);
+        assert!((b.all.unwrap_or(0.0) - 2.0 / 3.0).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,307 @@
+//! 3D grounding on a surface point cloud: score every point, keep the relevant ones, cluster
+//! them, and describe each cluster by its centroid and oriented box, in the world frame of the
+//! run. The result is `grounding.json`, the contract with the grasp stage (shared/DESIGN.md,
+//! "Grounding result").
+//!
+//! Kept points: relevancy at least `keep` of the way from the cloud's minimum to its maximum
+//! (relative, so raw cosines and LERF scores are treated alike). Clusters: connected
+//! components of the kept points over a grid of cells of side `cluster_cell` (26-neighbours),
+//! scored by their best relevancy, best first.
+
+use std::collections::HashMap;
+
+use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::relevancy::Score;
+use clipgrasp_field::feature::Opacity;
+
+/// Knobs of grounding (serde defaults; all lengths in world units).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GroundParams {
+    /// Relative relevancy threshold of the kept points, in `[0, 1]`.
+    pub keep: f32,
+    /// Cell side of the clustering grid; 0 = three merge cells of the surface cloud.
+    pub cluster_cell: f32,
+    /// Clusters with fewer points are dropped (unless none is larger).
+    pub min_cluster_points: usize,
+    /// At most this many kept points are written to `points` (the best ones).
+    pub max_points: usize,
+}
+
+impl Default for GroundParams {
+    fn default() -> Self {
+        Self {
+            keep: 0.8,
+            cluster_cell: 0.0,
+            min_cluster_points: 3,
+            max_points: 20_000,
+        }
+    }
+}
+
+/// Oriented box: centre, three unit axes (rows), half extents along them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObbOut {
+    pub center: [f32; 3],
+    pub axes: [[f32; 3]; 3],
+    pub half_extents: [f32; 3],
+}
+
+/// One cluster of the grounded region.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ClusterOut {
+    pub centroid: [f32; 3],
+    /// Best relevancy in the cluster.
+    pub score: f32,
+    /// Mean relevancy of its points.
+    pub mean_score: f32,
+    pub points: usize,
+    pub obb: ObbOut,
+}
+
+/// The most relevant surface point.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BestPoint {
+    pub point: [f32; 3],
+    pub relevancy: f32,
+}
+
+/// Timings in milliseconds.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timing {
+    /// Embedding the texts.
+    pub text: f64,
+    /// Scoring, thresholding and clustering.
+    pub ground: f64,
+}
+
+/// `grounding.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Grounding {
+    pub query: String,
+    pub minus: Option<String>,
+    pub negatives: Vec<String>,
+    pub score: Score,
+    pub opacity: Opacity,
+    /// Always "world": the run's frame.
+    pub frame: String,
+    pub best: Option<BestPoint>,
+    /// Best first.
+    pub clusters: Vec<ClusterOut>,
+    /// Kept points `[x, y, z, relevancy]`, best first.
+    pub points: Vec<[f32; 4]>,
+    /// Minimum and maximum relevancy over the surface cloud.
+    pub relevancy_range: [f32; 2],
+    /// Points of the surface cloud scored.
+    pub surface_points: usize,
+    pub timing_ms: Timing,
+}
+
+/// What [`ground_points`] returns besides the clusters: the keep mask and range.
+#[derive(Clone, Debug)]
+pub struct Grounded {
+    pub clusters: Vec<ClusterOut>,
+    pub best: Option<BestPoint>,
+    pub kept: Vec<u32>,
+    pub range: [f32; 2],
+}
+
+/// Relative threshold: the score at fraction `keep` between `lo` and `hi`.
+pub fn threshold(range: [f32; 2], keep: f32) -> f32 {
+    range[0] + keep.clamp(0.0, 1.0) * (range[1] - range[0])
+}
+
+/// Grounds scored points: keeps, clusters, boxes. `points` and `scores` have the same length.
+pub fn ground_points(
+    points: &[[f32; 3]],
+    scores: &[f32],
+    params: &GroundParams,
+    default_cell: f32,
+) -> Grounded {
+    let mut range = [f32::INFINITY, f32::NEG_INFINITY];
+    let mut best: Option<usize> = None;
+    for (i, &s) in scores.iter().enumerate() {
+        if !s.is_finite() {
+            continue;
+        }
+        range[0] = range[0].min(s);
+        range[1] = range[1].max(s);
+        if best.is_none_or(|b| s > scores[b]) {
+            best = Some(i);
+        }
+    }
+    let Some(best) = best else {
+        return Grounded {
+            clusters: vec![],
+            best: None,
+            kept: vec![],
+            range: [0.0, 0.0],
+        };
+    };
+    let thr = threshold(range, params.keep);
+    let kept: Vec<u32> = (0..scores.len() as u32)
+        .filter(|&i| scores[i as usize] >= thr && scores[i as usize].is_finite())
+        .collect();
+    let cell = if params.cluster_cell > 0.0 {
+        params.cluster_cell
+    } else {
+        default_cell.max(1e-6)
+    };
+    let key = |p: &[f32; 3]| p.map(|v| (v / cell).floor() as i32);
+    let mut cells: HashMap<[i32; 3], Vec<u32>> = HashMap::new();
+    for &i in &kept {
+        cells.entry(key(&points[i as usize])).or_default().push(i);
+    }
+    // Connected components of occupied cells (26-neighbourhood).
+    let mut label: HashMap<[i32; 3], usize> = HashMap::new();
+    let mut comps: Vec<Vec<u32>> = Vec::new();
+    let mut keys: Vec<[i32; 3]> = cells.keys().copied().collect();
+    keys.sort_unstable();
+    for seed in keys {
+        if label.contains_key(&seed) {
+            continue;
+        }
+        let id = comps.len();
+        let mut members = Vec::new();
+        let mut stack = vec![seed];
+        label.insert(seed, id);
+        while let Some(c) = stack.pop() {
+            members.extend_from_slice(&cells[&c]);
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        let n = [c[0] + dx, c[1] + dy, c[2] + dz];
+                        if cells.contains_key(&n) && !label.contains_key(&n) {
+                            label.insert(n, id);
+                            stack.push(n);
+                        }
+                    }
+                }
+            }
+        }
+        comps.push(members);
+    }
+    let largest = comps.iter().map(Vec::len).max().unwrap_or(0);
+    let min_pts = params.min_cluster_points.min(largest);
+    let mut clusters: Vec<ClusterOut> = comps
+        .iter()
+        .filter(|m| m.len() >= min_pts)
+        .map(|m| cluster(points, scores, m))
+        .collect();
+    clusters.sort_by(|a, b| b.score.total_cmp(&a.score).then(b.points.cmp(&a.points)));
+    Grounded {
+        clusters,
+        best: Some(BestPoint {
+            point: points[best],
+            relevancy: scores[best],
+        }),
+        kept,
+        range,
+    }
+}
+
+fn cluster(points: &[[f32; 3]], scores: &[f32], members: &[u32]) -> ClusterOut {
+    let n = members.len() as f64;
+    let mut c = Vector3::<f64>::zeros();
+    let (mut best, mut sum) = (f32::NEG_INFINITY, 0.0f64);
+    for &i in members {
+        let p = points[i as usize];
+        c += Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+        best = best.max(scores[i as usize]);
+        sum += scores[i as usize] as f64;
+    }
+    c /= n;
+    let mut cov = Matrix3::<f64>::zeros();
+    for &i in members {
+        let p = points[i as usize];
+        let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - c;
+        cov += d * d.transpose();
+    }
+    let eig = SymmetricEigen::new(cov / n);
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let mut axes = [[0.0f32; 3]; 3];
+    for (r, &k) in order.iter().enumerate() {
+        let v = eig.eigenvectors.column(k);
+        axes[r] = [v[0] as f32, v[1] as f32, v[2] as f32];
+    }
+    // Right-handed: third axis = first x second.
+    let a0 = Vector3::from(axes[0].map(|v| v as f64));
+    let a1 = Vector3::from(axes[1].map(|v| v as f64));
+    let a2 = a0.cross(&a1);
+    axes[2] = [a2[0] as f32, a2[1] as f32, a2[2] as f32];
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for &i in members {
+        let p = points[i as usize];
+        let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - c;
+        for k in 0..3 {
+            let a = Vector3::from(axes[k].map(|v| v as f64));
+            let t = a.dot(&d);
+            lo[k] = lo[k].min(t);
+            hi[k] = hi[k].max(t);
+        }
+    }
+    let mut center = c;
+    for k in 0..3 {
+        center += Vector3::from(axes[k].map(|v| v as f64)) * (0.5 * (lo[k] + hi[k]));
+    }
+    ClusterOut {
+        centroid: [c[0] as f32, c[1] as f32, c[2] as f32],
+        score: best,
+        mean_score: (sum / n) as f32,
+        points: members.len(),
+        obb: ObbOut {
+            center: [center[0] as f32, center[1] as f32, center[2] as f32],
+            axes,
+            half_extents: [0, 1, 2].map(|k| (0.5 * (hi[k] - lo[k])) as f32),
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two blobs of relevant points 1 m apart, the second more relevant, plus irrelevant
+    /// points: two clusters, the second first, with the right centroids and boxes.
+    #[test]
+    fn two_clusters_sorted_with_centroids_and_boxes() {
+        let mut pts = vec![];
+        let mut sc = vec![];
+        for i in 0..5 {
+            for j in 0..3 {
+                pts.push([i as f32 * 0.01, j as f32 * 0.01, 0.0]);
+                sc.push(0.9);
+                pts.push([1.0 + i as f32 * 0.01, j as f32 * 0.01, 0.5]);
+                sc.push(if i == 2 && j == 1 { 1.0 } else { 0.95 });
+            }
+        }
+        for i in 0..10 {
+            pts.push([0.5, 0.5 + i as f32 * 0.01, 0.0]);
+            sc.push(0.0);
+        }
+        let g = ground_points(&pts, &sc, &GroundParams::default(), 0.015);
+        assert_eq!(g.range, [0.0, 1.0]);
+        assert_eq!(g.kept.len(), 30);
+        assert_eq!(g.clusters.len(), 2);
+        let c0 = &g.clusters[0];
+        assert_eq!((c0.score, c0.points), (1.0, 15));
+        assert!((c0.centroid[0] - 1.02).abs() < 1e-5 && (c0.centroid[2] - 0.5).abs() < 1e-6);
+        // Longest axis along x with half extent 0.02, then y with 0.01, then z with 0.
+        assert!(c0.obb.axes[0][0].abs() > 0.999);
+        assert!((c0.obb.half_extents[0] - 0.02).abs() < 1e-5);
+        assert!((c0.obb.half_extents[1] - 0.01).abs() < 1e-5);
+        assert!(c0.obb.half_extents[2].abs() < 1e-5);
+        assert_eq!(g.best.as_ref().map(|b| b.point), Some([1.02, 0.01, 0.5]));
+        assert!((g.clusters[1].centroid[0] - 0.02).abs() < 1e-5);
+    }
+
+    #[test]
+    fn empty_or_non_finite_scores_give_no_cluster() {
+        let g = ground_points(&[[0.0; 3]], &[f32::NAN], &GroundParams::default(), 0.01);
+        assert!(g.best.is_none() && g.clusters.is_empty());
+        assert!((threshold([1.0, 3.0], 0.5) - 2.0).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,193 @@
+//! Relevancy of a compressed feature to a text query.
+//!
+//! - `raw`: the cosine similarity of the decoded CLIP feature with the text embedding (the
+//!   paper's heatmaps).
+//! - `lerf`: LERF's relevancy (Kerr et al., "LERF: Language Embedded Radiance Fields", ICCV
+//!   2023, Sec. 3.4): against canonical negatives ("object", "things", "stuff", "texture"),
+//!   `min_i exp(tau s_q) / (exp(tau s_q) + exp(tau s_i))` with `s` the cosines and `tau` the
+//!   softmax temperature (10), i.e. `min_i sigmoid(tau (s_q - s_i))`, in `[0, 1]`, 0.5 = no
+//!   better than a negative.
+//! - difference (part) queries: `score(text) - score(minus)` (the paper's "a cup with a handle"
+//!   minus "a cup").
+//!
+//! Every text is projected into the scene's PCA space once ([`Pca::project_query`]); scoring a
+//! point costs a few `D`-dim dot products.
+
+use clipgrasp_field::pca::{NormTerms, Pca, PcaError, ProjectedQuery};
+use serde::{Deserialize, Serialize};
+
+/// LERF's canonical negatives.
+pub const CANONICAL_NEGATIVES: [&str; 4] = ["object", "things", "stuff", "texture"];
+
+/// Softmax temperature of the LERF score.
+pub const LERF_TEMPERATURE: f32 = 10.0;
+
+/// How a text scores a feature.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Score {
+    /// Cosine similarity (the paper).
+    Raw,
+    /// LERF's pairwise softmax against negatives, minimum over them.
+    Lerf,
+}
+
+impl std::str::FromStr for Score {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "raw" => Ok(Score::Raw),
+            "lerf" => Ok(Score::Lerf),
+            _ => Err(format!("unknown score {s:?} (expected raw or lerf)")),
+        }
+    }
+}
+
+impl std::fmt::Display for Score {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Score::Raw => "raw",
+            Score::Lerf => "lerf",
+        })
+    }
+}
+
+/// Text embeddings of one query (all normalised, CLIP dimension).
+#[derive(Clone, Debug, PartialEq)]
+pub struct QueryEmbeddings {
+    pub text: Vec<f32>,
+    pub minus: Option<Vec<f32>>,
+    pub negatives: Vec<Vec<f32>>,
+}
+
+#[derive(Clone, Debug)]
+struct Term {
+    pos: ProjectedQuery,
+    negs: Vec<ProjectedQuery>,
+}
+
+/// A query ready to score compressed features.
+#[derive(Clone, Debug)]
+pub struct Scorer {
+    score: Score,
+    text: Term,
+    minus: Option<Term>,
+    terms: NormTerms,
+}
+
+/// LERF relevancy from the query cosine and the negatives' cosines.
+pub fn lerf_relevancy(s_query: f32, s_negatives: impl IntoIterator<Item = f32>) -> f32 {
+    s_negatives
+        .into_iter()
+        .map(|s| 1.0 / (1.0 + (-LERF_TEMPERATURE * (s_query - s)).exp()))
+        .fold(1.0f32, f32::min)
+}
+
+impl Scorer {
+    pub fn new(pca: &Pca, q: &QueryEmbeddings, score: Score) -> Result<Self, PcaError> {
+        let negs = q
+            .negatives
+            .iter()
+            .map(|n| pca.project_query(n))
+            .collect::<Result<Vec<_>, _>>()?;
+        let term = |t: &[f32]| -> Result<Term, PcaError> {
+            Ok(Term {
+                pos: pca.project_query(t)?,
+                negs: negs.clone(),
+            })
+        };
+        Ok(Self {
+            score,
+            text: term(&q.text)?,
+            minus: q.minus.as_deref().map(term).transpose()?,
+            terms: pca.norm_terms(),
+        })
+    }
+
+    fn term_score(&self, t: &Term, c: &[f32]) -> f32 {
+        let s = t.pos.cosine(c, &self.terms);
+        match self.score {
+            Score::Raw => s,
+            Score::Lerf => lerf_relevancy(s, t.negs.iter().map(|n| n.cosine(c, &self.terms))),
+        }
+    }
+
+    /// Relevancy of the compressed feature `c`.
+    #[inline]
+    pub fn score(&self, c: &[f32]) -> f32 {
+        let a = self.term_score(&self.text, c);
+        match &self.minus {
+            Some(m) => a - self.term_score(m, c),
+            None => a,
+        }
+    }
+
+    /// Scores of `n` features laid out `n x D`.
+    pub fn score_all(&self, features: &[f32], dim: usize) -> Vec<f32> {
+        use rayon::prelude::*;
+        features
+            .par_chunks(dim.max(1))
+            .map(|c| self.score(c))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A PCA that keeps all of R^3 with zero mean and identity basis, scale 1: compressed
+    /// coordinates are the vectors themselves, so every score can be computed by hand.
+    fn identity_pca() -> Pca {
+        Pca {
+            dim: 3,
+            components: 3,
+            mean: vec![0.0; 3],
+            basis: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            scale: 1.0,
+            variance: vec![1.0; 3],
+            explained: 1.0,
+        }
+    }
+
+    #[test]
+    fn raw_lerf_and_difference_against_hand_computed_values() {
+        let pca = identity_pca();
+        let s = std::f32::consts::FRAC_1_SQRT_2;
+        let q = QueryEmbeddings {
+            text: vec![1.0, 0.0, 0.0],
+            minus: None,
+            negatives: vec![vec![0.0, 1.0, 0.0], vec![0.0, 0.0, 1.0]],
+        };
+        let c = [1.0, 1.0, 0.0]; // cos with text = 1/sqrt2, with neg1 = 1/sqrt2, neg2 = 0
+        let raw = Scorer::new(&pca, &q, Score::Raw).expect("scorer");
+        assert!((raw.score(&c) - s).abs() < 1e-6);
+        let lerf = Scorer::new(&pca, &q, Score::Lerf).expect("scorer");
+        // min(sigmoid(10 (s - s)), sigmoid(10 (s - 0))) = min(0.5, 0.99915) = 0.5
+        assert!((lerf.score(&c) - 0.5).abs() < 1e-6);
+        let c2 = [2.0, 0.0, 2.0]; // cos text = 1/sqrt2, neg1 = 0, neg2 = 1/sqrt2
+        assert!((lerf.score(&c2) - 0.5).abs() < 1e-6);
+        let c3 = [1.0, 0.0, 0.0]; // cos text 1, negs 0: sigmoid(10) for both
+        let want = 1.0 / (1.0 + (-10.0f32).exp());
+        assert!((lerf.score(&c3) - want).abs() < 1e-6);
+        // Difference: cos(c, x) - cos(c, y) for c = (1, 1, 0) is 0; for (3, 4, 0) it is -0.2.
+        let d = QueryEmbeddings {
+            minus: Some(vec![0.0, 1.0, 0.0]),
+            ..q.clone()
+        };
+        let diff = Scorer::new(&pca, &d, Score::Raw).expect("scorer");
+        assert!(diff.score(&c).abs() < 1e-6);
+        assert!((diff.score(&[3.0, 4.0, 0.0]) + 0.2).abs() < 1e-6);
+        assert_eq!(diff.score_all(&[3.0, 4.0, 0.0, 1.0, 1.0, 0.0], 3).len(), 2);
+    }
+
+    #[test]
+    fn wrong_dimension_is_an_error() {
+        let q = QueryEmbeddings {
+            text: vec![1.0, 0.0],
+            minus: None,
+            negatives: vec![],
+        };
+        assert!(Scorer::new(&identity_pca(), &q, Score::Raw).is_err());
+    }
+}
