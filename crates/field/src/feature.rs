@@ -114,6 +114,18 @@ pub struct FeatureScene<'a> {
     pub min_transmittance: f32,
 }
 
+/// What a rendered feature ray returns besides the feature.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FeatureRay {
+    /// Accumulated opacity `1 - T_end`.
+    pub opacity: f32,
+    /// `sum_i w_i t_i` (not normalised).
+    pub depth_sum: f32,
+    /// Median depth: the sample where the transmittance first falls to 0.5 or below (the
+    /// surface point; robust to semi-transparent fog in front of it). `None` if it never does.
+    pub median_t: Option<f32>,
+}
+
 /// A kept sample of a training ray.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct FeatureSample {
@@ -299,7 +311,7 @@ impl FeatureScene<'_> {
     }
 
     /// Renders the feature of `ray` under `mode` into `out` (`D` values), background included
-    /// when `with_background`. Returns `(opacity, sum_i w_i t_i)`.
+    /// when `with_background`.
     pub fn render_ray(
         &self,
         mode: Opacity,
@@ -307,10 +319,10 @@ impl FeatureScene<'_> {
         jitter: f32,
         with_background: bool,
         out: &mut [f32],
-    ) -> (f32, f32) {
+    ) -> FeatureRay {
         out.iter_mut().for_each(|v| *v = 0.0);
         let mut trans = 1.0f32;
-        let mut depth = 0.0f32;
+        let mut r = FeatureRay::default();
         let (wt, mt) = (self.weight_threshold, self.min_transmittance);
         self.for_samples(mode, ray, jitter, |t, alpha, _, c, w| {
             let wgt = trans * alpha;
@@ -318,8 +330,12 @@ impl FeatureScene<'_> {
                 return true;
             }
             self.feat.add_feature(c, w, wgt, out);
-            depth += wgt * t;
+            r.depth_sum += wgt * t;
+            let before = trans;
             trans *= 1.0 - alpha;
+            if before > 0.5 && trans <= 0.5 {
+                r.median_t = Some(t);
+            }
             trans > mt
         });
         if with_background {
@@ -327,7 +343,8 @@ impl FeatureScene<'_> {
                 *o += trans * b;
             }
         }
-        (1.0 - trans, depth)
+        r.opacity = 1.0 - trans;
+        r
     }
 }
 
@@ -482,8 +499,17 @@ mod tests {
             let alpha = 1.0 - (-sigma * 0.25f32).exp();
             let t_end = (1.0 - alpha).powi(4);
             let mut out = [0.0f32; 2];
-            let (op, depth) = scene.render_ray(mode, &ray, 0.5, true, &mut out);
+            let r = scene.render_ray(mode, &ray, 0.5, true, &mut out);
+            let (op, depth) = (r.opacity, r.depth_sum);
             assert!((op - (1.0 - t_end)).abs() < 1e-5, "{mode}: opacity {op}");
+            // Transmittance after k samples is (1 - alpha)^k: the median is the first k with
+            // (1 - alpha)^k <= 0.5.
+            let k = (1..=4).find(|&k| (1.0 - alpha).powi(k) <= 0.5);
+            assert_eq!(
+                r.median_t,
+                k.map(|k| 1.125 + 0.25 * (k - 1) as f32),
+                "{mode}"
+            );
             let want = [
                 (1.0 - t_end) * 0.3 + t_end * 1.0,
                 (1.0 - t_end) * -0.6 + t_end * 2.0,
@@ -500,7 +526,7 @@ mod tests {
                 .map(|(i, t)| (1.0 - alpha).powi(i as i32) * alpha * t)
                 .sum();
             assert!((depth - w_depth).abs() < 1e-5, "{mode}: depth {depth}");
-            let (_, _) = scene.render_ray(mode, &ray, 0.5, false, &mut out);
+            scene.render_ray(mode, &ray, 0.5, false, &mut out);
             assert!((out[0] - (1.0 - t_end) * 0.3).abs() < 1e-5);
         }
     }

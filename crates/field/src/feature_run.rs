@@ -140,8 +140,9 @@ pub struct FeatureView {
     pub opacity: Vec<f32>,
 }
 
-/// Surface points of the scene under an opacity mode: for each ray, the expected termination
-/// point and the weight-averaged feature there, merged per cell of side `merge_voxel`.
+/// Surface points of the scene under an opacity mode: for each ray, the median termination
+/// point (transmittance 0.5) and the weight-averaged feature of the ray, merged per cell of
+/// side `merge_voxel`.
 #[derive(Clone, Debug, Default)]
 pub struct SurfaceCloud {
     pub dim: usize,
@@ -180,9 +181,9 @@ impl LoadedFeature {
             .for_each(|(y, (frow, orow))| {
                 for x in 0..w as usize {
                     let ray = camera.pixel_ray(x as u32, y as u32);
-                    let (op, _) =
-                        scene.render_ray(mode, &ray, 0.5, true, &mut frow[x * d..(x + 1) * d]);
-                    orow[x] = op;
+                    orow[x] = scene
+                        .render_ray(mode, &ray, 0.5, true, &mut frow[x * d..(x + 1) * d])
+                        .opacity;
                 }
             });
         FeatureView {
@@ -215,11 +216,12 @@ impl LoadedFeature {
                 for y in (0..cam.height).step_by(stride as usize) {
                     for x in (0..cam.width).step_by(stride as usize) {
                         let ray = cam.pixel_ray(x, y);
-                        let (op, depth) = scene.render_ray(mode, &ray, 0.5, false, &mut f);
+                        let r = scene.render_ray(mode, &ray, 0.5, false, &mut f);
+                        let op = r.opacity;
                         if op < min_opacity {
                             continue;
                         }
-                        let p = ray.at(depth / op);
+                        let p = ray.at(r.median_t.unwrap_or(r.depth_sum / op));
                         v.push((p, f.iter().map(|x| x / op).collect()));
                     }
                 }

@@ -5,7 +5,9 @@ fn main() -> Result<(), String> {
     let mut args = std::env::args().skip(1);
     let dir = args.next().ok_or("usage: bow_clip <DIR> [DIM]")?;
     let dim: usize = match args.next() {
-        Some(d) => d.parse().map_err(|_| format!("DIM {d:?} is not a number"))?,
+        Some(d) => d
+            .parse()
+            .map_err(|_| format!("DIM {d:?} is not a number"))?,
         None => 64,
     };
     clipgrasp_query::testing::write_bag_of_words_clip(std::path::Path::new(&dir), dim, 7)?;

@@ -53,9 +53,16 @@ pub fn draw_text(img: &mut RgbImage, x: u32, y: u32, text: &str, scale: u32, col
 pub const BAR_PANEL: u32 = 48;
 
 /// The overlay: `rgb` (row-major, `[0, 1]`) of `width x height`, relevancy `scores` per pixel.
-/// Colours are normalised to the view's range `[lo, hi]`; pixels in the upper half of it are
-/// blended 60/40 over the render, the rest show the render dimmed.
-pub fn overlay(rgb: &[[f32; 3]], scores: &[f32], width: u32, height: u32) -> RgbImage {
+/// Colours are normalised to the view's range `[lo, hi]`; pixels in the upper half of it (and
+/// above `neutral`, the score of "no better than the negatives": 0.5 for LERF, 0 for a
+/// raw difference query) are blended 60/40 over the render, the rest show the render dimmed.
+pub fn overlay(
+    rgb: &[[f32; 3]],
+    scores: &[f32],
+    width: u32,
+    height: u32,
+    neutral: Option<f32>,
+) -> RgbImage {
     let lo = scores
         .iter()
         .copied()
@@ -75,8 +82,9 @@ pub fn overlay(rgb: &[[f32; 3]], scores: &[f32], width: u32, height: u32) -> Rgb
             let t = ((scores[k] - lo) / span).clamp(0.0, 1.0);
             let c = turbo(t);
             let base = rgb[k].map(|v| v.clamp(0.0, 1.0) * 255.0);
-            let a = if t >= 0.5 { 0.6 } else { 0.0 };
-            let dim = if t >= 0.5 { 1.0 } else { 0.6 };
+            let lit = t >= 0.5 && neutral.is_none_or(|n| scores[k] > n);
+            let a = if lit { 0.6 } else { 0.0 };
+            let dim = if lit { 1.0 } else { 0.6 };
             let px = [0, 1, 2].map(|i| (base[i] * dim * (1.0 - a) + c[i] as f32 * a).round() as u8);
             img.put_pixel(x, y, Rgb(px));
         }
@@ -114,7 +122,11 @@ mod tests {
         let scores: Vec<f32> = (0..w * h)
             .map(|k| if k % w < 10 { 0.0 } else { 1.0 })
             .collect();
-        let img = overlay(&rgb, &scores, w, h);
+        let img = overlay(&rgb, &scores, w, h, None);
+        assert_eq!(
+            overlay(&rgb, &scores, w, h, Some(2.0)).get_pixel(15, 20).0,
+            [77, 77, 77]
+        );
         assert_eq!(img.dimensions(), (w + BAR_PANEL, h));
         // Left half: dimmed grey 0.5 * 255 * 0.6 = 76.5.
         assert_eq!(img.get_pixel(2, 20).0, [77, 77, 77]);

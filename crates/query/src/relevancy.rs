@@ -7,8 +7,12 @@
 //!   `min_i exp(tau s_q) / (exp(tau s_q) + exp(tau s_i))` with `s` the cosines and `tau` the
 //!   softmax temperature (10), i.e. `min_i sigmoid(tau (s_q - s_i))`, in `[0, 1]`, 0.5 = no
 //!   better than a negative.
-//! - difference (part) queries: `score(text) - score(minus)` (the paper's "a cup with a handle"
-//!   minus "a cup").
+//! - difference (part) queries, the paper's "a cup with a handle" minus "a cup": with `raw`,
+//!   `cos(text) - cos(minus)` (the paper's formula); with `lerf`, the minus text joins the
+//!   negatives, `min(lerf(text), sigmoid(tau (s_text - s_minus)))`: high only where the text
+//!   beats both the canonical negatives and the minus text. (The difference of two LERF
+//!   scores would be largest on unrelated objects, where the minus score drops to 0 faster
+//!   than the text's: measured, part localisation 50 % instead of 100 % on seed 101.)
 //!
 //! Every text is projected into the scene's PCA space once ([`Pca::project_query`]); scoring a
 //! point costs a few `D`-dim dot products.
@@ -104,21 +108,21 @@ impl Scorer {
         })
     }
 
-    fn term_score(&self, t: &Term, c: &[f32]) -> f32 {
-        let s = t.pos.cosine(c, &self.terms);
-        match self.score {
-            Score::Raw => s,
-            Score::Lerf => lerf_relevancy(s, t.negs.iter().map(|n| n.cosine(c, &self.terms))),
-        }
-    }
-
     /// Relevancy of the compressed feature `c`.
     #[inline]
     pub fn score(&self, c: &[f32]) -> f32 {
-        let a = self.term_score(&self.text, c);
-        match &self.minus {
-            Some(m) => a - self.term_score(m, c),
-            None => a,
+        let s = self.text.pos.cosine(c, &self.terms);
+        let minus = self.minus.as_ref().map(|m| m.pos.cosine(c, &self.terms));
+        match self.score {
+            Score::Raw => s - minus.unwrap_or(0.0),
+            Score::Lerf => lerf_relevancy(
+                s,
+                self.text
+                    .negs
+                    .iter()
+                    .map(|n| n.cosine(c, &self.terms))
+                    .chain(minus),
+            ),
         }
     }
 
@@ -179,6 +183,15 @@ mod tests {
         assert!(diff.score(&c).abs() < 1e-6);
         assert!((diff.score(&[3.0, 4.0, 0.0]) + 0.2).abs() < 1e-6);
         assert_eq!(diff.score_all(&[3.0, 4.0, 0.0, 1.0, 1.0, 0.0], 3).len(), 2);
+        // LERF difference: the minus text is one more negative. Negatives y (given), z and y
+        // again as the minus text; for (3, 0, 4): s_text 0.6, s_y 0, s_z 0.8, s_minus 0:
+        // min(sigmoid(6), sigmoid(-2), sigmoid(6)) = sigmoid(-2).
+        let ld = Scorer::new(&pca, &d, Score::Lerf).expect("scorer");
+        let want = 1.0 / (1.0 + 2.0f32.exp());
+        assert!((ld.score(&[3.0, 0.0, 4.0]) - want).abs() < 1e-6);
+        // For (4, 3, 0): s_text 0.8, s_y = s_minus 0.6, s_z 0: sigmoid(2).
+        let want = 1.0 / (1.0 + (-2.0f32).exp());
+        assert!((ld.score(&[4.0, 3.0, 0.0]) - want).abs() < 1e-6);
     }
 
     #[test]

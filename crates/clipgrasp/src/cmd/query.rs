@@ -150,7 +150,12 @@ pub fn run(a: QueryArgs) -> Result<()> {
         let scores = engine.heatmap(&cam, &scorer, a.opacity);
         let heat_ms = t.elapsed().as_secs_f64() * 1e3;
         let rgb = engine.render_rgb(&cam);
-        let img = overlay(&rgb.rgb, &scores, cam.width, cam.height);
+        let neutral = match (&a.minus, a.score) {
+            (_, Score::Lerf) => Some(0.5),
+            (Some(_), Score::Raw) => Some(0.0),
+            (None, Score::Raw) => None,
+        };
+        let img = overlay(&rgb.rgb, &scores, cam.width, cam.height, neutral);
         let path = a.out.join(format!("heatmap_{}.png", f.stem));
         let tmp = a.out.join(format!("heatmap_{}.tmp.png", f.stem));
         img.save(&tmp)
