@@ -22,14 +22,13 @@ fi
 B=./target/release/clipgrasp
 for s in "${seeds[@]}"; do
   d=$out/seed$s
-  if [ ! -f "$d/run/eval_grounding.json" ]; then
-    rm -rf "$d"; mkdir -p "$d"
-    $B synth --seed "$s" --out "$d/scene" > "$d/synth.log"
-    $B train rgb --data "$d/scene/transforms_train.json" --out "$d/run" --max-seconds "$rgb_s" > "$d/rgb.log" 2>&1
-    $B encode --mode oracle --scene "$d/scene" --model "$MODEL" --out "$d/features" > "$d/encode.log" 2>&1
-    $B train feature --features "$d/features" --out "$d/run" > "$d/feature.log" 2>&1
-    $B eval grounding --run "$d/run" --scene "$d/scene" > "$d/eval.log" 2>&1
-  fi
+  # Each stage runs only when its output is missing (delete a file to redo from there).
+  mkdir -p "$d"
+  [ -f "$d/scene/scene.json" ] || $B synth --seed "$s" --out "$d/scene" --force > "$d/synth.log"
+  [ -f "$d/run/rgb.safetensors" ] || $B train rgb --data "$d/scene/transforms_train.json" --out "$d/run" --max-seconds "$rgb_s" > "$d/rgb.log" 2>&1
+  [ -f "$d/features/index.json" ] || $B encode --mode oracle --scene "$d/scene" --model "$MODEL" --out "$d/features" > "$d/encode.log" 2>&1
+  [ -f "$d/run/feature.safetensors" ] || $B train feature --features "$d/features" --out "$d/run" > "$d/feature.log" 2>&1
+  [ -f "$d/run/eval_grounding.json" ] || $B eval grounding --run "$d/run" --scene "$d/scene" > "$d/eval.log" 2>&1
   echo "seed $s: $(grep -c . "$d/run/eval_grounding.md") lines in $d/run/eval_grounding.md" >&2
 done
 python3 - "$out" "${seeds[@]}" <<'PY'

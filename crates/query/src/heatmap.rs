@@ -49,6 +49,74 @@ pub fn draw_text(img: &mut RgbImage, x: u32, y: u32, text: &str, scale: u32, col
     }
 }
 
+/// Draws a line segment (Bresenham), clipped to the image, `width` pixels thick.
+pub fn draw_line(img: &mut RgbImage, a: [f32; 2], b: [f32; 2], colour: [u8; 3], width: i32) {
+    let (mut x0, mut y0) = (a[0].round() as i64, a[1].round() as i64);
+    let (x1, y1) = (b[0].round() as i64, b[1].round() as i64);
+    // Far-away endpoints (points behind or beside the camera) are not drawn.
+    let lim = 4 * (img.width().max(img.height()) as i64 + 16);
+    if [x0, y0, x1, y1].iter().any(|v| v.abs() > lim) {
+        return;
+    }
+    let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
+    let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
+    let mut err = dx + dy;
+    let r = (width.max(1) - 1) / 2;
+    loop {
+        for oy in -r..=r {
+            for ox in -r..=r {
+                let (px, py) = (x0 + ox as i64, y0 + oy as i64);
+                if px >= 0 && py >= 0 && (px as u32) < img.width() && (py as u32) < img.height() {
+                    img.put_pixel(px as u32, py as u32, Rgb(colour));
+                }
+            }
+        }
+        if x0 == x1 && y0 == y1 {
+            break;
+        }
+        let e2 = 2 * err;
+        if e2 >= dy {
+            err += dy;
+            x0 += sx;
+        }
+        if e2 <= dx {
+            err += dx;
+            y0 += sy;
+        }
+    }
+}
+
+/// Draws the 12 edges of an oriented box (`center`, unit `axes`, `half` extents) seen by
+/// `camera`; edges with an endpoint behind the camera are skipped.
+pub fn draw_box(
+    img: &mut RgbImage,
+    camera: &clipgrasp_core::Camera,
+    center: [f32; 3],
+    axes: [[f32; 3]; 3],
+    half: [f32; 3],
+    colour: [u8; 3],
+) {
+    let c = glam::Vec3::from_array(center);
+    let ax = axes.map(glam::Vec3::from_array);
+    let corner = |i: usize| {
+        let s = |b: usize| if i & (1 << b) != 0 { 1.0 } else { -1.0 };
+        c + ax[0] * half[0] * s(0) + ax[1] * half[1] * s(1) + ax[2] * half[2] * s(2)
+    };
+    for i in 0..8usize {
+        for b in 0..3 {
+            let j = i | (1 << b);
+            if j == i {
+                continue;
+            }
+            if let (Some((p, _)), Some((q, _))) =
+                (camera.project(corner(i)), camera.project(corner(j)))
+            {
+                draw_line(img, p.to_array(), q.to_array(), colour, 2);
+            }
+        }
+    }
+}
+
 /// Width in pixels of the colour-bar panel.
 pub const BAR_PANEL: u32 = 48;
 
@@ -139,6 +207,10 @@ mod tests {
         }
         // The bar's top is turbo(~1), its bottom turbo(~0).
         assert_ne!(img.get_pixel(w + 8, 15).0, img.get_pixel(w + 8, h - 15).0);
+        let mut l = RgbImage::new(5, 5);
+        draw_line(&mut l, [0.0, 0.0], [4.0, 4.0], [9, 9, 9], 1);
+        assert!((0..5).all(|i| l.get_pixel(i, i).0 == [9, 9, 9]));
+        assert_eq!(l.get_pixel(4, 0).0, [0, 0, 0]);
         let mut t = RgbImage::new(8, 6);
         draw_text(&mut t, 0, 0, "1", 1, [255, 0, 0]);
         assert_eq!(t.get_pixel(1, 0).0, [255, 0, 0]);
