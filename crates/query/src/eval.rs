@@ -584,6 +584,59 @@ mod tests {
         assert_eq!(iou(&[false; 2], &[false; 2], None), None);
     }
 
+    /// A scene with two mugs of different colours and a bottle: one class query per class
+    /// (both mugs as targets), one colour + class query per object, attribute queries per
+    /// colour, and part queries for the handle (both mugs), the bottle's neck and cap.
+    #[test]
+    fn prompts_derived_from_scene_json() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let cfg = clipgrasp_synth::SynthConfig {
+            seed: 3,
+            objects: 3,
+            views: 2,
+            size: 16,
+            classes: Some(vec!["mug".into(), "mug".into(), "bottle".into()]),
+            ..Default::default()
+        };
+        let sum = clipgrasp_synth::write_dataset(&cfg, dir.path(), false, &|| {}).expect("synth");
+        let gt = sum.gt;
+        let qs = derive_queries(&gt);
+        let kinds = |k| qs.iter().filter(|q| q.kind == k).count();
+        let nouns: HashSet<&str> = gt.objects.iter().map(|o| o.noun.as_str()).collect();
+        assert_eq!(kinds(QueryKind::Class), nouns.len());
+        let cc: HashSet<(String, String)> = gt
+            .objects
+            .iter()
+            .map(|o| (o.colour.clone(), o.noun.clone()))
+            .collect();
+        assert_eq!(kinds(QueryKind::ColourClass), cc.len());
+        let colours: HashSet<&str> = gt.objects.iter().map(|o| o.colour.as_str()).collect();
+        assert_eq!(kinds(QueryKind::Attribute), colours.len());
+        let parts: HashSet<(String, String)> = gt
+            .objects
+            .iter()
+            .flat_map(|o| {
+                o.parts
+                    .iter()
+                    .filter(|p| !p.main)
+                    .map(|p| (o.noun.clone(), p.name.clone()))
+            })
+            .collect();
+        assert_eq!(kinds(QueryKind::Part), parts.len());
+        let mug = qs
+            .iter()
+            .find(|q| q.text == "a mug")
+            .expect("class query a mug");
+        let mugs = gt.objects.iter().filter(|o| o.class == "mug").count();
+        assert_eq!(mug.targets.len(), mugs);
+        let handle = qs
+            .iter()
+            .find(|q| q.text == "the handle of a mug")
+            .expect("part query");
+        assert_eq!(handle.minus.as_deref(), Some("a mug"));
+        assert!(handle.targets.iter().all(|t| t.part.is_some()));
+    }
+
     #[test]
     fn kinds_are_averaged_separately() {
         let hits = [
