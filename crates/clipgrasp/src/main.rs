@@ -36,6 +36,9 @@ enum Command {
     Panda(cmd::panda::PandaArgs),
     /// Franka Hand grasps + Panda pick trajectory for a grounded region.
     Grasp(cmd::grasp::GraspArgs),
+    /// Ground truth of generated scenes for the grasp stage: grounding, geometry, scoring.
+    #[command(subcommand, name = "grasp-gt")]
+    GraspGt(cmd::grasp_gt::GraspGtCommand),
     /// ROS1 node: text queries in, grasp pose / trajectory / markers out (`--features ros`).
     Ros(cmd::ros::RosArgs),
     /// CLIP embeddings of texts or images (JSON lines).
@@ -54,6 +57,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(args) => cmd::synth::run(args),
         Command::Panda(a) => cmd::panda::run(a),
         Command::Grasp(a) => cmd::grasp::run(a),
+        Command::GraspGt(c) => cmd::grasp_gt::run(c),
         Command::Ros(a) => cmd::ros::run(a),
         Command::Clip(a) => cmd::clip::run(a),
         Command::Encode(a) => cmd::encode::run_encode(a),

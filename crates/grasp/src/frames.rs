@@ -10,8 +10,8 @@
 //! `world_from_nerf` is a similarity (scale, rotation, translation); `world_from_base` is
 //! rigid. Both come from a calibration JSON (or the `scene.json` of a generated scene), in
 //! which each transform is either `{"scale": s, "rotation_xyzw": [..], "translation": [..]}`
-//! (scale optional, default 1) or `{"matrix": [[4 rows of 4]]}` (row-major, last row 0 0 0 1,
-//! the upper 3x3 a rotation times a positive scale). The keys are looked up at the top level
+//! (scale optional, default 1), `{"matrix": [[4 rows of 4]]}` or the bare `[[4 rows of 4]]`
+//! (row-major, last row 0 0 0 1, the upper 3x3 a rotation times a positive scale). The keys are looked up at the top level
 //! of the JSON or under `"calibration"`.
 
 use std::path::{Path, PathBuf};
@@ -198,6 +198,8 @@ pub enum SimilarityJson {
         /// Row-major homogeneous matrix.
         matrix: [[f64; 4]; 4],
     },
+    /// A bare row-major 4x4 array (as a generated scene's `scene.json` writes it).
+    Rows([[f64; 4]; 4]),
     /// Explicit parts.
     Parts {
         /// Uniform scale (default 1).
@@ -218,7 +220,9 @@ impl SimilarityJson {
     /// Validate and convert.
     pub fn to_similarity(&self) -> Result<Similarity, String> {
         match self {
-            SimilarityJson::Matrix { matrix } => Similarity::from_rows(matrix),
+            SimilarityJson::Matrix { matrix } | SimilarityJson::Rows(matrix) => {
+                Similarity::from_rows(matrix)
+            }
             SimilarityJson::Parts {
                 scale,
                 rotation_xyzw: q,
@@ -293,7 +297,7 @@ impl Calibration {
             };
             let j: SimilarityJson = serde_json::from_value(found.clone()).map_err(|e| {
                 bad(format!(
-                    "is neither {{matrix}} nor {{scale, rotation_xyzw, translation}}: {e}"
+                    "is neither {{matrix}}, a 4x4 array nor {{scale, rotation_xyzw, translation}}: {e}"
                 ))
             })?;
             j.to_similarity().map(Some).map_err(bad)
@@ -312,6 +316,42 @@ impl Calibration {
             world_from_nerf,
             world_from_base,
         })
+    }
+
+    /// The table-top height (world z) of a calibration text: `table_height` at the top level
+    /// or under `calibration` (a generated scene's `scene.json` has it); `None` when absent.
+    pub fn table_height_from_json_str(text: &str, path: &Path) -> Result<Option<f64>, FrameError> {
+        let v: serde_json::Value =
+            serde_json::from_str(text).map_err(|source| FrameError::Json {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        let Some(h) = v
+            .get("table_height")
+            .or_else(|| v.get("calibration").and_then(|c| c.get("table_height")))
+        else {
+            return Ok(None);
+        };
+        match h.as_f64() {
+            Some(z) if z.is_finite() => Ok(Some(z)),
+            _ => Err(FrameError::Bad {
+                path: path.to_path_buf(),
+                key: "table_height",
+                reason: format!("is {h}, expected a finite number"),
+            }),
+        }
+    }
+
+    /// Read a calibration (or `scene.json`) file and its optional `table_height`.
+    pub fn load_with_table(path: &Path) -> Result<(Calibration, Option<f64>), FrameError> {
+        let text = std::fs::read_to_string(path).map_err(|source| FrameError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok((
+            Self::from_json_str(&text, path)?,
+            Self::table_height_from_json_str(&text, path)?,
+        ))
     }
 
     /// Read a calibration (or `scene.json`) file.
@@ -411,6 +451,36 @@ mod tests {
         assert!(matches!(
             Calibration::from_json_str("{", path),
             Err(FrameError::Json { .. })
+        ));
+        assert_eq!(
+            Calibration::table_height_from_json_str(text, path).ok(),
+            Some(None)
+        );
+        // A generated scene's scene.json: bare row-major arrays.
+        let scene = r#"{"table_height": 0.0, "world_from_base": [[1,0,0,-0.5],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}"#;
+        let c = Calibration::from_json_str(scene, path).expect("scene.json form");
+        assert!(
+            (c.world_from_base.translation.vector - Vector3::new(-0.5, 0.0, 0.0)).norm() < 1e-12
+        );
+        assert_eq!(c.world_from_nerf, Similarity::identity());
+        assert_eq!(
+            Calibration::table_height_from_json_str(r#"{"table_height": 0.02}"#, path).ok(),
+            Some(Some(0.02))
+        );
+        assert_eq!(
+            Calibration::table_height_from_json_str(
+                r#"{"calibration": {"table_height": -0.5}}"#,
+                path
+            )
+            .ok(),
+            Some(Some(-0.5))
+        );
+        assert!(matches!(
+            Calibration::table_height_from_json_str(r#"{"table_height": "low"}"#, path),
+            Err(FrameError::Bad {
+                key: "table_height",
+                ..
+            })
         ));
     }
 }

@@ -208,6 +208,11 @@ pub struct GraspConfig {
     pub opening_margin: f64,
     /// Step of the march through the occupancy to the far contact (m).
     pub march_step: f64,
+    /// Target points are first moved along their normal onto the occupancy boundary, by at
+    /// most this distance (m); points farther from it seed nothing. A grounding sampled on a
+    /// surface that differs slightly from the occupancy's (σ1 iso-surface, another threshold,
+    /// depth noise) still seeds contacts at the occupancy's own surface.
+    pub surface_snap: f64,
     /// Fingertips must stay this far above the table (m).
     pub table_clearance: f64,
     /// Inflation of the hand model for the clearance score (m).
@@ -238,6 +243,7 @@ impl Default for GraspConfig {
             min_width: 0.004,
             opening_margin: 0.02,
             march_step: 0.001,
+            surface_snap: 0.01,
             table_clearance: 0.005,
             clearance_margin: 0.01,
             max_checked: 300,
@@ -390,13 +396,41 @@ fn tcp_pose(center: &Point3<f64>, y: &Vector3<f64>, z: &Vector3<f64>) -> Isometr
     )
 }
 
+/// Moves `p` along its outward normal `n` onto the occupancy boundary (the midpoint of the
+/// last occupied and the first free step), at most `cfg.surface_snap` away.
+fn snap_to_surface(
+    scene: &dyn SceneGeometry,
+    p: &Point3<f64>,
+    n: &Vector3<f64>,
+    cfg: &GraspConfig,
+) -> Option<Point3<f64>> {
+    let inside = scene.occupied(p);
+    // Inside: walk out along n until free; outside: walk in along -n until occupied.
+    let dir = if inside { *n } else { -n };
+    let steps = (cfg.surface_snap / cfg.march_step).ceil() as usize;
+    (1..=steps.max(1)).find_map(|k| {
+        let q = p + dir * (k as f64 * cfg.march_step);
+        (scene.occupied(&q) != inside).then(|| p + dir * ((k as f64 - 0.5) * cfg.march_step))
+    })
+}
+
 fn candidates_from(
     scene: &dyn SceneGeometry,
-    p1: &Point3<f64>,
+    p0: &Point3<f64>,
     relevancy: f64,
     cfg: &GraspConfig,
     out: &mut Vec<Candidate>,
 ) {
+    let Some(n0) = scene.surface_normal(p0) else {
+        return;
+    };
+    if n0.norm() < 0.5 {
+        return;
+    }
+    let Some(p1) = snap_to_surface(scene, p0, &n0.normalize(), cfg) else {
+        return;
+    };
+    let p1 = &p1;
     let Some(n1) = scene.surface_normal(p1) else {
         return;
     };

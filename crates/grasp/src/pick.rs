@@ -4,6 +4,7 @@
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::field_scene::FieldGeometryConfig;
 use crate::frames::Calibration;
 use crate::grasp::{plan_grasps, Grasp, GraspConfig, GraspError, HandModel, TargetPoint};
 use crate::motion::{plan_motion, Motion, MotionConfig, MotionError};
@@ -20,6 +21,9 @@ pub struct PickConfig {
     pub grasp: GraspConfig,
     /// Motion planner.
     pub motion: MotionConfig,
+    /// The radiance field as scene geometry (`--run`): occupancy threshold, floaters, normals,
+    /// table.
+    pub field: FieldGeometryConfig,
 }
 
 /// Grasps plus the motion of the chosen one.

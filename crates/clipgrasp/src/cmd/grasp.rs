@@ -1,21 +1,30 @@
-//! `clipgrasp grasp --grounding <grounding.json> --scene-geometry <geom.json> --calib <calib.json>
-//! --out <grasp.json>`: Franka Hand grasps on a grounded region, the Panda joint solution and the
+//! `clipgrasp grasp`: Franka Hand grasps on a grounded region, the Panda joint solution and the
 //! pick trajectory (clipgrasp_grasp::pick).
 //!
-//! Until the radiance field lands, the scene's occupancy comes from an analytic geometry file
-//! (`clipgrasp_grasp::scene::AnalyticScene` JSON: boxes and cylinders in the world frame plus the
-//! table height), e.g. made from a generated scene's ground truth.
+//! ```text
+//! clipgrasp grasp --run <RUN> --grounding <grounding.json> [--calib <calib.json|scene.json>] --out <grasp.json>
+//! clipgrasp grasp --scene-geometry <geom.json> --grounding <grounding.json> --calib <calib.json> --out <grasp.json>
+//! clipgrasp grasp --run <RUN> "<text>" [--minus "<text>"] --out <grasp.json>   (needs clipgrasp-query)
+//! ```
+//!
+//! Scene geometry: with `--run`, the σ1 of the run's radiance field
+//! (`clipgrasp_grasp::field_scene::FieldScene`: occupancy by opacity per voxel, normals from
+//! ∇σ1, table from the calibration's `table_height` or the σ1 surface); with
+//! `--scene-geometry`, an analytic file (`clipgrasp_grasp::scene::AnalyticScene` JSON: boxes and
+//! cylinders in the world frame plus the table height), e.g. a generated scene's ground truth
+//! from `clipgrasp grasp-gt geometry`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use clipgrasp_grasp::field_scene::{FieldGeometryConfig, FieldScene};
 use clipgrasp_grasp::frames::Calibration;
 use clipgrasp_grasp::grasp::Grasp;
 use clipgrasp_grasp::grounding::Grounding;
 use clipgrasp_grasp::pick::{plan_pick, PickConfig, PickPlan};
-use clipgrasp_grasp::scene::AnalyticScene;
+use clipgrasp_grasp::scene::{AnalyticScene, SceneGeometry};
 use serde_json::{json, Value};
 
 use super::panda::pose_json;
@@ -23,25 +32,135 @@ use super::panda::pose_json;
 /// `clipgrasp grasp ...`
 #[derive(Args, Debug)]
 pub struct GraspArgs {
-    /// The grounding result (`grounding.json` of `clipgrasp query`).
+    /// Text query, grounded with the run's feature field (needs crate clipgrasp-query; until
+    /// then pass --grounding).
+    #[arg(value_name = "TEXT", conflicts_with = "grounding")]
+    text: Option<String>,
+    /// Part query: the text whose relevancy is subtracted (with TEXT).
+    #[arg(long, requires = "text")]
+    minus: Option<String>,
+    /// The grounding result (`grounding.json` of `clipgrasp query`, or of `clipgrasp grasp-gt
+    /// grounding`).
     #[arg(long)]
-    grounding: PathBuf,
-    /// Scene geometry in the world frame: `{"shapes": [{"box": {..}} | {"cylinder": {..}}], "table_z": z}`.
+    grounding: Option<PathBuf>,
+    /// Radiance-field run folder (`clipgrasp train rgb --out`): its σ1 is the scene geometry.
+    #[arg(long, conflicts_with = "scene_geometry")]
+    run: Option<PathBuf>,
+    /// Analytic scene geometry in the world frame: `{"shapes": [{"box": {..}} | {"cylinder": {..}}], "table_z": z}`.
     #[arg(long)]
-    scene_geometry: PathBuf,
-    /// Calibration (or a generated scene's `scene.json`) with `world_from_base` and optional
-    /// `world_from_nerf` (maps the grounding's coordinates into the world).
+    scene_geometry: Option<PathBuf>,
+    /// Calibration (or a generated scene's `scene.json`) with `world_from_base`, optional
+    /// `world_from_nerf` (maps the run's and the grounding's coordinates into the world) and
+    /// optional `table_height`. With --run it defaults to the `scene.json` beside the run's
+    /// training data, when there is one.
     #[arg(long)]
-    calib: PathBuf,
+    calib: Option<PathBuf>,
     /// Output JSON (written atomically).
     #[arg(long)]
     out: PathBuf,
     /// Number of grasps to report.
     #[arg(long, default_value_t = 5)]
     top_k: usize,
-    /// Planner settings (`PickConfig` JSON: hand, grasp, motion); defaults otherwise.
+    /// Planner settings (`PickConfig` JSON: hand, grasp, motion, field); defaults otherwise.
     #[arg(long)]
     config: Option<PathBuf>,
+}
+
+/// The scene geometry the planner uses.
+pub enum Geometry {
+    /// Analytic shapes from a geometry file.
+    Analytic(AnalyticScene),
+    /// σ1 of a radiance-field run.
+    Field(Box<FieldScene>),
+}
+
+impl Geometry {
+    /// As the planner's trait object.
+    pub fn scene(&self) -> &dyn SceneGeometry {
+        match self {
+            Geometry::Analytic(a) => a,
+            Geometry::Field(f) => f.as_ref(),
+        }
+    }
+
+    /// What it is, for `grasp.json`.
+    pub fn describe(&self) -> Value {
+        match self {
+            Geometry::Analytic(a) => json!({
+                "source": "analytic", "shapes": a.shapes.len(), "table_z": a.table_z,
+            }),
+            Geometry::Field(f) => {
+                let mut v = json!({"source": "run"});
+                v["field"] = serde_json::to_value(f.stats()).unwrap_or(Value::Null);
+                v
+            }
+        }
+    }
+}
+
+/// The calibration file to use: `--calib`, or with `--run` the `scene.json` beside the run's
+/// training data.
+pub fn resolve_calib_path(calib: Option<&Path>, run: Option<&Path>) -> Result<PathBuf> {
+    if let Some(c) = calib {
+        return Ok(c.to_path_buf());
+    }
+    let Some(run) = run else {
+        bail!("--calib <calib.json|scene.json> is required (it holds world_from_base)");
+    };
+    let cfg = clipgrasp_field::run::read_run_config(run)?;
+    let scene = cfg.data.parent().map(|d| d.join("scene.json"));
+    match scene {
+        Some(s) if s.is_file() => {
+            tracing::info!("calibration: {} (beside the run's data)", s.display());
+            Ok(s)
+        }
+        _ => bail!(
+            "--calib is required: the run {} was trained on {}, which has no scene.json beside it",
+            run.display(),
+            cfg.data.display()
+        ),
+    }
+}
+
+/// σ1 of the run in `dir` as scene geometry.
+pub fn load_run_geometry(
+    dir: &Path,
+    calib: &Calibration,
+    table_height: Option<f64>,
+    cfg: &FieldGeometryConfig,
+) -> Result<FieldScene> {
+    let t0 = Instant::now();
+    let loaded = clipgrasp_field::run::open_rgb(dir)?;
+    let t_load = t0.elapsed().as_secs_f64();
+    let scene = FieldScene::new(&loaded.field, calib.world_from_nerf, table_height, cfg)
+        .with_context(|| format!("scene geometry from the run {}", dir.display()))?;
+    let st = scene.stats();
+    tracing::info!(
+        "σ1 geometry of {}: grid {:?}, voxel {:.4} m, {} solid points ({} floater points removed), table {} at {}; loaded in {:.2} s, built in {:.2} s",
+        dir.display(),
+        scene.geom().res,
+        st.voxel_world,
+        st.solid_points,
+        st.removed_points,
+        st.table_source,
+        st.table_z.map_or("-".to_string(), |z| format!("{z:.4}")),
+        t_load,
+        st.build_ms / 1e3
+    );
+    if let (Some(e), Some(z)) = (st.table_field, table_height) {
+        tracing::info!(
+            "σ1 table estimate {:.4} vs calibrated {z:.4} ({:+.1} mm)",
+            e.z,
+            (e.z - z) * 1e3
+        );
+    }
+    Ok(scene)
+}
+
+/// Ground a text query in a run: the feature-field query of crate `clipgrasp-query`, not wired
+/// into the CLI yet.
+pub fn ground_text(_run: Option<&Path>, _text: &str, _minus: Option<&str>) -> Result<Grounding> {
+    bail!("text queries need the feature field (crate clipgrasp-query); pass --grounding")
 }
 
 /// JSON of one grasp in both frames.
@@ -120,39 +239,64 @@ pub fn write_atomic(path: &Path, text: &str) -> Result<()> {
 /// Run `clipgrasp grasp`.
 pub fn run(args: GraspArgs) -> Result<()> {
     let t0 = Instant::now();
-    let grounding = Grounding::load(&args.grounding)?;
-    let calib = Calibration::load(&args.calib)?;
-    let scene = load_geometry(&args.scene_geometry)?;
-    let mut cfg = load_config(args.config.as_deref())?;
     if args.top_k == 0 {
         bail!("--top-k must be at least 1");
     }
+    if args.run.is_none() && args.scene_geometry.is_none() {
+        bail!("scene geometry: pass --run <RUN> (radiance field) or --scene-geometry <geom.json>");
+    }
+    let (grounding, grounding_name) = match (&args.grounding, &args.text) {
+        (Some(g), _) => (Grounding::load(g)?, g.display().to_string()),
+        (None, Some(text)) => (
+            ground_text(args.run.as_deref(), text, args.minus.as_deref())?,
+            format!("{text:?}"),
+        ),
+        (None, None) => bail!("pass --grounding <grounding.json> (or a text query)"),
+    };
+    let calib_path = resolve_calib_path(args.calib.as_deref(), args.run.as_deref())?;
+    let (calib, table_height) = Calibration::load_with_table(&calib_path)?;
+    let mut cfg = load_config(args.config.as_deref())?;
     cfg.grasp.top_k = args.top_k;
     let target = grounding.target_points(&calib.world_from_nerf, 0.01);
     if target.is_empty() {
-        bail!(
-            "grounding {} has no points in its best cluster",
-            args.grounding.display()
-        );
+        bail!("grounding {grounding_name} has no points in its best cluster");
     }
-    let plan = plan_pick(&scene, &target, &calib, &cfg)
+    let t_geom = Instant::now();
+    let geometry = match (&args.run, &args.scene_geometry) {
+        (Some(run), _) => Geometry::Field(Box::new(load_run_geometry(
+            run,
+            &calib,
+            table_height,
+            &cfg.field,
+        )?)),
+        (None, Some(g)) => Geometry::Analytic(load_geometry(g)?),
+        (None, None) => unreachable!("checked above"),
+    };
+    let geom_ms = t_geom.elapsed().as_secs_f64() * 1e3;
+    let t_plan = Instant::now();
+    let plan = plan_pick(geometry.scene(), &target, &calib, &cfg)
         .with_context(|| format!("no pick for \"{}\"", grounding.query))?;
+    let plan_ms = t_plan.elapsed().as_secs_f64() * 1e3;
     let mut out = plan_json(&plan);
     out["query"] = json!(grounding.query);
     out["minus"] = json!(grounding.minus);
     out["target_points"] = json!(target.len());
-    out["timing_ms"] = json!({"total": t0.elapsed().as_secs_f64() * 1e3});
+    out["geometry"] = geometry.describe();
+    out["timing_ms"] = json!({
+        "geometry": geom_ms, "plan": plan_ms, "total": t0.elapsed().as_secs_f64() * 1e3,
+    });
     write_atomic(&args.out, &serde_json::to_string_pretty(&out)?)?;
     let g = &plan.grasps[plan.chosen];
     let p = g.base_from_tcp.translation.vector;
     tracing::info!(
-        "grasp at ({:.3}, {:.3}, {:.3}) in panda_link0, width {:.3} m, score {:.2}; trajectory {:.2} s -> {}",
+        "grasp at ({:.3}, {:.3}, {:.3}) in panda_link0, width {:.3} m, score {:.2}; trajectory {:.2} s; planned in {:.0} ms -> {}",
         p.x,
         p.y,
         p.z,
         g.width,
         g.score,
         plan.motion.points.last().map_or(0.0, |pt| pt.time_from_start),
+        plan_ms,
         args.out.display()
     );
     Ok(())

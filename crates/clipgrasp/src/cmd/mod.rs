@@ -4,6 +4,7 @@ pub mod clip;
 pub mod encode;
 pub mod eval;
 pub mod grasp;
+pub mod grasp_gt;
 pub mod panda;
 pub mod render;
 pub mod ros;

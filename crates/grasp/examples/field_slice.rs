@@ -1,0 +1,53 @@
+//! ASCII slice of a run's σ1 occupancy at height z (debugging aid):
+//! `cargo run --release -p clipgrasp-grasp --example field_slice -- RUN Z X0 X1 Y0 Y1 [ALPHA]`
+//! `#` solid in the field, `+` solid only after filling interiors, `.` free.
+use clipgrasp_grasp::field_scene::{FieldGeometryConfig, FieldScene};
+use clipgrasp_grasp::frames::Similarity;
+use clipgrasp_grasp::nalgebra::Point3;
+use clipgrasp_grasp::scene::SceneGeometry;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let a: Vec<String> = std::env::args().collect();
+    if a.len() < 7 {
+        return Err("usage: field_slice RUN Z X0 X1 Y0 Y1 [ALPHA]".into());
+    }
+    let f: Vec<f64> = a[2..7]
+        .iter()
+        .map(|s| s.parse())
+        .collect::<Result<_, _>>()?;
+    let alpha: f32 = a.get(7).map_or(Ok(0.5), |s| s.parse())?;
+    let loaded = clipgrasp_field::run::open_rgb(std::path::Path::new(&a[1]))?;
+    let mk = |fill| {
+        FieldScene::new(
+            &loaded.field,
+            Similarity::identity(),
+            None,
+            &FieldGeometryConfig {
+                alpha_threshold: alpha,
+                fill_interiors: fill,
+                ..Default::default()
+            },
+        )
+    };
+    let (raw, filled) = (mk(false)?, mk(true)?);
+    let step = 0.004;
+    let mut y = f[3];
+    while y <= f[4] {
+        let mut line = String::new();
+        let mut x = f[1];
+        while x <= f[2] {
+            let p = Point3::new(x, y, f[0]);
+            line.push(if raw.occupied(&p) {
+                '#'
+            } else if filled.occupied(&p) {
+                '+'
+            } else {
+                '.'
+            });
+            x += step;
+        }
+        println!("{y:+.3} {line}");
+        y += step;
+    }
+    Ok(())
+}
