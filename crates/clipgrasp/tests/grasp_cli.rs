@@ -216,3 +216,176 @@ fn ros_without_the_feature_says_how_to_build_it() {
     assert_eq!(rc, 2);
     assert!(err.contains("names"), "{err}");
 }
+
+#[test]
+fn text_queries_and_geometry_sources_are_checked() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let g = write(dir.path(), "grounding.json", &grounding_json());
+    let s = write(dir.path(), "geom.json", GEOMETRY);
+    let c = write(dir.path(), "calib.json", CALIB);
+    let o = write(dir.path(), "grasp.json", "previous");
+    let not_a_run = dir.path().to_string_lossy().to_string();
+    for (args, needle) in [
+        // A text query without --grounding needs the feature field.
+        (
+            vec!["the red can", "--run", &not_a_run, "--calib", &c],
+            "text queries need the feature field (crate clipgrasp-query); pass --grounding",
+        ),
+        (
+            vec![
+                "the red can",
+                "--minus",
+                "a can",
+                "--scene-geometry",
+                &s,
+                "--calib",
+                &c,
+            ],
+            "text queries need the feature field",
+        ),
+        // Text and --grounding, --run and --scene-geometry exclude each other (clap).
+        (
+            vec![
+                "the red can",
+                "--grounding",
+                &g,
+                "--scene-geometry",
+                &s,
+                "--calib",
+                &c,
+            ],
+            "cannot be used with",
+        ),
+        (
+            vec![
+                "--grounding",
+                &g,
+                "--run",
+                &not_a_run,
+                "--scene-geometry",
+                &s,
+            ],
+            "cannot be used with",
+        ),
+        (vec!["--grounding", &g, "--calib", &c], "--run"),
+        (
+            vec!["--grounding", &g, "--run", &not_a_run, "--calib", &c],
+            "not a clipgrasp run folder",
+        ),
+        (
+            vec!["--grounding", &g, "--run", &not_a_run],
+            "not a clipgrasp run folder",
+        ),
+        (vec!["--grounding", &g, "--scene-geometry", &s], "--calib"),
+    ] {
+        let mut all = vec!["grasp"];
+        all.extend(args.iter().copied());
+        all.extend(["--out", &o]);
+        let (rc, err) = run(&all);
+        assert_eq!(rc, 2, "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert_eq!(std::fs::read_to_string(&o).expect("old output"), "previous");
+    }
+}
+
+/// A small generated scene (a box and a can), a short radiance-field training, the box's
+/// ground-truth grounding, then `grasp --run`: the best grasp's centre lies in the box's
+/// ground-truth oriented box, within the hand's opening. Seconds in release mode.
+#[test]
+fn grasp_on_a_trained_radiance_field() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let p = |n: &str| dir.path().join(n).to_string_lossy().to_string();
+    let (scene, run_dir) = (p("scene"), p("run"));
+    let (rc, err) = run(&[
+        "synth",
+        "--seed",
+        "3",
+        "--objects",
+        "2",
+        "--classes",
+        "box,can",
+        "--views",
+        "32",
+        "--size",
+        "96",
+        "--spp",
+        "1",
+        "--out",
+        &scene,
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    let cfg = write(
+        dir.path(),
+        "rgb.json",
+        r#"{"max_steps": 300, "batch_rays": 4096, "coarse_points": 32768, "coarse_steps": 100,
+            "fine_points": [400000], "fine_at": [0.0], "log_every": 100}"#,
+    );
+    let (rc, err) = run(&[
+        "train",
+        "rgb",
+        "--data",
+        &format!("{scene}/transforms_train.json"),
+        "--out",
+        &run_dir,
+        "--config",
+        &cfg,
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    let gt: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(format!("{scene}/scene.json")).expect("gt"))
+            .expect("scene.json");
+    let objects = gt["objects"].as_array().expect("objects");
+    let target = objects
+        .iter()
+        .find(|o| o["class"] == "box")
+        .expect("a box in the scene");
+    let id = target["id"].as_u64().expect("id").to_string();
+    let g = p("grounding.json");
+    let (rc, err) = run(&[
+        "grasp-gt",
+        "grounding",
+        "--scene",
+        &scene,
+        "--object",
+        &id,
+        "--out",
+        &g,
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    let out = p("grasp.json");
+    // No --calib: the scene.json beside the run's training data.
+    let (rc, err) = run(&["grasp", "--run", &run_dir, "--grounding", &g, "--out", &out]);
+    assert_eq!(rc, 0, "{err}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("output")).expect("json");
+    assert_eq!(v["geometry"]["source"], "run");
+    let best = &v["grasps"][v["chosen"].as_u64().expect("chosen") as usize];
+    let c: Vec<f64> = (0..3)
+        .map(|i| best["world"]["position"][i].as_f64().expect("num"))
+        .collect();
+    let obb = &target["obb"];
+    let f = |v: &serde_json::Value| v.as_f64().expect("num");
+    for k in 0..3 {
+        let d: f64 = (0..3)
+            .map(|i| (c[i] - f(&obb["center"][i])) * f(&obb["axes"][k][i]))
+            .sum();
+        assert!(
+            d.abs() <= f(&obb["half_extents"][k]),
+            "grasp centre {c:?} outside the box {obb} along axis {k}"
+        );
+    }
+    assert!(
+        f(&best["width_m"]) <= 0.08 && f(&best["width_m"]) > 0.02,
+        "{best}"
+    );
+    // The ground-truth scorer agrees.
+    let o = Command::new(env!("CARGO_BIN_EXE_clipgrasp"))
+        .args([
+            "grasp-gt", "score", "--scene", &scene, "--object", &id, "--grasp", &out,
+        ])
+        .output()
+        .expect("score");
+    let s: serde_json::Value = serde_json::from_slice(&o.stdout).expect("score json");
+    assert_eq!(s["inside"], true, "{s}");
+    assert_eq!(s["reachable"], true, "{s}");
+}

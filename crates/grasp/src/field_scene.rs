@@ -1,10 +1,14 @@
 //! The trained radiance field (σ1 of `clipgrasp-field`) as the planner's [`SceneGeometry`].
 //!
-//! - **Occupancy**: a point is solid when the opacity of σ1 over one field voxel,
-//!   `1 - exp(-σ1(p) · voxel)`, exceeds [`FieldGeometryConfig::alpha_threshold`]. σ1 is the
+//! - **Occupancy** ([`OccupancyMode`]): `visibility` (default) carves free space: a point is
+//!   free when the transmittance of σ1 over the last `visibility_window` before it, along one
+//!   of the six axis directions, is above `visibility_threshold`, so the never-seen insides of
+//!   objects are solid. `density`: solid when the opacity of σ1 over one field voxel,
+//!   `1 - exp(-σ1(p) · voxel)`, exceeds [`FieldGeometryConfig::alpha_threshold`]; σ1 is the
 //!   field's own post-activation density (DVGO: raw density interpolated trilinearly, then
 //!   `softplus(raw + shift) / ref_len`), and softplus is monotone, so the test is done on the
-//!   interpolated raw value against one precomputed raw threshold: 8 gathers, no `exp`.
+//!   interpolated raw value against one precomputed raw threshold. Both are precomputed on the
+//!   field's grid points once; a query is 8 gathers and a trilinear blend.
 //! - **Floaters**: 26-connected components of solid grid points smaller than
 //!   [`FieldGeometryConfig::min_component_points`] are removed once, at construction (their raw
 //!   density is set below the threshold); no cell then mixes a kept and a removed solid point.
@@ -51,10 +55,11 @@ pub enum TableSource {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum OccupancyMode {
-    /// Free where σ1 lets the outside see the point: the transmittance from the grid's border
-    /// along at least one of the six axis directions is above `visibility_threshold`
-    /// (orthographic space carving with the field's own opacity). Insides of objects, which a
-    /// radiance field never learns, are solid; thin haze in front of surfaces is free.
+    /// Free where σ1 lets the outside see the point: the transmittance over the last
+    /// `visibility_window` before it, along at least one of the six axis directions, is above
+    /// `visibility_threshold` (orthographic space carving with the field's own opacity).
+    /// Insides of objects, which a radiance field never learns, are solid; thin haze in front
+    /// of surfaces is free.
     #[default]
     Visibility,
     /// Solid where σ1's opacity over one voxel exceeds `alpha_threshold` (then floaters are
@@ -71,6 +76,11 @@ pub struct FieldGeometryConfig {
     /// `visibility` mode: a point is solid when the largest transmittance from the outside
     /// reaching it is below this (0..1).
     pub visibility_threshold: f32,
+    /// `visibility` mode: the transmittance is taken over this length (world units, metres)
+    /// before the point, not from the grid's border, so that far-away density (other objects,
+    /// floaters or background haze at the grid's walls) does not hide free space. It must be
+    /// longer than the half thickness of the thickest object.
+    pub visibility_window: f64,
     /// `density` mode: a point is solid when σ1's opacity over one field voxel exceeds this
     /// (0..1).
     pub alpha_threshold: f32,
@@ -98,6 +108,7 @@ impl Default for FieldGeometryConfig {
         Self {
             occupancy: OccupancyMode::Visibility,
             visibility_threshold: 0.5,
+            visibility_window: 0.1,
             alpha_threshold: 0.5,
             min_component_points: 64,
             fill_interiors: true,
@@ -245,10 +256,13 @@ impl FieldScene {
         let (mut occ, occ_threshold, occ_empty) = match cfg.occupancy {
             OccupancyMode::Density => (field.density.clone(), raw_threshold, raw_empty),
             OccupancyMode::Visibility => (
-                visibility(field)
-                    .into_par_iter()
-                    .map(|v| 1.0 - v)
-                    .collect::<Vec<f32>>(),
+                visibility(field, {
+                    let len = cfg.visibility_window / world_from_nerf.scale;
+                    (len / geom.voxel as f64).ceil().max(1.0) as usize
+                })
+                .into_par_iter()
+                .map(|v| 1.0 - v)
+                .collect::<Vec<f32>>(),
                 1.0 - vt,
                 -1.0,
             ),
@@ -456,9 +470,10 @@ fn softplus(x: f32) -> f32 {
     }
 }
 
-/// Largest transmittance from the grid's border to each grid point along the six axis
-/// directions: `T = exp(-∫ σ1 ds)`, trapezoid rule between grid points.
-fn visibility(field: &RadianceField) -> Vec<f32> {
+/// Largest transmittance reaching each grid point along the six axis directions over the last
+/// `window` grid steps before it (the whole way from the grid's border when `window` covers
+/// the grid): `T = exp(-∫ σ1 ds)`, trapezoid rule between grid points.
+fn visibility(field: &RadianceField, window: usize) -> Vec<f32> {
     let g = &field.geom;
     let [r0, r1, r2] = g.res;
     let plane = r1 * r2;
@@ -468,51 +483,69 @@ fn visibility(field: &RadianceField) -> Vec<f32> {
         .map(|&r| softplus(r + field.density_shift) / field.ref_len)
         .collect();
     let half_step = 0.5 * g.voxel;
+    let w = window.max(1);
     let mut vis = vec![0.0f32; sigma.len()];
-    // Along k (axis 2) and j (axis 1), inside each i-plane.
+    // Along k (axis 2) and j (axis 1), inside each i-plane; `prefix` is the optical depth
+    // from the line's start (per-plane scratch, reused across its lines).
     vis.par_chunks_mut(plane)
         .zip(sigma.par_chunks(plane))
         .for_each(|(v, s)| {
-            let mut sweep = |idx: &mut dyn Iterator<Item = usize>| {
+            let mut prefix: Vec<f32> = Vec::with_capacity(r1.max(r2));
+            let mut sweep = |n: usize, idx: &dyn Fn(usize) -> usize| {
+                prefix.clear();
                 let mut tau = 0.0f32;
-                let mut prev: Option<usize> = None;
-                for i in idx {
-                    if let Some(p) = prev {
-                        tau += (s[p] + s[i]) * half_step;
+                for t in 0..n {
+                    if t > 0 {
+                        tau += (s[idx(t - 1)] + s[idx(t)]) * half_step;
                     }
-                    v[i] = v[i].max((-tau).exp());
-                    prev = Some(i);
+                    prefix.push(tau);
+                }
+                for t in 0..n {
+                    let o = prefix[t] - prefix[t.saturating_sub(w)];
+                    let i = idx(t);
+                    v[i] = v[i].max((-o).exp());
                 }
             };
             for j in 0..r1 {
-                sweep(&mut (0..r2).map(|k| j * r2 + k));
-                sweep(&mut (0..r2).rev().map(|k| j * r2 + k));
+                sweep(r2, &|k| j * r2 + k);
+                sweep(r2, &|k| j * r2 + (r2 - 1 - k));
             }
             for k in 0..r2 {
-                sweep(&mut (0..r1).map(|j| j * r2 + k));
-                sweep(&mut (0..r1).rev().map(|j| j * r2 + k));
+                sweep(r1, &|j| j * r2 + k);
+                sweep(r1, &|j| (r1 - 1 - j) * r2 + k);
             }
         });
     // Along i (axis 0): plane by plane, in parallel over the plane.
-    for order in [false, true] {
-        let mut tau = vec![0.0f32; plane];
-        let planes: Vec<usize> = if order {
-            (0..r0).rev().collect()
-        } else {
-            (0..r0).collect()
-        };
-        for (n, &i) in planes.iter().enumerate() {
-            if n > 0 {
-                let prev = &sigma[planes[n - 1] * plane..(planes[n - 1] + 1) * plane];
-                let cur = &sigma[i * plane..(i + 1) * plane];
-                tau.par_iter_mut()
-                    .zip(prev.par_iter().zip(cur))
-                    .for_each(|(t, (a, b))| *t += (a + b) * half_step);
+    let mut prefix = vec![0.0f32; sigma.len()];
+    for reverse in [false, true] {
+        let at = |n: usize| if reverse { r0 - 1 - n } else { n };
+        for n in 0..r0 {
+            let (i, cur) = (at(n), at(n) * plane);
+            if n == 0 {
+                prefix[cur..cur + plane].iter_mut().for_each(|t| *t = 0.0);
+            } else {
+                let prev = at(n - 1) * plane;
+                let (lo, hi) = prefix.split_at_mut(cur.max(prev));
+                let (dst, src) = if cur > prev {
+                    (&mut hi[..plane], &lo[prev..prev + plane])
+                } else {
+                    (&mut lo[cur..cur + plane], &hi[..plane])
+                };
+                dst.par_iter_mut()
+                    .zip(src.par_iter())
+                    .zip(
+                        sigma[prev..prev + plane]
+                            .par_iter()
+                            .zip(&sigma[cur..cur + plane]),
+                    )
+                    .for_each(|((d, p), (a, b))| *d = p + (a + b) * half_step);
             }
+            let back = at(n.saturating_sub(w)) * plane;
+            let (pc, pb) = (&prefix[cur..cur + plane], &prefix[back..back + plane]);
             vis[i * plane..(i + 1) * plane]
                 .par_iter_mut()
-                .zip(&tau)
-                .for_each(|(v, t)| *v = v.max((-t).exp()));
+                .zip(pc.par_iter().zip(pb))
+                .for_each(|(v, (c, b))| *v = v.max((-(c - b)).exp()));
         }
     }
     vis

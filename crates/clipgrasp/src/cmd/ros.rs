@@ -8,9 +8,15 @@
 //! or `error: ...`). All four outputs are latched. A bad query gives an error status
 //! and the node keeps serving; a master that is not up yet is retried with a log line.
 //!
-//! Grounding: until the feature field lands, the query is matched against the names of the
-//! analytic scene geometry (`--scene-geometry`, ground truth of a generated scene), a stand-in
-//! for `clipgrasp query`; `--minus` part queries are not resolved by it.
+//! Scene geometry: with `--run <RUN>`, the σ1 of the run's radiance field
+//! (`clipgrasp_grasp::field_scene::FieldScene`, built once at start); otherwise the analytic
+//! `--scene-geometry`.
+//!
+//! Grounding: until the feature-field query (crate `clipgrasp-query`) is wired in, the query is
+//! matched against the object `names` of the analytic scene geometry (`--scene-geometry`, e.g.
+//! `clipgrasp grasp-gt geometry` of a generated scene), a stand-in for `clipgrasp query`;
+//! `--minus` part queries are not resolved by it. The grounding is the only use of the file
+//! when `--run` is given.
 //!
 //! Built only with `--features ros` (needs `ROSRUST_MSG_PATH`, see `.ci/ros-setup.sh`);
 //! otherwise the subcommand says how to get it.
@@ -21,17 +27,24 @@ use anyhow::Result;
 use clap::Args;
 use clipgrasp_grasp::frames::Calibration;
 use clipgrasp_grasp::pick::{plan_pick, PickConfig, PickPlan};
-use clipgrasp_grasp::scene::AnalyticScene;
+use clipgrasp_grasp::scene::{AnalyticScene, SceneGeometry};
+
+use super::grasp::Geometry;
 
 /// `clipgrasp ros ...`
 #[derive(Args, Debug)]
 pub struct RosArgs {
-    /// Scene geometry with object `names` (world frame), used as ground-truth grounding.
+    /// Radiance-field run folder: its σ1 is the scene geometry.
     #[arg(long)]
-    scene_geometry: PathBuf,
-    /// Calibration with `world_from_base` (and optional `world_from_nerf`).
+    run: Option<PathBuf>,
+    /// Scene geometry with object `names` (world frame): the ground-truth grounding stand-in,
+    /// and the geometry when no --run is given.
     #[arg(long)]
-    calib: PathBuf,
+    scene_geometry: Option<PathBuf>,
+    /// Calibration with `world_from_base` (and optional `world_from_nerf`, `table_height`);
+    /// with --run it defaults to the `scene.json` beside the run's training data.
+    #[arg(long)]
+    calib: Option<PathBuf>,
     /// Planner settings (`PickConfig` JSON).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -79,21 +92,23 @@ pub fn parse_query(data: &str) -> Result<String, String> {
     Ok(t.to_string())
 }
 
-/// Answer one query (no ROS involved): ground it, plan the pick.
+/// Answer one query (no ROS involved): ground it with the names of `grounder`, plan the pick
+/// in `geometry`.
 #[cfg_attr(not(feature = "ros"), allow(dead_code))]
 pub fn answer(
-    scene: &AnalyticScene,
+    grounder: &AnalyticScene,
+    geometry: &dyn SceneGeometry,
     calib: &Calibration,
     cfg: &PickConfig,
     data: &str,
 ) -> Result<Answer, String> {
     let text = parse_query(data)?;
-    let (object, target) = scene.ground_truth_target(&text, 0.008)?;
-    let plan =
-        plan_pick(scene, &target, calib, cfg).map_err(|e| format!("no pick for {text:?}: {e}"))?;
+    let (object, target) = grounder.ground_truth_target(&text, 0.008)?;
+    let plan = plan_pick(geometry, &target, calib, cfg)
+        .map_err(|e| format!("no pick for {text:?}: {e}"))?;
     let g = &plan.grasps[plan.chosen];
     let p = g.base_from_tcp.translation.vector;
-    let name = scene.names.get(object).map_or("?", String::as_str);
+    let name = grounder.names.get(object).map_or("?", String::as_str);
     let summary = format!(
         "ok: {text:?} -> {name}: grasp at ({:.3}, {:.3}, {:.3}) in panda_link0, width {:.3} m, trajectory {:.2} s",
         p.x,
@@ -111,28 +126,44 @@ pub fn answer(
 
 /// Run `clipgrasp ros`.
 pub fn run(args: RosArgs) -> Result<()> {
-    let scene = super::grasp::load_geometry(&args.scene_geometry)?;
-    if scene.names.is_empty() {
+    let Some(geom_path) = &args.scene_geometry else {
+        anyhow::bail!(
+            "text queries need the feature field (crate clipgrasp-query); pass --scene-geometry with object names (ground-truth stand-in)"
+        );
+    };
+    let grounder = super::grasp::load_geometry(geom_path)?;
+    if grounder.names.is_empty() {
         anyhow::bail!(
             "scene geometry {} has no `names`: the node cannot match queries",
-            args.scene_geometry.display()
+            geom_path.display()
         );
     }
-    let calib = Calibration::load(&args.calib)?;
-    let cfg = super::grasp::load_config(args.config.as_deref())?;
     if !(args.retry_s.is_finite() && args.retry_s > 0.0) {
         anyhow::bail!(
             "--retry-s must be a positive number of seconds, got {}",
             args.retry_s
         );
     }
-    serve(args, scene, calib, cfg)
+    let calib_path = super::grasp::resolve_calib_path(args.calib.as_deref(), args.run.as_deref())?;
+    let (calib, table_height) = Calibration::load_with_table(&calib_path)?;
+    let cfg = super::grasp::load_config(args.config.as_deref())?;
+    let geometry = match &args.run {
+        Some(run) => Geometry::Field(Box::new(super::grasp::load_run_geometry(
+            run,
+            &calib,
+            table_height,
+            &cfg.field,
+        )?)),
+        None => Geometry::Analytic(grounder.clone()),
+    };
+    serve(args, grounder, geometry, calib, cfg)
 }
 
 #[cfg(not(feature = "ros"))]
 fn serve(
     _args: RosArgs,
-    _scene: AnalyticScene,
+    _grounder: AnalyticScene,
+    _geometry: Geometry,
     _calib: Calibration,
     _cfg: PickConfig,
 ) -> Result<()> {
@@ -142,8 +173,14 @@ fn serve(
 }
 
 #[cfg(feature = "ros")]
-fn serve(args: RosArgs, scene: AnalyticScene, calib: Calibration, cfg: PickConfig) -> Result<()> {
-    node::serve(args, scene, calib, cfg)
+fn serve(
+    args: RosArgs,
+    grounder: AnalyticScene,
+    geometry: Geometry,
+    calib: Calibration,
+    cfg: PickConfig,
+) -> Result<()> {
+    node::serve(args, grounder, geometry, calib, cfg)
 }
 
 #[cfg(feature = "ros")]
@@ -159,7 +196,7 @@ mod node {
     use clipgrasp_grasp::scene::AnalyticScene;
     use rosrust_msg::{geometry_msgs, std_msgs, trajectory_msgs, visualization_msgs};
 
-    use super::{answer, Answer, RosArgs};
+    use super::{answer, Answer, Geometry, RosArgs};
 
     const BASE_FRAME: &str = "panda_link0";
 
@@ -358,7 +395,8 @@ mod node {
 
     pub(super) fn serve(
         args: RosArgs,
-        scene: AnalyticScene,
+        grounder: AnalyticScene,
+        geometry: Geometry,
         calib: Calibration,
         cfg: PickConfig,
     ) -> Result<()> {
@@ -392,8 +430,9 @@ mod node {
         };
         send_status("ok: ready".into());
         tracing::info!(
-            "serving /clipgrasp/query ({} objects known)",
-            scene.names.len()
+            "serving /clipgrasp/query ({} objects known, geometry: {})",
+            grounder.names.len(),
+            geometry.describe()["source"]
         );
         let mut answered = 0usize;
         let mut seq = 0u32;
@@ -404,7 +443,7 @@ mod node {
                 Err(mpsc::RecvTimeoutError::Disconnected) => break,
             };
             tracing::info!("query {data:?}");
-            match answer(&scene, &calib, &cfg, &data) {
+            match answer(&grounder, geometry.scene(), &calib, &cfg, &data) {
                 Ok(a) => {
                     seq = seq.wrapping_add(1);
                     let h = header(rosrust::now(), seq);
@@ -474,7 +513,7 @@ mod tests {
         )
         .expect("calib");
         let cfg = PickConfig::default();
-        let a = answer(&scene, &calib, &cfg, "grab the green box").expect("answer");
+        let a = answer(&scene, &scene, &calib, &cfg, "grab the green box").expect("answer");
         assert_eq!(a.object, 1);
         let p = a.plan.grasps[a.plan.chosen]
             .world_from_tcp
@@ -485,7 +524,7 @@ mod tests {
             "{p}"
         );
         assert!(a.summary.starts_with("ok: "));
-        assert!(answer(&scene, &calib, &cfg, "a banana").is_err());
-        assert!(answer(&scene, &calib, &cfg, "").is_err());
+        assert!(answer(&scene, &scene, &calib, &cfg, "a banana").is_err());
+        assert!(answer(&scene, &scene, &calib, &cfg, "").is_err());
     }
 }
