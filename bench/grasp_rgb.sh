@@ -86,7 +86,7 @@ done
 
 echo "== success rate by config and query kind ($RESULTS)"
 jq -s -r 'map(select(.config)) | group_by(.config + " " + .kind)[] |
-    "\(.[0].config)\t\(.[0].kind)\t\(map(select(.ok)) | length)/\(length)\t\((map(select(.ok)) | length) * 100 / length | floor) %"' "$RESULTS"
+    "\(.[0].config)\t\(.[0].kind)\t\(map(select(.ok)) | length)/\(length)\t\((map(select(.ok)) | length) * 100 / length | floor) %\tstrict (no grasp across a box wider than 8 cm): \(map(select(.ok_strict)) | length)/\(length)"' "$RESULTS"
 echo "== failure reasons"
 jq -s -r 'map(select(.config and (.ok | not))) | .[] | "\(.config)\tseed \(.seed)\t\(.name // ("object " + (.object | tostring)))\t\(.failures | join("; "))"' "$RESULTS"
 echo "== training"

@@ -1,7 +1,7 @@
 //! ASCII slice of a run's σ1 occupancy at height z (debugging aid):
 //! `cargo run --release -p clipgrasp-grasp --example field_slice -- RUN Z X0 X1 Y0 Y1 [ALPHA]`
-//! `#` solid in the field, `+` solid only after filling interiors, `.` free.
-use clipgrasp_grasp::field_scene::{FieldGeometryConfig, FieldScene};
+//! `#` solid in density mode (with filling), `+` solid only in visibility mode, `.` free.
+use clipgrasp_grasp::field_scene::{FieldGeometryConfig, FieldScene, OccupancyMode};
 use clipgrasp_grasp::frames::Similarity;
 use clipgrasp_grasp::nalgebra::Point3;
 use clipgrasp_grasp::scene::SceneGeometry;
@@ -17,19 +17,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .collect::<Result<_, _>>()?;
     let alpha: f32 = a.get(7).map_or(Ok(0.5), |s| s.parse())?;
     let loaded = clipgrasp_field::run::open_rgb(std::path::Path::new(&a[1]))?;
-    let mk = |fill| {
+    let mk = |mode| {
         FieldScene::new(
             &loaded.field,
             Similarity::identity(),
             None,
             &FieldGeometryConfig {
+                occupancy: mode,
                 alpha_threshold: alpha,
-                fill_interiors: fill,
+                visibility_threshold: alpha,
                 ..Default::default()
             },
         )
     };
-    let (raw, filled) = (mk(false)?, mk(true)?);
+    let (raw, filled) = (mk(OccupancyMode::Density)?, mk(OccupancyMode::Visibility)?);
     let step = 0.004;
     let mut y = f[3];
     while y <= f[4] {

@@ -204,7 +204,8 @@ pub struct GraspConfig {
     pub friction: f64,
     /// Minimum object width between the contacts (m).
     pub min_width: f64,
-    /// Extra opening beyond the object width when approaching (m), capped at 0.08.
+    /// Extra opening beyond the object width when approaching (m), capped at 0.08; when the
+    /// hand collides at that opening, the full 0.08 m is tried.
     pub opening_margin: f64,
     /// Step of the march through the occupancy to the far contact (m).
     pub march_step: f64,
@@ -575,17 +576,25 @@ pub fn plan_grasps(
         Ok(Box<Grasp>),
     }
     let check = |c: &Candidate| -> Outcome {
-        let opening = approach_opening(c.width, cfg);
-        if hand_collides(
-            scene,
-            &body,
-            opening,
-            &c.world_from_tcp,
-            cfg.table_clearance,
-            None,
-        ) {
+        // The nominal opening first; when the fingers touch something there, the hand's full
+        // opening (more room on both sides, for surfaces known only to a few millimetres).
+        let nominal = approach_opening(c.width, cfg);
+        let Some(opening) = [nominal, MAX_OPENING]
+            .into_iter()
+            .filter(|&o| o >= nominal)
+            .find(|&o| {
+                !hand_collides(
+                    scene,
+                    &body,
+                    o,
+                    &c.world_from_tcp,
+                    cfg.table_clearance,
+                    None,
+                )
+            })
+        else {
             return Outcome::Collides;
-        }
+        };
         let clearance = free_fraction(
             scene,
             &halo,

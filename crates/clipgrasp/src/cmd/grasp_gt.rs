@@ -421,6 +421,30 @@ fn score(a: GtScoreArgs) -> Result<()> {
             pos_err * 1e3
         ));
     }
+    // Chord of the target's box along the closing axis (TCP y) through the centre: for a box
+    // (whose oriented box is exact) wider than the hand, no real grasp closes there.
+    let closing = world_from_tcp.rotation * Vector3::y();
+    let (mut t_lo, mut t_hi) = (f64::NEG_INFINITY, f64::INFINITY);
+    for k in 0..3 {
+        let ax = Vector3::new(
+            obb.axes[k].x as f64,
+            obb.axes[k].y as f64,
+            obb.axes[k].z as f64,
+        );
+        let along = closing.dot(&ax);
+        let off = (c - p3(obb.center).coords).dot(&ax);
+        let half = obb.half_extents[k] as f64;
+        if along.abs() > 1e-9 {
+            // |off + t * along| <= half.
+            let (a, b) = ((-half - off) / along, (half - off) / along);
+            t_lo = t_lo.max(a.min(b));
+            t_hi = t_hi.min(a.max(b));
+        } else if off.abs() > half {
+            t_hi = t_lo;
+        }
+    }
+    let chord = (t_hi - t_lo).max(0.0);
+    let box_too_wide = o.class == "box" && a.part.is_none() && chord > MAX_OPENING + 0.005;
     let d = c - Vector3::new(
         obb.center.x as f64,
         obb.center.y as f64,
@@ -431,6 +455,8 @@ fn score(a: GtScoreArgs) -> Result<()> {
         json!({
             "object": o.id, "part": a.part, "name": name, "ok": failures.is_empty(),
             "inside": inside, "centre_world": [c.x, c.y, c.z],
+            "box_chord_along_closing_m": chord, "box_too_wide": box_too_wide,
+            "ok_strict": failures.is_empty() && !box_too_wide,
             "centre_offset_from_box_centre_m": d.norm(),
             "width_m": width, "width_ok": width_ok,
             "collides_with": collides_with, "lowest_hand_z": lowest, "table_clear": table_clear,
