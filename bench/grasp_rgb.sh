@@ -25,7 +25,7 @@ LOCK=${LOCK:-/work/coord/bench.lock}
 [ -x "$BIN" ] || { echo "build first: cargo build --release -p clipgrasp" >&2; exit 1; }
 mkdir -p "$OUT/configs"
 # Geometry configs: name -> PickConfig JSON ("analytic" is the ground-truth geometry file).
-echo '{}' > "$OUT/configs/vis0.5.json"
+echo '{"field": {"visibility_threshold": 0.5}}' > "$OUT/configs/vis0.5.json"
 echo '{"field": {"visibility_threshold": 0.3}}' > "$OUT/configs/vis0.3.json"
 echo '{"field": {"visibility_threshold": 0.7}}' > "$OUT/configs/vis0.7.json"
 echo '{"field": {"occupancy": "density", "alpha_threshold": 0.5}}' > "$OUT/configs/density0.5.json"

@@ -288,8 +288,8 @@ fn text_queries_and_geometry_sources_are_checked() {
     }
 }
 
-/// A small generated scene (a box and a can), a short radiance-field training, the box's
-/// ground-truth grounding, then `grasp --run`: the best grasp's centre lies in the box's
+/// A small generated scene (two cans), a short radiance-field training, a can's
+/// ground-truth grounding, then `grasp --run`: the best grasp's centre lies in the can's
 /// ground-truth oriented box, within the hand's opening. Seconds in release mode.
 #[test]
 fn grasp_on_a_trained_radiance_field() {
@@ -303,11 +303,11 @@ fn grasp_on_a_trained_radiance_field() {
         "--objects",
         "2",
         "--classes",
-        "box,can",
+        "can",
         "--views",
-        "32",
+        "24",
         "--size",
-        "96",
+        "80",
         "--spp",
         "1",
         "--out",
@@ -317,7 +317,7 @@ fn grasp_on_a_trained_radiance_field() {
     let cfg = write(
         dir.path(),
         "rgb.json",
-        r#"{"max_steps": 300, "batch_rays": 4096, "coarse_points": 32768, "coarse_steps": 100,
+        r#"{"max_steps": 300, "batch_rays": 2048, "coarse_points": 32768, "coarse_steps": 100,
             "fine_points": [400000], "fine_at": [0.0], "log_every": 100}"#,
     );
     let (rc, err) = run(&[
@@ -337,8 +337,8 @@ fn grasp_on_a_trained_radiance_field() {
     let objects = gt["objects"].as_array().expect("objects");
     let target = objects
         .iter()
-        .find(|o| o["class"] == "box")
-        .expect("a box in the scene");
+        .find(|o| o["class"] == "can")
+        .expect("a can in the scene");
     let id = target["id"].as_u64().expect("id").to_string();
     let g = p("grounding.json");
     let (rc, err) = run(&[
@@ -374,8 +374,9 @@ fn grasp_on_a_trained_radiance_field() {
             "grasp centre {c:?} outside the box {obb} along axis {k}"
         );
     }
+    // The can is 6.6 cm across; the field's surface is known to a voxel or two.
     assert!(
-        f(&best["width_m"]) <= 0.08 && f(&best["width_m"]) > 0.02,
+        f(&best["width_m"]) <= 0.08 && f(&best["width_m"]) > 0.04,
         "{best}"
     );
     // The ground-truth scorer agrees.

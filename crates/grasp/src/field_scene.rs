@@ -74,7 +74,8 @@ pub struct FieldGeometryConfig {
     /// How solid space is found.
     pub occupancy: OccupancyMode,
     /// `visibility` mode: a point is solid when the largest transmittance from the outside
-    /// reaching it is below this (0..1).
+    /// reaching it is below this (0..1). 0.3 gave the most successful grasps on generated
+    /// scenes (docs/bench-grasp2.md); 0.5 is the rendered-depth convention.
     pub visibility_threshold: f32,
     /// `visibility` mode: the transmittance is taken over this length (world units, metres)
     /// before the point, not from the grid's border, so that far-away density (other objects,
@@ -107,7 +108,7 @@ impl Default for FieldGeometryConfig {
     fn default() -> Self {
         Self {
             occupancy: OccupancyMode::Visibility,
-            visibility_threshold: 0.5,
+            visibility_threshold: 0.3,
             visibility_window: 0.1,
             alpha_threshold: 0.5,
             min_component_points: 64,
