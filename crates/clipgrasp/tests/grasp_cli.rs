@@ -391,3 +391,16 @@ fn grasp_on_a_trained_radiance_field() {
     assert_eq!(s["inside"], true, "{s}");
     assert_eq!(s["reachable"], true, "{s}");
 }
+
+#[test]
+fn ros_needs_a_grounding_source() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run_dir = dir.path().to_string_lossy().to_string();
+    let (rc, err) = run(&["ros", "--run", &run_dir]);
+    assert_eq!(rc, 2, "{err}");
+    assert!(
+        err.contains("text queries need the feature field (crate clipgrasp-query)"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "one-line error: {err}");
+}
