@@ -158,7 +158,7 @@ impl FeatureMap {
 }
 
 /// Copy the `win x win` window with top-left `(x0, y0)` (may be outside) with edge clamping.
-fn crop_clamped(img: &RgbImage, x0: i64, y0: i64, win: usize) -> RgbImage {
+pub fn crop_clamped(img: &RgbImage, x0: i64, y0: i64, win: usize) -> RgbImage {
     let (w, h) = (img.width() as i64, img.height() as i64);
     let raw = img.as_raw();
     let mut out = Vec::with_capacity(win * win * 3);

@@ -8,6 +8,7 @@
 //! - [`model`]: the two towers and the MaskCLIP value path.
 //! - [`features`]: sliding-window and dense feature maps.
 //! - [`cache`]: f16 safetensors feature maps with metadata, keyed by content.
+//! - [`vocab`]: the training vocabulary of models trained here, and unknown query words.
 
 pub mod cache;
 pub mod config;
@@ -18,6 +19,7 @@ pub mod load;
 pub mod model;
 pub mod preprocess;
 pub mod tokenizer;
+pub mod vocab;
 
 pub use cache::{load_feature_map, save_feature_map};
 pub use config::ClipConfig;
@@ -26,3 +28,4 @@ pub use features::{FeatureMap, WindowParams};
 pub use load::Clip;
 pub use model::ClipModel;
 pub use tokenizer::ClipTokenizer;
+pub use vocab::{text_words, unknown_words, unknown_words_in, TRAINING_WORDS_FILE};

@@ -3,7 +3,7 @@
 //! `merges.txt`, optional `preprocessor_config.json`), or from the hub by id through `hf-hub`
 //! (its cache, its progress bar), and the [`Clip`] facade used by the CLI.
 
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
@@ -26,6 +26,10 @@ pub struct Clip {
     pub preprocess: Preprocess,
     /// The id or folder it was loaded from (recorded in caches).
     pub model_id: String,
+    /// Words of the training texts (`training_words.json`, models trained by
+    /// `clipgrasp train-clip`); `None` for models without one (real CLIP). See
+    /// [`crate::vocab::unknown_words`].
+    pub training_words: Option<BTreeSet<String>>,
 }
 
 /// Read every tensor of a checkpoint file (`.safetensors`, or a PyTorch zip `.bin`).
@@ -105,11 +109,13 @@ impl Clip {
             )));
         }
         let preprocess = Preprocess::from_model_dir(dir, model.vision.image_size)?;
+        let training_words = crate::vocab::read_training_words(dir)?;
         Ok(Self {
             model,
             tokenizer,
             preprocess,
             model_id: model_id.to_string(),
+            training_words,
         })
     }
 
@@ -121,7 +127,13 @@ impl Clip {
             tokenizer: ClipTokenizer::bundled()?,
             preprocess,
             model_id: model_id.to_string(),
+            training_words: None,
         })
+    }
+
+    /// Words of `text` never seen in training (see [`crate::vocab::unknown_words`]).
+    pub fn unknown_words(&self, text: &str) -> Vec<String> {
+        crate::vocab::unknown_words(self, text)
     }
 
     /// Normalised text embedding and the token ids it came from.

@@ -18,6 +18,8 @@ use crate::error::{EncoderError, Result};
 pub struct TensorStore {
     map: HashMap<String, Tensor>,
     path: PathBuf,
+    /// Build models whose forward pass supports autograd (see [`TensorStore::differentiable`]).
+    differentiable: bool,
 }
 
 impl TensorStore {
@@ -35,7 +37,17 @@ impl TensorStore {
         Ok(Self {
             map: out,
             path: path.to_path_buf(),
+            differentiable: false,
         })
+    }
+
+    /// Models built from this store use only autograd-capable ops (composed LayerNorm and
+    /// softmax instead of candle's fused kernels, which have no backward pass), so gradients
+    /// reach the store's tensors when they are `Var`s (training). Same results up to float
+    /// rounding.
+    pub fn differentiable(mut self, yes: bool) -> Self {
+        self.differentiable = yes;
+        self
     }
 
     fn check_present(&self, names: &[String]) -> Result<()> {
@@ -123,6 +135,9 @@ pub struct LayerNorm {
     w: Tensor,
     b: Tensor,
     eps: f32,
+    /// Use the composed (autograd-capable) formula instead of candle's fused kernel, which
+    /// has no backward pass (training).
+    differentiable: bool,
 }
 
 impl LayerNorm {
@@ -131,10 +146,16 @@ impl LayerNorm {
             w: s.get(&format!("{name}.weight"), &[dim])?,
             b: s.get(&format!("{name}.bias"), &[dim])?,
             eps: eps as f32,
+            differentiable: s.differentiable,
         })
     }
     /// Apply to `[..., dim]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if self.differentiable {
+            return Ok(candle_nn::ops::layer_norm_slow(
+                x, &self.w, &self.b, self.eps,
+            )?);
+        }
         Ok(candle_nn::ops::layer_norm(
             &x.contiguous()?,
             &self.w,
@@ -167,6 +188,8 @@ struct Block {
     fc2: Linear,
     heads: usize,
     act: Activation,
+    /// Composed softmax (autograd) instead of the fused kernel.
+    differentiable: bool,
 }
 
 impl Block {
@@ -223,6 +246,7 @@ impl Block {
             fc2: lin("mlp.fc2", inter, hidden)?,
             heads,
             act,
+            differentiable: s.differentiable,
         })
     }
 
@@ -250,7 +274,11 @@ impl Block {
         if let Some(m) = mask {
             att = att.broadcast_add(m)?;
         }
-        let att = candle_nn::ops::softmax_last_dim(&att)?;
+        let att = if self.differentiable {
+            candle_nn::ops::softmax(&att, D::Minus1)?
+        } else {
+            candle_nn::ops::softmax_last_dim(&att)?
+        };
         let y = att.matmul(&v)?.transpose(1, 2)?.reshape((b, t, c))?;
         let x = (x + self.o.forward(&y)?)?;
         let m = self.mlp(&x)?;
@@ -727,6 +755,78 @@ impl TextTower {
         let pooled = x.narrow(1, pos, 1)?.squeeze(1)?;
         Ok(self.proj.forward(&pooled)?.squeeze(0)?)
     }
+}
+
+impl TextTower {
+    /// Text embeddings `[B, D]` (not normalised) of several id sequences at once: padded to
+    /// the longest with id 0 after the end; the causal mask keeps padding from reaching the
+    /// pooled position, so each row equals [`TextTower::forward_ids`] of its sequence.
+    pub fn forward_batch(&self, seqs: &[Vec<u32>]) -> Result<Tensor> {
+        let b = seqs.len();
+        let t = seqs.iter().map(Vec::len).max().unwrap_or(0);
+        if b == 0 || seqs.iter().any(Vec::is_empty) || t > self.max_positions {
+            return Err(EncoderError::Invalid(format!(
+                "batch of {b} token sequences, longest {t}: need non-empty sequences of at \
+                 most {} ids",
+                self.max_positions
+            )));
+        }
+        let mut ids = vec![0u32; b * t];
+        let mut pooled_at = Vec::with_capacity(b);
+        for (k, s) in seqs.iter().enumerate() {
+            if let Some(bad) = s.iter().find(|&&i| i as usize >= self.vocab_size) {
+                return Err(EncoderError::Invalid(format!(
+                    "token id {bad} outside the model's vocabulary of {}",
+                    self.vocab_size
+                )));
+            }
+            ids[k * t..k * t + s.len()].copy_from_slice(s);
+            pooled_at.push((k * t + self.pool_position(s)) as u32);
+        }
+        let dev = Device::Cpu;
+        let c = self.tok_emb.dims()[1];
+        let idx = Tensor::from_vec(ids, b * t, &dev)?;
+        let x = self.tok_emb.index_select(&idx, 0)?.reshape((b, t, c))?;
+        let x = x.broadcast_add(&self.pos_emb.narrow(0, 0, t)?.unsqueeze(0)?)?;
+        let mask = causal_mask(t)?;
+        let mut x = x;
+        for blk in &self.blocks {
+            x = blk.forward(&x, Some(&mask))?;
+        }
+        let x = self.final_ln.forward(&x)?.reshape((b * t, c))?;
+        let at = Tensor::from_vec(pooled_at, b, &dev)?;
+        self.proj.forward(&x.index_select(&at, 0)?)
+    }
+
+    /// Where the pooled output is taken: the first end-of-text id, or the largest id for the
+    /// legacy `eos_token_id = 2` (transformers' rule).
+    fn pool_position(&self, ids: &[u32]) -> usize {
+        let t = ids.len();
+        if self.eos_token_id == 2 {
+            ids.iter()
+                .enumerate()
+                .max_by_key(|(i, &v)| (v, std::cmp::Reverse(*i)))
+                .map_or(t - 1, |(i, _)| i)
+        } else {
+            ids.iter()
+                .position(|&v| v == self.eos_token_id)
+                .unwrap_or(t - 1)
+        }
+    }
+}
+
+/// Additive causal mask `[t, t]`: 0 on and below the diagonal, -inf above.
+fn causal_mask(t: usize) -> Result<Tensor> {
+    let mask: Vec<f32> = (0..t * t)
+        .map(|k| {
+            if k % t > k / t {
+                f32::NEG_INFINITY
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    Ok(Tensor::from_vec(mask, (t, t), &Device::Cpu)?)
 }
 
 /// L2-normalise the last dimension.

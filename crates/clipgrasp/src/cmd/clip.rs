@@ -55,6 +55,13 @@ pub fn run(args: ClipArgs) -> anyhow::Result<()> {
             }
             let clip = load(&model)?;
             for t in &texts {
+                let unknown = clip.unknown_words(t);
+                if !unknown.is_empty() {
+                    eprintln!(
+                        "warning: words never seen in training: {}",
+                        unknown.join(", ")
+                    );
+                }
                 let (ids, e) = clip.embed_text(t).with_context(|| format!("text {t:?}"))?;
                 let j = serde_json::json!({"text": t, "ids": ids, "embedding": e});
                 writeln!(out, "{j}")?;

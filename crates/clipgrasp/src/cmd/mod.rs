@@ -9,3 +9,4 @@ pub mod render;
 pub mod ros;
 pub mod synth;
 pub mod train;
+pub mod train_clip;

@@ -1,0 +1,56 @@
+//! Typed errors of the trainer; each names the file or value at fault.
+
+use std::path::PathBuf;
+
+/// What can go wrong while training, checkpointing or evaluating.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file at fault.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// A JSON or safetensors file is not what we wrote.
+    #[error("{path}: {msg}")]
+    Format {
+        /// The file at fault.
+        path: PathBuf,
+        /// What is wrong.
+        msg: String,
+    },
+    /// A configuration value is unusable.
+    #[error("config: {0}")]
+    Config(String),
+    /// The output folder holds a run that must not be overwritten.
+    #[error("{0}")]
+    Exists(String),
+    /// From the encoder (model construction, tokenizer).
+    #[error(transparent)]
+    Encoder(#[from] clipgrasp_encoder::EncoderError),
+    /// From the scene generator.
+    #[error(transparent)]
+    Synth(#[from] clipgrasp_synth::SynthError),
+    /// A failure inside candle.
+    #[error("tensor op: {0}")]
+    Candle(#[from] candle_core::Error),
+}
+
+/// Result alias of this crate.
+pub type Result<T> = std::result::Result<T, TrainError>;
+
+pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> TrainError {
+    let path = path.into();
+    move |source| TrainError::Io { path, source }
+}
+
+/// Write `bytes` to `path` atomically (`<name>.tmp` in the same folder, then rename).
+pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))
+}

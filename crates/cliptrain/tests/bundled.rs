@@ -1,0 +1,62 @@
+//! The committed model `models/clipgrasp-tiny` loads and ranks the right description first
+//! for most windows of evaluation scenes (seeds below 1000, never trained on).
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::PathBuf;
+
+use clipgrasp_cliptrain::{eval_windows, EvalConfig};
+use clipgrasp_encoder::Clip;
+
+fn bundled() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/clipgrasp-tiny")
+}
+
+#[test]
+fn bundled_model_ranks_the_right_description_first() {
+    let dir = bundled();
+    let clip = Clip::load(&dir.to_string_lossy()).unwrap();
+    assert!(
+        clip.training_words.is_some(),
+        "training_words.json is missing"
+    );
+    let cfg = EvalConfig {
+        seeds: vec![7, 8],
+        views: 2,
+        cells_per_view: 30,
+        ..EvalConfig::default()
+    };
+    let r = eval_windows(&clip, &cfg).unwrap();
+    for t in &r.tasks {
+        println!(
+            "{:<22} {:5.1} % ({}/{})",
+            t.task,
+            100.0 * t.accuracy,
+            t.correct,
+            t.windows
+        );
+    }
+    let all = r.task("all (scene)").unwrap();
+    assert!(all.windows >= 50, "only {} windows", all.windows);
+    assert!(
+        all.accuracy >= 0.6,
+        "top-1 among the scene's descriptions: {:.1} % of {} windows",
+        100.0 * all.accuracy,
+        all.windows
+    );
+    let class = r.task("class").unwrap();
+    assert!(
+        class.windows >= 10 && class.accuracy >= 0.5,
+        "class: {class:?}"
+    );
+}
+
+#[test]
+fn bundled_model_knows_its_words_only() {
+    let clip = Clip::load(&bundled().to_string_lossy()).unwrap();
+    assert!(clip.unknown_words("the handle of a red mug").is_empty());
+    assert_eq!(
+        clip.unknown_words("a red teapot on the table"),
+        ["teapot", "on"]
+    );
+}
