@@ -45,7 +45,7 @@ enum Command {
     /// Window-size comparison heatmaps of one image for one text (the paper's Fig. 3).
     Heatmap2d(cmd::encode::Heatmap2dArgs),
     /// Train the compact CLIP on generated scenes (or `--eval MODEL`: zero-shot window accuracy).
-    TrainClip(cmd::train_clip::TrainClipArgs),
+    TrainClip(Box<cmd::train_clip::TrainClipArgs>),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -60,7 +60,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Clip(a) => cmd::clip::run(a),
         Command::Encode(a) => cmd::encode::run_encode(a),
         Command::Heatmap2d(a) => cmd::encode::run_heatmap2d(a),
-        Command::TrainClip(a) => cmd::train_clip::run(a),
+        Command::TrainClip(a) => cmd::train_clip::run(*a),
     }
 }
 

@@ -91,10 +91,11 @@ fn tiny_run_trains_exports_evaluates_and_resumes() {
     let r = run(&["clip", "text", "--model", o, "a red teapot"]);
     assert!(r.status.success());
     let e = String::from_utf8_lossy(&r.stderr);
-    assert!(
-        e.contains("warning: words never seen in training: teapot"),
-        "{e}"
-    );
+    let w: Vec<&str> = e
+        .lines()
+        .filter(|l| l.starts_with("warning: words never seen in training: "))
+        .collect();
+    assert!(w.len() == 1 && w[0].ends_with("teapot"), "{e}");
 }
 
 #[test]

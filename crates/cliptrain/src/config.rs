@@ -326,11 +326,12 @@ impl TrainClipConfig {
                 self.batch, self.steps, self.checkpoint_every
             ));
         }
-        if !(self.lr > 0.0 && self.lr.is_finite())
-            || !(0.0..=1.0).contains(&self.min_lr_ratio)
-            || self.weight_decay < 0.0
-            || self.grad_clip <= 0.0
-        {
+        let ok = self.lr > 0.0
+            && self.lr.is_finite()
+            && (0.0..=1.0).contains(&self.min_lr_ratio)
+            && self.weight_decay >= 0.0
+            && self.grad_clip > 0.0;
+        if !ok {
             return bad(format!(
                 "lr {} must be > 0, min_lr_ratio {} in [0, 1], weight_decay {} >= 0, grad_clip {} > 0",
                 self.lr, self.min_lr_ratio, self.weight_decay, self.grad_clip
@@ -351,6 +352,18 @@ impl TrainClipConfig {
         }
         m.clip_config()?;
         Ok(())
+    }
+
+    /// Learning rate at `step` when a share `progress` in `[0, 1]` of the run is done (used
+    /// for time-limited runs, where progress is the larger of the step share and the time
+    /// share): linear warm-up over `warmup_steps`, then cosine over `progress`.
+    pub fn lr_at_progress(&self, step: usize, progress: f64) -> f64 {
+        if step < self.warmup_steps {
+            return self.lr * (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        let t = progress.clamp(0.0, 1.0);
+        let lo = self.lr * self.min_lr_ratio;
+        lo + (self.lr - lo) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
     }
 
     /// Learning rate at `step` (0-based): linear warm-up, then cosine to `lr * min_lr_ratio`.

@@ -77,6 +77,8 @@ pub struct Trainer {
     v: Vec<Tensor>,
     /// Steps taken so far.
     pub step: usize,
+    /// Seconds spent in training steps so far (over all resumed runs).
+    pub train_seconds: f64,
     tokenizer: ClipTokenizer,
     /// Words of every text the text tower was trained on.
     pub words: BTreeSet<String>,
@@ -176,6 +178,8 @@ pub fn multi_positive_infonce(logits: &Tensor, positive: &[f32]) -> Result<Tenso
 struct State {
     format: String,
     step: usize,
+    #[serde(default)]
+    train_seconds: f64,
     weights: String,
     words: Vec<String>,
     token_rows: Vec<u32>,
@@ -228,6 +232,7 @@ impl Trainer {
             m,
             v,
             step: 0,
+            train_seconds: 0.0,
             tokenizer: ClipTokenizer::bundled()?,
             words: BTreeSet::new(),
             token_init,
@@ -439,8 +444,14 @@ impl Trainer {
         Ok(multi_positive_infonce(&logits, &batch.positive)?.to_scalar::<f32>()?)
     }
 
-    /// One optimiser step on the batch of the current step.
+    /// One optimiser step on the batch of the current step, at the scheduled learning rate.
     pub fn train_step(&mut self, pool: &ScenePool) -> Result<StepStats> {
+        let lr = self.cfg.lr_at(self.step);
+        self.train_step_lr(pool, lr)
+    }
+
+    /// One optimiser step at learning rate `lr`.
+    pub fn train_step_lr(&mut self, pool: &ScenePool, lr: f64) -> Result<StepStats> {
         let step = self.step;
         let batch = self.batch(pool, step)?;
         for t in &batch.texts {
@@ -476,7 +487,6 @@ impl Trainer {
         } else {
             1.0
         };
-        let lr = self.cfg.lr_at(step);
         let t = (step + 1) as i32;
         let (c1, c2) = (1.0 / (1.0 - BETA1.powi(t)), 1.0 / (1.0 - BETA2.powi(t)));
         for (k, g) in gs.into_iter().enumerate() {
@@ -532,6 +542,7 @@ impl Trainer {
         let state = State {
             format: STATE_FORMAT.into(),
             step: self.step,
+            train_seconds: self.train_seconds,
             weights: file.clone(),
             words: self.words.iter().cloned().collect(),
             token_rows: self.token_rows.clone(),
@@ -611,6 +622,7 @@ impl Trainer {
             t.v[k] = get("adam_v")?;
         }
         t.step = state.step;
+        t.train_seconds = state.train_seconds;
         t.words = state.words.into_iter().collect();
         if state.token_rows.len() > TOKEN_ROWS
             || state

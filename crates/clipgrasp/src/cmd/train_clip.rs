@@ -56,7 +56,9 @@ pub struct TrainClipArgs {
     /// Checkpoint + export every N steps.
     #[arg(long)]
     pub checkpoint_every: Option<usize>,
-    /// Stop (after a checkpoint) once this many minutes have passed.
+    /// Train for at most this many minutes (over all resumed runs): the cosine schedule
+    /// follows the larger of the step share and the time share, and training stops (with a
+    /// checkpoint) when either is complete.
     #[arg(long)]
     pub max_minutes: Option<f64>,
     /// Continue from OUT/checkpoint.
@@ -254,12 +256,22 @@ pub fn run(args: TrainClipArgs) -> anyhow::Result<()> {
         .with_context(|| format!("{}", log_path.display()))?;
     let start = Instant::now();
     let first = trainer.step;
+    let before = trainer.train_seconds;
+    let max_s = args.max_minutes.map(|m| m * 60.0);
+    let progress = |step: usize, total_s: f64| {
+        let p = step as f64 / cfg.steps as f64;
+        max_s.map_or(p, |m| p.max(total_s / m))
+    };
     let mut ema: Option<f32> = None;
-    while trainer.step < cfg.steps {
-        let st = trainer.train_step(&pool)?;
+    let mut over = false;
+    while trainer.step < cfg.steps && !over {
+        let lr = cfg.lr_at_progress(trainer.step, progress(trainer.step, trainer.train_seconds));
+        let st = trainer.train_step_lr(&pool, lr)?;
         let e = ema.map_or(st.loss, |e| 0.95 * e + 0.05 * st.loss);
         ema = Some(e);
         let secs = start.elapsed().as_secs_f64();
+        trainer.train_seconds = before + secs;
+        over = progress(trainer.step, trainer.train_seconds) >= 1.0 && trainer.step < cfg.steps;
         let wps = ((trainer.step - first) * cfg.batch) as f64 / secs.max(1e-9);
         bar.set_position(trainer.step as u64);
         bar.set_message(format!(
@@ -269,18 +281,16 @@ pub fn run(args: TrainClipArgs) -> anyhow::Result<()> {
         let mut j = serde_json::to_value(&st)?;
         j["elapsed_s"] = secs.into();
         writeln!(log, "{j}")?;
-        let over = args.max_minutes.is_some_and(|m| secs > m * 60.0);
         if trainer.step % cfg.checkpoint_every == 0 || trainer.step == cfg.steps || over {
             trainer.save_checkpoint(&ckpt)?;
             export_model(&trainer, &out)?;
         }
         if over {
             bar.println(format!(
-                "--max-minutes reached at step {} ({:.1} min)",
+                "--max-minutes reached at step {} ({:.1} min of training)",
                 trainer.step,
-                secs / 60.0
+                trainer.train_seconds / 60.0
             ));
-            break;
         }
     }
     bar.finish();
