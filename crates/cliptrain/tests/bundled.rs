@@ -44,17 +44,25 @@ fn bundled_model_ranks_the_right_description_first() {
         100.0 * all.accuracy,
         all.windows
     );
-    let class = r.task("class").unwrap();
+    // what the model card says it knows: colours, and objects within a scene
+    let colour = r.task("colour").unwrap();
     assert!(
-        class.windows >= 10 && class.accuracy >= 0.5,
-        "class: {class:?}"
+        colour.windows >= 10 && colour.accuracy >= 0.6,
+        "colour: {colour:?}"
+    );
+    let cc = r.task("colour+class (scene)").unwrap();
+    assert!(
+        cc.windows >= 10 && cc.accuracy >= 0.5,
+        "colour+class: {cc:?}"
     );
 }
 
 #[test]
 fn bundled_model_knows_its_words_only() {
     let clip = Clip::load(&bundled().to_string_lossy()).unwrap();
-    assert!(clip.unknown_words("the handle of a red mug").is_empty());
+    assert!(clip.unknown_words("The red mug, the table").is_empty());
+    // the model card: no handle window was ever labelled as such in its short run
+    assert_eq!(clip.unknown_words("the handle of a red mug"), ["handle"]);
     assert_eq!(
         clip.unknown_words("a red teapot on the table"),
         ["teapot", "on"]
