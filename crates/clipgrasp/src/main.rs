@@ -49,6 +49,8 @@ enum Command {
     Heatmap2d(cmd::encode::Heatmap2dArgs),
     /// Text query on a run: heatmaps, 3D grounding (grounding.json), points.ply.
     Query(cmd::query::QueryArgs),
+    /// Train the compact CLIP on generated scenes (or `--eval MODEL`: zero-shot window accuracy).
+    TrainClip(Box<cmd::train_clip::TrainClipArgs>),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -65,6 +67,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Encode(a) => cmd::encode::run_encode(a),
         Command::Heatmap2d(a) => cmd::encode::run_heatmap2d(a),
         Command::Query(a) => cmd::query::run(a),
+        Command::TrainClip(a) => cmd::train_clip::run(*a),
     }
 }
 

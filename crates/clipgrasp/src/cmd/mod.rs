@@ -13,3 +13,4 @@ pub mod ros;
 pub mod synth;
 pub mod train;
 pub mod train_feature;
+pub mod train_clip;
