@@ -22,6 +22,9 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// The whole mission offline on a generated scene: encode, train both fields, query,
+    /// ground, grasp, report (report.html).
+    Demo(cmd::demo::DemoArgs),
     /// Train a field of a run folder.
     #[command(subcommand)]
     Train(cmd::train::TrainCommand),
@@ -55,6 +58,7 @@ enum Command {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Demo(a) => cmd::demo::run(a),
         Command::Train(c) => cmd::train::run(c),
         Command::Render(a) => cmd::render::run(a),
         Command::Eval(c) => cmd::eval::run(c),

@@ -157,10 +157,47 @@ pub fn load_run_geometry(
     Ok(scene)
 }
 
-/// Ground a text query in a run: the feature-field query of crate `clipgrasp-query`, not wired
-/// into the CLI yet.
-pub fn ground_text(_run: Option<&Path>, _text: &str, _minus: Option<&str>) -> Result<Grounding> {
-    bail!("text queries need the feature field (crate clipgrasp-query); pass --grounding")
+/// Ground a text query with the run's feature field (`clipgrasp_query`, LERF score, product
+/// opacity), as `clipgrasp query` does, and hand it to the planner as a grounding.
+pub fn ground_text(run: Option<&Path>, text: &str, minus: Option<&str>) -> Result<Grounding> {
+    let Some(run) = run else {
+        bail!("a text query needs --run <RUN> with a feature field (or pass --grounding)");
+    };
+    let engine = clipgrasp_query::QueryEngine::open(run, None)
+        .with_context(|| format!("opening {}", run.display()))?;
+    ground_with_engine(&engine, text, minus)
+}
+
+/// Grounds `text` (minus `minus`) with an opened run; warns about words the text model never
+/// saw in training.
+pub fn ground_with_engine(
+    engine: &clipgrasp_query::QueryEngine,
+    text: &str,
+    minus: Option<&str>,
+) -> Result<Grounding> {
+    for t in std::iter::once(text).chain(minus) {
+        let unknown = clipgrasp_encoder::unknown_words(&engine.clip, t);
+        if !unknown.is_empty() {
+            tracing::warn!(
+                "{t:?}: words the text model never saw in training: {}",
+                unknown.join(", ")
+            );
+        }
+    }
+    let mut req = clipgrasp_query::GroundRequest::new(text);
+    req.minus = minus.map(str::to_string);
+    let g = engine.ground(&req)?;
+    if g.clusters.is_empty() {
+        bail!(
+            "{text:?}: nothing relevant found in {}",
+            engine.dir.display()
+        );
+    }
+    let json = serde_json::to_string(&g)?;
+    Ok(Grounding::from_json_str(
+        &json,
+        &engine.dir.join("grounding (in memory)"),
+    )?)
 }
 
 /// JSON of one grasp in both frames.
@@ -300,4 +337,91 @@ pub fn run(args: GraspArgs) -> Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+/// What `clipgrasp demo` shows of the grasp it planned.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct DemoGrasp {
+    /// One line for the report.
+    pub summary: String,
+    /// TCP position, pre-grasp position and the two finger contacts, world frame.
+    pub tcp_world: [f32; 3],
+    pub pregrasp_world: [f32; 3],
+    pub fingers_world: Vec<[f32; 3]>,
+    /// `clipgrasp grasp-gt score` of the grasp against the ground truth of the target.
+    pub checks: Value,
+    /// Where `grasp.json` was written.
+    pub file: PathBuf,
+}
+
+/// Plans the pick of a grounded query in a run (sigma1 geometry, the scene's calibration) and
+/// scores it against the ground truth of the target objects (the first one whose box holds
+/// the grasp centre, else the first).
+pub fn demo_grasp(
+    run: &Path,
+    scene: &Path,
+    gt: &clipgrasp_synth::gt::SceneGt,
+    g: &clipgrasp_query::Grounding,
+    targets: &[u16],
+    out: &Path,
+) -> Result<DemoGrasp> {
+    let (calib, table_height) = Calibration::load_with_table(&scene.join("scene.json"))?;
+    let cfg = PickConfig::default();
+    let grounding = Grounding::from_json_str(&serde_json::to_string(g)?, &out.join("grounding"))?;
+    let target = grounding.target_points(&calib.world_from_nerf, 0.01);
+    if target.is_empty() {
+        bail!("{:?}: the grounding has no points to grasp", g.query);
+    }
+    let geometry = load_run_geometry(run, &calib, table_height, &cfg.field)?;
+    let plan = plan_pick(&geometry, &target, &calib, &cfg)
+        .with_context(|| format!("no pick for {:?}", g.query))?;
+    let mut json = plan_json(&plan);
+    json["query"] = serde_json::json!(g.query);
+    let file = out.join("grasp.json");
+    write_atomic(&file, &serde_json::to_string_pretty(&json)?)?;
+    let chosen = &plan.grasps[plan.chosen];
+    let w = chosen.world_from_tcp;
+    let c = w.translation.vector;
+    let pre = w * clipgrasp_grasp::nalgebra::Point3::new(0.0, 0.0, -cfg.motion.pregrasp_distance);
+    let f32s = |x: f64, y: f64, z: f64| [x as f32, y as f32, z as f32];
+    let mut checks = Value::Null;
+    for &id in targets {
+        let Some(o) = gt.object(id) else { continue };
+        let s = super::grasp_gt::score_plan(gt, o, None, &json, &cfg)?;
+        let inside = s["inside"].as_bool().unwrap_or(false);
+        if checks.is_null() || inside {
+            checks = s;
+        }
+        if inside {
+            break;
+        }
+    }
+    let ok = checks["ok"].as_bool();
+    let summary = format!(
+        "{:?}: grasp centre ({:.3}, {:.3}, {:.3}) m in the world, width {:.3} m, {} joint solution, trajectory {:.1} s; against the ground truth: {}",
+        g.query,
+        c.x,
+        c.y,
+        c.z,
+        chosen.width,
+        if chosen.ik.q.is_empty() { "no" } else { "a" },
+        plan.motion.points.last().map_or(0.0, |p| p.time_from_start),
+        match ok {
+            Some(true) => "inside the target box, within the hand's width, collision-free, reachable".to_string(),
+            Some(false) => format!("FAILED ({})", checks["failures"]),
+            None => "no target to check".to_string(),
+        }
+    );
+    Ok(DemoGrasp {
+        summary,
+        tcp_world: f32s(c.x, c.y, c.z),
+        pregrasp_world: f32s(pre.x, pre.y, pre.z),
+        fingers_world: chosen
+            .contacts
+            .iter()
+            .map(|p| f32s(p.x, p.y, p.z))
+            .collect(),
+        checks,
+        file,
+    })
 }

@@ -346,11 +346,26 @@ fn pose_of(v: &Value, what: &str) -> Result<Isometry3<f64>> {
 fn score(a: GtScoreArgs) -> Result<()> {
     let gt = read_scene(&a.scene)?;
     let o = object(&gt, a.object, &a.scene)?;
-    let (obb, _, name) = target_box(o, a.part.as_deref())?;
     let text = std::fs::read_to_string(&a.grasp)
         .with_context(|| format!("cannot read {}", a.grasp.display()))?;
     let plan: Value = serde_json::from_str(&text)
         .with_context(|| format!("{} is not JSON", a.grasp.display()))?;
+    let cfg = load_config(a.config.as_deref())?;
+    println!("{}", score_plan(&gt, o, a.part.as_deref(), &plan, &cfg)?);
+    Ok(())
+}
+
+/// Scores the chosen grasp of a `grasp.json` against the ground truth: centre inside the
+/// target (object or part) box, width within the hand, no collision of the hand model with the
+/// other objects' boxes or the table, joints reaching the pose. JSON with `ok` and `failures`.
+pub fn score_plan(
+    gt: &SceneGt,
+    o: &ObjectGt,
+    part: Option<&str>,
+    plan: &Value,
+    cfg: &clipgrasp_grasp::pick::PickConfig,
+) -> Result<Value> {
+    let (obb, _, name) = target_box(o, part)?;
     let chosen = plan["chosen"].as_u64().context("grasp.json: no `chosen`")? as usize;
     let g = plan["grasps"]
         .get(chosen)
@@ -366,7 +381,6 @@ fn score(a: GtScoreArgs) -> Result<()> {
     );
     let width_ok = width <= MAX_OPENING + 1e-9 && opening <= MAX_OPENING + 1e-9;
     // The hand model against each other object's box and the table top.
-    let cfg = load_config(a.config.as_deref())?;
     let hand = HandSamples::new(&cfg.hand, 0.0);
     let mut collides_with = Vec::new();
     for other in gt.objects.iter().filter(|x| x.id != o.id) {
@@ -444,16 +458,14 @@ fn score(a: GtScoreArgs) -> Result<()> {
         }
     }
     let chord = (t_hi - t_lo).max(0.0);
-    let box_too_wide = o.class == "box" && a.part.is_none() && chord > MAX_OPENING + 0.005;
+    let box_too_wide = o.class == "box" && part.is_none() && chord > MAX_OPENING + 0.005;
     let d = c - Vector3::new(
         obb.center.x as f64,
         obb.center.y as f64,
         obb.center.z as f64,
     );
-    println!(
-        "{}",
-        json!({
-            "object": o.id, "part": a.part, "name": name, "ok": failures.is_empty(),
+    Ok(json!({
+            "object": o.id, "part": part, "name": name, "ok": failures.is_empty(),
             "inside": inside, "centre_world": [c.x, c.y, c.z],
             "box_chord_along_closing_m": chord, "box_too_wide": box_too_wide,
             "ok_strict": failures.is_empty() && !box_too_wide,
@@ -462,9 +474,7 @@ fn score(a: GtScoreArgs) -> Result<()> {
             "collides_with": collides_with, "lowest_hand_z": lowest, "table_clear": table_clear,
             "reachable": reachable, "ik_position_error_m": pos_err, "ik_orientation_error_deg": ang_err,
             "failures": failures,
-        })
-    );
-    Ok(())
+    }))
 }
 
 /// Depth agreement: along each ground-truth pixel ray of the test views, the first occupied

@@ -1,6 +1,8 @@
 //! One module per subcommand.
 
+pub mod bundled;
 pub mod clip;
+pub mod demo;
 pub mod encode;
 pub mod eval;
 pub mod grasp;
@@ -12,5 +14,5 @@ pub mod render;
 pub mod ros;
 pub mod synth;
 pub mod train;
-pub mod train_feature;
 pub mod train_clip;
+pub mod train_feature;

@@ -12,11 +12,11 @@
 //! (`clipgrasp_grasp::field_scene::FieldScene`, built once at start); otherwise the analytic
 //! `--scene-geometry`.
 //!
-//! Grounding: until the feature-field query (crate `clipgrasp-query`) is wired in, the query is
-//! matched against the object `names` of the analytic scene geometry (`--scene-geometry`, e.g.
-//! `clipgrasp grasp-gt geometry` of a generated scene), a stand-in for `clipgrasp query`;
-//! `--minus` part queries are not resolved by it. The grounding is the only use of the file
-//! when `--run` is given.
+//! Grounding: with `--run` of a run that has a feature field, the text (and `minus`) is grounded
+//! by the feature field exactly as `clipgrasp query` does (`clipgrasp_query::QueryEngine`,
+//! opened once at start). Without a feature field, `--scene-geometry` with object `names` (e.g.
+//! `clipgrasp grasp-gt geometry` of a generated scene) is a ground-truth stand-in: the query is
+//! matched against the names (no part queries).
 //!
 //! Built only with `--features ros` (needs `ROSRUST_MSG_PATH`, see `.ci/ros-setup.sh`);
 //! otherwise the subcommand says how to get it.
@@ -37,8 +37,8 @@ pub struct RosArgs {
     /// Radiance-field run folder: its σ1 is the scene geometry.
     #[arg(long)]
     run: Option<PathBuf>,
-    /// Scene geometry with object `names` (world frame): the ground-truth grounding stand-in,
-    /// and the geometry when no --run is given.
+    /// Scene geometry with object `names` (world frame): the ground-truth grounding stand-in
+    /// when the run has no feature field, and the geometry when no --run is given.
     #[arg(long)]
     scene_geometry: Option<PathBuf>,
     /// Calibration with `world_from_base` (and optional `world_from_nerf`, `table_height`);
@@ -62,53 +62,105 @@ pub struct RosArgs {
     max_queries: usize,
 }
 
+/// How queries become target points.
+pub enum Grounder {
+    /// The run's feature field.
+    Field(Box<clipgrasp_query::QueryEngine>),
+    /// Object names of an analytic scene (ground-truth stand-in).
+    Names(AnalyticScene),
+}
+
+impl Grounder {
+    /// For the log line.
+    #[cfg_attr(not(feature = "ros"), allow(dead_code))]
+    pub fn describe(&self) -> String {
+        match self {
+            Grounder::Field(e) => format!("feature field of {}", e.dir.display()),
+            Grounder::Names(a) => format!("{} object names", a.names.len()),
+        }
+    }
+}
+
 /// What the node computed for one query.
 #[cfg_attr(not(feature = "ros"), allow(dead_code))]
 pub struct Answer {
-    /// Index of the matched object.
-    pub object: usize,
+    /// What the query was matched to (object name or best cluster).
+    pub target: String,
     /// The plan.
     pub plan: PickPlan,
     /// One-line summary for the status topic.
     pub summary: String,
 }
 
-/// Parse a query message: plain text, or JSON with `query` (and ignored `minus`).
+/// Parse a query message: plain text, or JSON with `query` and optional `minus`.
 #[cfg_attr(not(feature = "ros"), allow(dead_code))]
-pub fn parse_query(data: &str) -> Result<String, String> {
+pub fn parse_query(data: &str) -> Result<(String, Option<String>), String> {
     let t = data.trim();
     if t.starts_with('{') {
         let v: serde_json::Value =
             serde_json::from_str(t).map_err(|e| format!("query JSON is invalid: {e}"))?;
-        return v
+        let q = v
             .get("query")
             .and_then(|q| q.as_str())
+            .filter(|q| !q.trim().is_empty())
             .map(String::from)
-            .ok_or_else(|| "query JSON has no string \"query\"".to_string());
+            .ok_or_else(|| "query JSON has no non-empty string \"query\"".to_string())?;
+        let minus = v
+            .get("minus")
+            .and_then(|m| m.as_str())
+            .filter(|m| !m.trim().is_empty())
+            .map(String::from);
+        return Ok((q, minus));
     }
     if t.is_empty() {
         return Err("empty query".into());
     }
-    Ok(t.to_string())
+    Ok((t.to_string(), None))
 }
 
-/// Answer one query (no ROS involved): ground it with the names of `grounder`, plan the pick
-/// in `geometry`.
+/// Answer one query (no ROS involved): ground it with `grounder`, plan the pick in `geometry`.
 #[cfg_attr(not(feature = "ros"), allow(dead_code))]
 pub fn answer(
-    grounder: &AnalyticScene,
+    grounder: &Grounder,
     geometry: &dyn SceneGeometry,
     calib: &Calibration,
     cfg: &PickConfig,
     data: &str,
 ) -> Result<Answer, String> {
-    let text = parse_query(data)?;
-    let (object, target) = grounder.ground_truth_target(&text, 0.008)?;
+    let (text, minus) = parse_query(data)?;
+    let (name, target) = match grounder {
+        Grounder::Names(names) => {
+            if minus.is_some() {
+                return Err("part queries (minus) need --run with a feature field".into());
+            }
+            let (object, target) = names.ground_truth_target(&text, 0.008)?;
+            (
+                names
+                    .names
+                    .get(object)
+                    .cloned()
+                    .unwrap_or_else(|| "?".into()),
+                target,
+            )
+        }
+        Grounder::Field(engine) => {
+            let g = super::grasp::ground_with_engine(engine, &text, minus.as_deref())
+                .map_err(|e| format!("{e:#}"))?;
+            let target = g.target_points(&calib.world_from_nerf, 0.01);
+            if target.is_empty() {
+                return Err(format!("{text:?}: the best cluster has no points"));
+            }
+            let c = g.clusters.first().map(|c| c.centroid).unwrap_or_default();
+            (
+                format!("cluster at ({:.3}, {:.3}, {:.3})", c[0], c[1], c[2]),
+                target,
+            )
+        }
+    };
     let plan = plan_pick(geometry, &target, calib, cfg)
         .map_err(|e| format!("no pick for {text:?}: {e}"))?;
     let g = &plan.grasps[plan.chosen];
     let p = g.base_from_tcp.translation.vector;
-    let name = grounder.names.get(object).map_or("?", String::as_str);
     let summary = format!(
         "ok: {text:?} -> {name}: grasp at ({:.3}, {:.3}, {:.3}) in panda_link0, width {:.3} m, trajectory {:.2} s",
         p.x,
@@ -118,7 +170,7 @@ pub fn answer(
         plan.motion.points.last().map_or(0.0, |pt| pt.time_from_start)
     );
     Ok(Answer {
-        object,
+        target: name,
         plan,
         summary,
     })
@@ -126,18 +178,32 @@ pub fn answer(
 
 /// Run `clipgrasp ros`.
 pub fn run(args: RosArgs) -> Result<()> {
-    let Some(geom_path) = &args.scene_geometry else {
-        anyhow::bail!(
-            "text queries need the feature field (crate clipgrasp-query); pass --scene-geometry with object names (ground-truth stand-in)"
-        );
+    let analytic = match &args.scene_geometry {
+        Some(p) => Some(super::grasp::load_geometry(p)?),
+        None => None,
     };
-    let grounder = super::grasp::load_geometry(geom_path)?;
-    if grounder.names.is_empty() {
-        anyhow::bail!(
-            "scene geometry {} has no `names`: the node cannot match queries",
-            geom_path.display()
-        );
-    }
+    let has_feature_field = args.run.as_ref().is_some_and(|r| {
+        r.join(clipgrasp_field::feature_run::FEATURE_CONFIG)
+            .is_file()
+    });
+    let grounder = match (&args.run, &analytic) {
+        (Some(run), _) if has_feature_field => Grounder::Field(Box::new(
+            clipgrasp_query::QueryEngine::open(run, None)
+                .map_err(|e| anyhow::anyhow!("opening {}: {e}", run.display()))?,
+        )),
+        (_, Some(a)) => {
+            if a.names.is_empty() {
+                anyhow::bail!(
+                    "scene geometry {} has no `names`: the node cannot match queries",
+                    args.scene_geometry.as_deref().unwrap_or(std::path::Path::new("?")).display()
+                );
+            }
+            Grounder::Names(a.clone())
+        }
+        _ => anyhow::bail!(
+            "queries need --run <RUN> with a feature field (`clipgrasp train feature`), or --scene-geometry with object names"
+        ),
+    };
     if !(args.retry_s.is_finite() && args.retry_s > 0.0) {
         anyhow::bail!(
             "--retry-s must be a positive number of seconds, got {}",
@@ -147,14 +213,15 @@ pub fn run(args: RosArgs) -> Result<()> {
     let calib_path = super::grasp::resolve_calib_path(args.calib.as_deref(), args.run.as_deref())?;
     let (calib, table_height) = Calibration::load_with_table(&calib_path)?;
     let cfg = super::grasp::load_config(args.config.as_deref())?;
-    let geometry = match &args.run {
-        Some(run) => Geometry::Field(Box::new(super::grasp::load_run_geometry(
+    let geometry = match (&args.run, analytic) {
+        (Some(run), _) => Geometry::Field(Box::new(super::grasp::load_run_geometry(
             run,
             &calib,
             table_height,
             &cfg.field,
         )?)),
-        None => Geometry::Analytic(grounder.clone()),
+        (None, Some(a)) => Geometry::Analytic(a),
+        (None, None) => anyhow::bail!("scene geometry: pass --run <RUN> or --scene-geometry"),
     };
     serve(args, grounder, geometry, calib, cfg)
 }
@@ -162,7 +229,7 @@ pub fn run(args: RosArgs) -> Result<()> {
 #[cfg(not(feature = "ros"))]
 fn serve(
     _args: RosArgs,
-    _grounder: AnalyticScene,
+    _grounder: Grounder,
     _geometry: Geometry,
     _calib: Calibration,
     _cfg: PickConfig,
@@ -175,7 +242,7 @@ fn serve(
 #[cfg(feature = "ros")]
 fn serve(
     args: RosArgs,
-    grounder: AnalyticScene,
+    grounder: Grounder,
     geometry: Geometry,
     calib: Calibration,
     cfg: PickConfig,
@@ -196,7 +263,7 @@ mod node {
     use clipgrasp_grasp::scene::AnalyticScene;
     use rosrust_msg::{geometry_msgs, std_msgs, trajectory_msgs, visualization_msgs};
 
-    use super::{answer, Answer, Geometry, RosArgs};
+    use super::{answer, Answer, Geometry, Grounder, RosArgs};
 
     const BASE_FRAME: &str = "panda_link0";
 
@@ -395,7 +462,7 @@ mod node {
 
     pub(super) fn serve(
         args: RosArgs,
-        grounder: AnalyticScene,
+        grounder: Grounder,
         geometry: Geometry,
         calib: Calibration,
         cfg: PickConfig,
@@ -430,8 +497,8 @@ mod node {
         };
         send_status("ok: ready".into());
         tracing::info!(
-            "serving /clipgrasp/query ({} objects known, geometry: {})",
-            grounder.names.len(),
+            "serving /clipgrasp/query (grounding: {}, geometry: {})",
+            grounder.describe(),
             geometry.describe()["source"]
         );
         let mut answered = 0usize;
@@ -457,7 +524,7 @@ mod node {
                         .and_then(|()| marker_pub.send(markers_msg(&a, &calib, &h)));
                     match sent {
                         Ok(()) => {
-                            tracing::info!("object {}: {}", a.object, a.summary);
+                            tracing::info!("{}: {}", a.target, a.summary);
                             send_status(a.summary);
                         }
                         Err(e) => send_status(format!("error: publishing failed: {e}")),
@@ -487,13 +554,14 @@ mod tests {
     #[test]
     fn query_parsing() {
         assert_eq!(
-            parse_query("  the red mug \n").as_deref(),
-            Ok("the red mug")
+            parse_query("  the red mug \n"),
+            Ok(("the red mug".to_string(), None))
         );
         assert_eq!(
-            parse_query(r#"{"query": "a can", "minus": "x"}"#).as_deref(),
-            Ok("a can")
+            parse_query(r#"{"query": "the handle of a mug", "minus": "a mug"}"#),
+            Ok(("the handle of a mug".to_string(), Some("a mug".to_string())))
         );
+        assert!(parse_query(r#"{"query": " "}"#).is_err());
         assert!(parse_query("").is_err());
         assert!(parse_query("{not json").is_err());
         assert!(parse_query(r#"{"minus": "x"}"#).is_err());
@@ -513,8 +581,9 @@ mod tests {
         )
         .expect("calib");
         let cfg = PickConfig::default();
-        let a = answer(&scene, &scene, &calib, &cfg, "grab the green box").expect("answer");
-        assert_eq!(a.object, 1);
+        let names = Grounder::Names(scene.clone());
+        let a = answer(&names, &scene, &calib, &cfg, "grab the green box").expect("answer");
+        assert_eq!(a.target, "green box");
         let p = a.plan.grasps[a.plan.chosen]
             .world_from_tcp
             .translation
@@ -524,7 +593,9 @@ mod tests {
             "{p}"
         );
         assert!(a.summary.starts_with("ok: "));
-        assert!(answer(&scene, &scene, &calib, &cfg, "a banana").is_err());
-        assert!(answer(&scene, &scene, &calib, &cfg, "").is_err());
+        assert!(answer(&names, &scene, &calib, &cfg, "a banana").is_err());
+        assert!(answer(&names, &scene, &calib, &cfg, "").is_err());
+        let part = r#"{"query": "the lid of a can", "minus": "a can"}"#;
+        assert!(answer(&names, &scene, &calib, &cfg, part).is_err());
     }
 }

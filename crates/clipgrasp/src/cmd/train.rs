@@ -56,7 +56,7 @@ pub fn run(cmd: TrainCommand) -> Result<()> {
     }
 }
 
-fn train_rgb(a: RgbArgs) -> Result<()> {
+pub fn train_rgb(a: RgbArgs) -> Result<()> {
     let run_cfg = if a.resume {
         let mut c = read_run_config(&a.out).context("--resume")?;
         if let Some(d) = &a.data {
