@@ -260,7 +260,6 @@ mod node {
     use clipgrasp_grasp::nalgebra::{Isometry3, Point3};
     use clipgrasp_grasp::panda::{self, EndFrame};
     use clipgrasp_grasp::pick::PickConfig;
-    use clipgrasp_grasp::scene::AnalyticScene;
     use rosrust_msg::{geometry_msgs, std_msgs, trajectory_msgs, visualization_msgs};
 
     use super::{answer, Answer, Geometry, Grounder, RosArgs};
