@@ -161,7 +161,7 @@ pub struct TrainClipConfig {
     #[serde(default = "d_p_object")]
     pub p_object_centred: f32,
     /// Share of windows centred on a random pixel of a non-main part (handle, cap, ...),
-    /// at most 40 px wide so that the part can dominate.
+    /// 16 to 32 px wide so that the part can cover half of the window.
     #[serde(default = "d_p_part")]
     pub p_part_centred: f32,
     /// Windows whose dominant thing covers less than this share are re-drawn.

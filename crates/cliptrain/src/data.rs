@@ -164,7 +164,7 @@ pub struct Sampling {
     pub window_max: u32,
     /// Share centred on an object pixel.
     pub p_object: f32,
-    /// Share centred on a non-main part pixel (sides capped at 40).
+    /// Share centred on a non-main part pixel (sides 16..=32 px).
     pub p_part: f32,
     /// Re-draw windows whose description covers less than this share.
     pub min_fraction: f32,
@@ -194,7 +194,8 @@ impl ScenePool {
                 s.window_min + rng.index((s.window_max - s.window_min + 1) as usize) as u32;
             let r = rng.f32();
             let centre = if r < s.p_part && !v.part_pixels.is_empty() {
-                side = side.min(40);
+                // small enough for a handle or a cap to cover half of it
+                side = 16 + rng.index(17) as u32;
                 Some(v.part_pixels[rng.index(v.part_pixels.len())])
             } else if r < s.p_part + s.p_object && !v.object_pixels.is_empty() {
                 Some(v.object_pixels[rng.index(v.object_pixels.len())])
@@ -280,7 +281,7 @@ mod tests {
         let mut rng = Rng::new(1);
         for _ in 0..20 {
             let (w, d) = pool.sample(&s, &mut rng).unwrap();
-            assert!((24..=48).contains(&w.side));
+            assert!((16..=48).contains(&w.side));
             assert_eq!(d, pool.label(w.view, w.x0, w.y0, w.side).unwrap());
         }
     }

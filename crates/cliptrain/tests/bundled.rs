@@ -61,8 +61,9 @@ fn bundled_model_ranks_the_right_description_first() {
 fn bundled_model_knows_its_words_only() {
     let clip = Clip::load(&bundled().to_string_lossy()).unwrap();
     assert!(clip.unknown_words("The red mug, the table").is_empty());
-    // the model card: no handle window was ever labelled as such in its short run
-    assert_eq!(clip.unknown_words("the handle of a red mug"), ["handle"]);
+    // the model card: handles were seen, banana stems never
+    assert!(clip.unknown_words("the handle of a red mug").is_empty());
+    assert_eq!(clip.unknown_words("the stem of a banana"), ["stem"]);
     assert_eq!(
         clip.unknown_words("a red teapot on the table"),
         ["teapot", "on"]
