@@ -226,10 +226,10 @@ fn text_queries_and_geometry_sources_are_checked() {
     let o = write(dir.path(), "grasp.json", "previous");
     let not_a_run = dir.path().to_string_lossy().to_string();
     for (args, needle) in [
-        // A text query without --grounding needs the feature field.
+        // A text query without --grounding needs a run with a feature field.
         (
             vec!["the red can", "--run", &not_a_run, "--calib", &c],
-            "text queries need the feature field (crate clipgrasp-query); pass --grounding",
+            "no feature field yet",
         ),
         (
             vec![
@@ -241,7 +241,7 @@ fn text_queries_and_geometry_sources_are_checked() {
                 "--calib",
                 &c,
             ],
-            "text queries need the feature field",
+            "a text query needs --run <RUN> with a feature field",
         ),
         // Text and --grounding, --run and --scene-geometry exclude each other (clap).
         (
@@ -399,7 +399,7 @@ fn ros_needs_a_grounding_source() {
     let (rc, err) = run(&["ros", "--run", &run_dir]);
     assert_eq!(rc, 2, "{err}");
     assert!(
-        err.contains("text queries need the feature field (crate clipgrasp-query)"),
+        err.contains("queries need --run <RUN> with a feature field"),
         "{err}"
     );
     assert_eq!(err.trim().lines().count(), 1, "one-line error: {err}");
