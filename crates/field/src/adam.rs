@@ -24,6 +24,53 @@ pub fn split_at_bounds<'a>(
     out
 }
 
+/// The grid points a gradient buffer touched: a bitset (bit `i % 64` of word `i / 64`) for
+/// uniqueness and the list in touch order. Reads as the list (`Deref<Target = [u32]>`).
+#[derive(Clone, Debug, Default)]
+pub struct TouchSet {
+    marks: Vec<u64>,
+    list: Vec<u32>,
+}
+
+impl TouchSet {
+    /// An empty set over `n` points.
+    pub fn new(n: usize) -> Self {
+        Self {
+            marks: vec![0; n.div_ceil(64)],
+            list: Vec::new(),
+        }
+    }
+
+    #[inline(always)]
+    pub fn insert(&mut self, idx: u32) {
+        let (w, bit) = ((idx >> 6) as usize, 1u64 << (idx & 63));
+        if self.marks[w] & bit == 0 {
+            self.marks[w] |= bit;
+            self.list.push(idx);
+        }
+    }
+
+    /// The bitset.
+    pub fn marks(&self) -> &[u64] {
+        &self.marks
+    }
+
+    /// Empties the set (only the words it set are cleared).
+    pub fn clear(&mut self) {
+        for &i in &self.list {
+            self.marks[(i >> 6) as usize] = 0;
+        }
+        self.list.clear();
+    }
+}
+
+impl std::ops::Deref for TouchSet {
+    type Target = [u32];
+    fn deref(&self) -> &[u32] {
+        &self.list
+    }
+}
+
 /// Sorted union of the set bits of several bitsets (bit `i % 64` of word `i / 64`).
 pub fn union_of_marks(marks: &[&[u64]]) -> Vec<u32> {
     let words = marks.first().map_or(0, |m| m.len());
@@ -157,5 +204,13 @@ mod tests {
         }
         assert!(g0.iter().chain(&g1).all(|&g| g == 0.0));
         assert_eq!(union_of_marks(&[&[0b101], &[0b1000]]), vec![0, 2, 3]);
+        let mut t = TouchSet::new(130);
+        for i in [129, 3, 129, 64] {
+            t.insert(i);
+        }
+        assert_eq!(&t[..], &[129, 3, 64]);
+        assert_eq!(t.marks(), &[1 << 3, 1, 1 << 1]);
+        t.clear();
+        assert!(t.is_empty() && t.marks().iter().all(|&w| w == 0));
     }
 }

@@ -21,8 +21,9 @@ use clipgrasp_core::Ray;
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
+use crate::adam::TouchSet;
 use crate::grid::{march, trilinear_weights, Cell, GridGeom, Occupancy};
-use crate::rgb::RadianceField;
+use crate::rgb::{sigmoid, softplus, RadianceField};
 
 /// Which density renders the features.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -83,20 +84,6 @@ pub struct FeatureField {
     pub ref_len: f32,
 }
 
-#[inline(always)]
-fn softplus(x: f32) -> f32 {
-    if x > 20.0 {
-        x
-    } else {
-        x.exp().ln_1p()
-    }
-}
-
-#[inline(always)]
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
-
 /// Everything a feature ray needs: both fields, their occupancies and marching steps.
 #[derive(Clone, Copy)]
 pub struct FeatureScene<'a> {
@@ -142,8 +129,7 @@ pub struct FeatureSample {
 pub struct FeatureGrads {
     pub params: Vec<f32>,
     pub background: Vec<f32>,
-    marks: Vec<u64>,
-    pub touched: Vec<u32>,
+    pub touched: TouchSet,
     samples: Vec<FeatureSample>,
     feats: Vec<f32>,
     out: Vec<f32>,
@@ -157,8 +143,7 @@ impl FeatureGrads {
         Self {
             params: vec![0.0; f.params.len()],
             background: vec![0.0; f.dim],
-            marks: vec![0; n.div_ceil(64)],
-            touched: Vec::new(),
+            touched: TouchSet::new(n),
             samples: Vec::with_capacity(512),
             feats: Vec::with_capacity(512 * f.dim),
             out: vec![0.0; f.dim],
@@ -167,24 +152,11 @@ impl FeatureGrads {
         }
     }
 
-    #[inline(always)]
-    fn touch(&mut self, idx: u32) {
-        let (w, b) = ((idx >> 6) as usize, idx & 63);
-        let bit = 1u64 << b;
-        if self.marks[w] & bit == 0 {
-            self.marks[w] |= bit;
-            self.touched.push(idx);
-        }
-    }
-
     pub fn marks(&self) -> &[u64] {
-        &self.marks
+        self.touched.marks()
     }
 
     pub fn clear_marks(&mut self) {
-        for &i in &self.touched {
-            self.marks[(i >> 6) as usize] = 0;
-        }
         self.touched.clear();
     }
 }
@@ -431,7 +403,7 @@ pub fn train_ray(
         let tw = trilinear_weights(s.frac);
         for n in 0..8 {
             let idx = s.cell_base + off[n];
-            g.touch(idx);
+            g.touched.insert(idx);
             let row = idx as usize * stride;
             g.params[row] += tw[n] * d_raw;
             let scale = tw[n] * wgt;

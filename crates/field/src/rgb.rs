@@ -11,6 +11,7 @@
 use clipgrasp_core::{Aabb, Ray};
 use glam::Vec3;
 
+use crate::adam::TouchSet;
 use crate::grid::{trilinear_weights, Cell, GridGeom, Occupancy};
 use crate::sh;
 
@@ -68,8 +69,7 @@ pub struct Sample {
 pub struct Grads {
     pub density: Vec<f32>,
     pub sh: Vec<f32>,
-    marks: Vec<u64>,
-    pub touched: Vec<u32>,
+    pub touched: TouchSet,
     pub scratch: Vec<Sample>,
 }
 
@@ -79,38 +79,25 @@ impl Grads {
         Self {
             density: vec![0.0; n],
             sh: vec![0.0; field.sh.len()],
-            marks: vec![0; n.div_ceil(64)],
-            touched: Vec::new(),
+            touched: TouchSet::new(n),
             scratch: Vec::with_capacity(1024),
-        }
-    }
-
-    #[inline(always)]
-    fn touch(&mut self, idx: u32) {
-        let (w, b) = ((idx >> 6) as usize, idx & 63);
-        let bit = 1u64 << b;
-        if self.marks[w] & bit == 0 {
-            self.marks[w] |= bit;
-            self.touched.push(idx);
         }
     }
 
     /// Bitset of the touched points (bit `i % 64` of word `i / 64`).
     pub fn marks(&self) -> &[u64] {
-        &self.marks
+        self.touched.marks()
     }
 
     /// Forgets which points were touched (the gradients themselves are zeroed by the optimiser).
     pub fn clear_marks(&mut self) {
-        for &i in &self.touched {
-            self.marks[(i >> 6) as usize] = 0;
-        }
         self.touched.clear();
     }
 }
 
+/// `ln(1 + e^x)`, exact to f32 (linear above 20).
 #[inline(always)]
-fn softplus(x: f32) -> f32 {
+pub fn softplus(x: f32) -> f32 {
     if x > 20.0 {
         x
     } else {
@@ -119,7 +106,7 @@ fn softplus(x: f32) -> f32 {
 }
 
 #[inline(always)]
-fn sigmoid(x: f32) -> f32 {
+pub fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
@@ -472,7 +459,7 @@ fn train_ray_impl<const CH: usize>(
         let tw = trilinear_weights(s.frac);
         for n in 0..8 {
             let idx = s.cell_base + off[n];
-            grads.touch(idx);
+            grads.touched.insert(idx);
             let i = idx as usize;
             grads.density[i] += tw[n] * d_x;
             let row: &mut [f32; CH] = (&mut grads.sh[i * CH..i * CH + CH])

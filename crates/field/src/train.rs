@@ -16,7 +16,7 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::adam::split_at_bounds;
+use crate::adam::{split_at_bounds, union_of_marks};
 use crate::checkpoint::{self, CheckpointError, TrainState};
 use crate::grid::{GridGeom, Occupancy};
 use crate::rgb::{shift_for_alpha, train_ray, Grads, MarchParams, RadianceField};
@@ -541,16 +541,7 @@ impl Trainer {
             .map(|m| m.get_mut().unwrap_or_else(|e| e.into_inner()))
             .collect();
         // Sorted union of the touched points, read off the per-buffer bitsets.
-        let cap = bufs.iter().map(|g| g.touched.len()).max().unwrap_or(0);
-        let mut touched: Vec<u32> = Vec::with_capacity(cap);
-        let words = bufs.first().map_or(0, |g| g.marks().len());
-        for w in 0..words {
-            let mut m = bufs.iter().fold(0u64, |m, g| m | g.marks()[w]);
-            while m != 0 {
-                touched.push((w * 64) as u32 + m.trailing_zeros());
-                m &= m - 1;
-            }
-        }
+        let touched = union_of_marks(&bufs.iter().map(|g| g.marks()).collect::<Vec<_>>());
         for g in bufs.iter_mut() {
             g.clear_marks();
         }

@@ -27,6 +27,7 @@
 //! NeRF surface-normal estimation generally (Srinivasan et al., "NeRV", 2021, Sec. 4).
 
 use clipgrasp_field::grid::GridGeom;
+use clipgrasp_field::rgb::softplus;
 use clipgrasp_field::rgb::RadianceField;
 use glam::Vec3;
 use nalgebra::{Point3, Vector3};
@@ -459,15 +460,6 @@ impl FieldScene {
             support,
             fraction,
         })
-    }
-}
-
-#[inline(always)]
-fn softplus(x: f32) -> f32 {
-    if x > 20.0 {
-        x
-    } else {
-        x.exp().ln_1p()
     }
 }
 
