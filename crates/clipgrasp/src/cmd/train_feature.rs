@@ -262,7 +262,9 @@ pub fn train_feature(a: FeatureArgs) -> Result<()> {
             cfg.components
         );
     }
-    let pca = if let Some(_p) = &prior {
+    // A run killed before its first checkpoint has a config but no field: start it afresh.
+    let has_field = a.out.join("feature.safetensors").exists();
+    let pca = if prior.is_some() && has_field {
         None
     } else {
         let mut rng = rand::rngs::SmallRng::seed_from_u64(cfg.seed);
@@ -302,7 +304,7 @@ pub fn train_feature(a: FeatureArgs) -> Result<()> {
     };
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
-    let mut trainer = if a.resume && a.out.join("feature.safetensors").exists() {
+    let mut trainer = if a.resume && has_field {
         let (_, pca, _) =
             clipgrasp_field::feature_train::load_feature_field(&a.out.join("feature.safetensors"))?;
         let targets = FeatureTargets {
