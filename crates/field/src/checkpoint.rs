@@ -161,6 +161,42 @@ fn meta_get<T: std::str::FromStr>(
         .ok_or_else(|| m.invalid(format!("metadata `{key}` missing or malformed")))
 }
 
+/// The grid geometry stored with a field: metadata `aabb_min` ("x y z") and `voxel`, and the
+/// resolution `res` (from the shape of its main tensor).
+pub fn geom_from_meta(
+    meta: &HashMap<String, String>,
+    res: [usize; 3],
+    path: &Path,
+) -> Result<GridGeom, CheckpointError> {
+    let bad = |message: &str| CheckpointError::Invalid {
+        path: path.to_path_buf(),
+        message: message.to_string(),
+    };
+    let min: Vec<f32> = meta
+        .get("aabb_min")
+        .map(|s| s.split(' ').filter_map(|v| v.parse().ok()).collect())
+        .unwrap_or_default();
+    if min.len() != 3 {
+        return Err(bad("metadata `aabb_min` malformed"));
+    }
+    let voxel: f32 = meta
+        .get("voxel")
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| bad("metadata `voxel` missing or malformed"))?;
+    let minv = Vec3::new(min[0], min[1], min[2]);
+    let max = minv
+        + Vec3::new(
+            res[0] as f32 - 1.0,
+            res[1] as f32 - 1.0,
+            res[2] as f32 - 1.0,
+        ) * voxel;
+    Ok(GridGeom {
+        aabb: Aabb::new(minv, max),
+        res,
+        voxel,
+    })
+}
+
 /// Loads a field saved by [`save_field`].
 pub fn load_field(path: &Path) -> Result<(RadianceField, TrainState), CheckpointError> {
     let m = Mapped::open(path)?;
@@ -171,14 +207,6 @@ pub fn load_field(path: &Path) -> Result<(RadianceField, TrainState), Checkpoint
             meta.get("format")
         )));
     }
-    let min: Vec<f32> = meta
-        .get("aabb_min")
-        .map(|s| s.split(' ').filter_map(|v| v.parse().ok()).collect())
-        .unwrap_or_default();
-    if min.len() != 3 {
-        return Err(m.invalid("metadata `aabb_min` malformed"));
-    }
-    let voxel: f32 = meta_get(&m, &meta, "voxel")?;
     let sh_degree: u32 = meta_get(&m, &meta, "sh_degree")?;
     if sh_degree > 2 {
         return Err(m.invalid(format!("sh_degree {sh_degree} > 2 is not supported")));
@@ -194,18 +222,7 @@ pub fn load_field(path: &Path) -> Result<(RadianceField, TrainState), Checkpoint
         )));
     }
     let res = [dshape[0], dshape[1], dshape[2]];
-    let minv = Vec3::new(min[0], min[1], min[2]);
-    let max = minv
-        + Vec3::new(
-            res[0] as f32 - 1.0,
-            res[1] as f32 - 1.0,
-            res[2] as f32 - 1.0,
-        ) * voxel;
-    let geom = GridGeom {
-        aabb: Aabb::new(minv, max),
-        res,
-        voxel,
-    };
+    let geom = geom_from_meta(&meta, res, path)?;
     let mut f = RadianceField::new(
         geom,
         sh_degree,

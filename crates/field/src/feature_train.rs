@@ -216,13 +216,6 @@ pub fn load_feature_field(path: &Path) -> Result<(FeatureField, Pca, TrainState)
             .and_then(|v| v.parse::<f64>().ok())
             .ok_or_else(|| bad(format!("metadata `{k}` missing or malformed")))
     };
-    let min: Vec<f32> = meta
-        .get("aabb_min")
-        .map(|s| s.split(' ').filter_map(|v| v.parse().ok()).collect())
-        .unwrap_or_default();
-    if min.len() != 3 {
-        return Err(bad("metadata `aabb_min` malformed".into()));
-    }
     let (dim, clip_dim) = (get("dim")? as usize, get("clip_dim")? as usize);
     let shape = st
         .tensor("params")
@@ -235,20 +228,7 @@ pub fn load_feature_field(path: &Path) -> Result<(FeatureField, Pca, TrainState)
             dim + 1
         )));
     }
-    let res = [shape[0], shape[1], shape[2]];
-    let voxel = get("voxel")? as f32;
-    let minv = glam::Vec3::new(min[0], min[1], min[2]);
-    let max = minv
-        + glam::Vec3::new(
-            res[0] as f32 - 1.0,
-            res[1] as f32 - 1.0,
-            res[2] as f32 - 1.0,
-        ) * voxel;
-    let geom = GridGeom {
-        aabb: clipgrasp_core::Aabb::new(minv, max),
-        res,
-        voxel,
-    };
+    let geom = checkpoint::geom_from_meta(&meta, [shape[0], shape[1], shape[2]], path)?;
     let mut f = FeatureField::new(
         geom,
         dim,

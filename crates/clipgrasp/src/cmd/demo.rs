@@ -159,10 +159,7 @@ fn stage(n: usize, total: usize, what: &str) -> Instant {
 }
 
 fn save_png(img: &image::RgbImage, path: &Path) -> Result<()> {
-    let tmp = path.with_extension("tmp.png");
-    img.save(&tmp)
-        .with_context(|| format!("writing {}", path.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+    super::render::save_atomic(path, |p| img.save(p))
 }
 
 /// Does a target (object or its part) contain `p` (1 cm margin)?

@@ -157,10 +157,7 @@ pub fn run(a: QueryArgs) -> Result<()> {
         };
         let img = overlay(&rgb.rgb, &scores, cam.width, cam.height, neutral);
         let path = a.out.join(format!("heatmap_{}.png", f.stem));
-        let tmp = a.out.join(format!("heatmap_{}.tmp.png", f.stem));
-        img.save(&tmp)
-            .and_then(|_| std::fs::rename(&tmp, &path).map_err(image::ImageError::IoError))
-            .with_context(|| format!("writing {}", path.display()))?;
+        super::render::save_atomic(&path, |p| img.save(p))?;
         heat.push(json!({"view": f.stem, "file": path.file_name().map(|n| n.to_string_lossy().to_string()), "heatmap_ms": heat_ms, "size": [cam.width, cam.height]}));
         bar.inc(1);
     }

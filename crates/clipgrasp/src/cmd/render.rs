@@ -58,7 +58,8 @@ pub fn render_frame(rgb: &LoadedRgb, f: &Frame, downscale: u32) -> RenderedView 
     )
 }
 
-fn save_atomic(path: &Path, save: impl FnOnce(&Path) -> image::ImageResult<()>) -> Result<()> {
+/// Writes an image through `<name>.tmp.png` and a rename.
+pub fn save_atomic(path: &Path, save: impl FnOnce(&Path) -> image::ImageResult<()>) -> Result<()> {
     let tmp = path.with_extension("tmp.png");
     save(&tmp).with_context(|| format!("cannot write {}", path.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
