@@ -3,7 +3,8 @@
 //! causal attention), identity value/output projections and a zero MLP, position embeddings
 //! are zero and the projection is the identity, so the pooled (end-of-text) embedding is the
 //! normalised mean of the layer-normed token embeddings of the text: every different word
-//! moves it, shared words keep texts close ("a red mug" vs "a yellow mug": cosine about 0.7).
+//! moves it, shared words keep texts close (the test below bounds "a red mug" vs "a yellow mug"
+//! to a cosine in (0.3, 0.9)).
 //! With random token embeddings, distinct words are nearly orthogonal. The vision tower is
 //! random (oracle feature maps do not use it). No trained model is needed, so tests of the
 //! 3D part run without downloads; the randomly initialised `fixtures/tiny-clip` is not fit for
