@@ -2,7 +2,6 @@
 use std::time::Instant;
 
 use clipgrasp_cliptrain::data::ScenePool;
-use clipgrasp_cliptrain::train::multi_positive_infonce;
 use clipgrasp_cliptrain::{TrainClipConfig, Trainer};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -30,7 +29,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let txt = model.text.forward_batch(&ids)?;
         let t4 = Instant::now();
         let logits = t.logits(&model, &batch, false)?;
-        let loss = multi_positive_infonce(&logits, &batch.positive)?;
+        let loss = t.batch_loss(&logits, &batch)?;
         let t5 = Instant::now();
         let g = loss.backward()?;
         let t6 = Instant::now();

@@ -167,6 +167,13 @@ pub struct TrainClipConfig {
     /// Windows whose dominant thing covers less than this share are re-drawn.
     #[serde(default = "d_min_fraction")]
     pub min_fraction: f32,
+    /// Weight of the anchor cross-entropy (`train::anchor_cross_entropy`): every batch also
+    /// holds the anchor texts (`eval::anchor_texts`: 10 classes, 8 parts, table,
+    /// background), and each window is classified among them alone. Without it (0) the
+    /// multi-positive InfoNCE is met by the colour ("a red object") and shape classes stay
+    /// weak (the first bundled model: class alone 18.8 %).
+    #[serde(default = "d_anchor_weight")]
+    pub anchor_weight: f32,
     /// Windows per batch.
     #[serde(default = "d_batch")]
     pub batch: usize,
@@ -235,6 +242,9 @@ fn d_p_part() -> f32 {
 }
 fn d_min_fraction() -> f32 {
     0.35
+}
+fn d_anchor_weight() -> f32 {
+    1.0
 }
 fn d_batch() -> usize {
     128
@@ -330,11 +340,14 @@ impl TrainClipConfig {
             && self.lr.is_finite()
             && (0.0..=1.0).contains(&self.min_lr_ratio)
             && self.weight_decay >= 0.0
-            && self.grad_clip > 0.0;
+            && self.grad_clip > 0.0
+            && self.anchor_weight >= 0.0
+            && self.anchor_weight.is_finite();
         if !ok {
             return bad(format!(
-                "lr {} must be > 0, min_lr_ratio {} in [0, 1], weight_decay {} >= 0, grad_clip {} > 0",
-                self.lr, self.min_lr_ratio, self.weight_decay, self.grad_clip
+                "lr {} must be > 0, min_lr_ratio {} in [0, 1], weight_decay {} >= 0, grad_clip {} > 0, \
+                 anchor_weight {} >= 0",
+                self.lr, self.min_lr_ratio, self.weight_decay, self.grad_clip, self.anchor_weight
             ));
         }
         let m = &self.model;

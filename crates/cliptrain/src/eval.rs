@@ -175,6 +175,14 @@ fn world_part_texts() -> Vec<String> {
     v
 }
 
+/// The anchor texts every training batch holds when `anchor_weight > 0`: what a window
+/// shows, without colour (the 8 part texts "the <part> of a <noun>", the 10 classes "a
+/// <noun>", "the table", "the background"). They are the `part (world)` candidates, whose
+/// first part is the `class` task's.
+pub fn anchor_texts() -> Vec<String> {
+    world_part_texts()
+}
+
 /// The scene's vocabulary: canonical texts of its objects (`objects`) and parts (`parts`).
 fn scene_texts(scene: &SceneGt) -> (Vec<String>, Vec<String>) {
     let mut objects = Vec::new();

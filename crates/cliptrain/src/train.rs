@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::TrainClipConfig;
 use crate::data::{Sampling, ScenePool, Window};
 use crate::error::{io_err, write_atomic, Result, TrainError};
+use crate::eval::anchor_texts;
 
 /// Name of the learned temperature (as in transformers' `CLIPModel`, a 0-d tensor).
 pub const LOGIT_SCALE: &str = "logit_scale";
@@ -63,6 +64,9 @@ pub struct Batch {
     pub positive: Vec<f32>,
     /// Windows in the batch.
     pub windows: Vec<Window>,
+    /// Columns of `texts` that are anchor texts ([`anchor_texts`]; empty when
+    /// `anchor_weight` is 0).
+    pub anchors: Vec<usize>,
 }
 
 /// The trainer: parameters, AdamW moments, step counter, vocabulary seen so far.
@@ -157,10 +161,18 @@ fn lse(x: &Tensor, dim: usize) -> Result<Tensor> {
     Ok((x.broadcast_sub(&m)?.exp()?.sum_keepdim(dim)?.log()? + m)?)
 }
 
+/// `sum(w * x) / sum(w)` of a `[N]` tensor `x` with weights `w` (0 when every weight is 0).
+fn weighted_mean(x: &Tensor, w: &[f32]) -> Result<Tensor> {
+    let total: f32 = w.iter().sum();
+    let wt = Tensor::from_vec(w.to_vec(), x.dims(), x.device())?;
+    Ok(((x * wt)?.sum_all()? / f64::from(total.max(1.0)))?)
+}
+
 /// Multi-positive symmetric InfoNCE of `logits` `[B, U]` with the 0/1 `positive` mask:
 /// the mean over windows of `-log sum_{true u} softmax_u`, and over texts of
 /// `-log sum_{true b} softmax_b`, averaged. With one positive per row and column it is
-/// CLIP's loss.
+/// CLIP's loss. Rows and columns without a positive (an anchor text no window of the batch
+/// shows) are left out of their mean; they still act as negatives.
 pub fn multi_positive_infonce(logits: &Tensor, positive: &[f32]) -> Result<Tensor> {
     let (b, u) = logits.dims2()?;
     let neg: Vec<f32> = positive
@@ -169,9 +181,55 @@ pub fn multi_positive_infonce(logits: &Tensor, positive: &[f32]) -> Result<Tenso
         .collect();
     let neg = Tensor::from_vec(neg, (b, u), logits.device())?;
     let masked = (logits + neg)?;
-    let i2t = (lse(logits, 1)? - lse(&masked, 1)?)?.mean_all()?;
-    let t2i = (lse(logits, 0)? - lse(&masked, 0)?)?.mean_all()?;
+    let row_has: Vec<f32> = (0..b)
+        .map(|i| positive[i * u..(i + 1) * u].iter().any(|&p| p > 0.0) as u8 as f32)
+        .collect();
+    let col_has: Vec<f32> = (0..u)
+        .map(|k| (0..b).any(|i| positive[i * u + k] > 0.0) as u8 as f32)
+        .collect();
+    let i2t = (lse(logits, 1)? - lse(&masked, 1)?)?.flatten_all()?;
+    let t2i = (lse(logits, 0)? - lse(&masked, 0)?)?.flatten_all()?;
+    let i2t = weighted_mean(&i2t, &row_has)?;
+    let t2i = weighted_mean(&t2i, &col_has)?;
     Ok(((i2t + t2i)? * 0.5)?)
+}
+
+/// Cross-entropy of each window over the anchor texts alone (columns `anchors` of `logits`
+/// `[B, U]`): `-log sum_{true a} softmax_a` over the anchors, averaged over the windows that
+/// have a true anchor. This is zero-shot classification ("a mug" against "a cup", "a can",
+/// ..., "the table") trained directly: the multi-positive InfoNCE alone can be satisfied by
+/// the easiest true text ("a red object"), so shape would never have to be learned apart
+/// from colour.
+pub fn anchor_cross_entropy(
+    logits: &Tensor,
+    positive: &[f32],
+    anchors: &[usize],
+) -> Result<Tensor> {
+    let (b, u) = logits.dims2()?;
+    let a = anchors.len();
+    if a == 0 {
+        return Ok(Tensor::new(0f32, logits.device())?);
+    }
+    let idx = Tensor::from_vec(
+        anchors.iter().map(|&k| k as u32).collect::<Vec<u32>>(),
+        a,
+        logits.device(),
+    )?;
+    let sub = logits.index_select(&idx, 1)?;
+    let mut neg = vec![-1e4f32; b * a];
+    let mut row_has = vec![0f32; b];
+    for i in 0..b {
+        for (j, &k) in anchors.iter().enumerate() {
+            if positive[i * u + k] > 0.0 {
+                neg[i * a + j] = 0.0;
+                row_has[i] = 1.0;
+            }
+        }
+    }
+    let neg = Tensor::from_vec(neg, (b, a), logits.device())?;
+    let masked = (&sub + neg)?;
+    let ce = (lse(&sub, 1)? - lse(&masked, 1)?)?.flatten_all()?;
+    weighted_mean(&ce, &row_has)
 }
 
 #[derive(Serialize, Deserialize)]
@@ -387,6 +445,19 @@ impl Trainer {
                 texts.push(t.clone());
             }
         }
+        let mut anchors = Vec::new();
+        if self.cfg.anchor_weight > 0.0 {
+            for a in anchor_texts() {
+                let k = match texts.iter().position(|t| *t == a) {
+                    Some(k) => k,
+                    None => {
+                        texts.push(a);
+                        texts.len() - 1
+                    }
+                };
+                anchors.push(k);
+            }
+        }
         let u = texts.len();
         let mut positive = vec![0f32; bsz * u];
         let mut buf = Vec::with_capacity(bsz * per);
@@ -406,7 +477,19 @@ impl Trainer {
             texts,
             positive,
             windows,
+            anchors,
         })
+    }
+
+    /// The training objective of a batch: multi-positive InfoNCE plus `anchor_weight` times
+    /// the anchor cross-entropy.
+    pub fn batch_loss(&self, logits: &Tensor, batch: &Batch) -> Result<Tensor> {
+        let l = multi_positive_infonce(logits, &batch.positive)?;
+        if batch.anchors.is_empty() {
+            return Ok(l);
+        }
+        let a = anchor_cross_entropy(logits, &batch.positive, &batch.anchors)?;
+        Ok((l + (a * f64::from(self.cfg.anchor_weight))?)?)
     }
 
     /// Logits `[B, U]` = exp(logit_scale) * cos(image, text) of a batch under `model`
@@ -441,7 +524,7 @@ impl Trainer {
     pub fn loss(&self, batch: &Batch) -> Result<f32> {
         let model = self.model(false)?;
         let logits = self.logits(&model, batch, false)?;
-        Ok(multi_positive_infonce(&logits, &batch.positive)?.to_scalar::<f32>()?)
+        Ok(self.batch_loss(&logits, batch)?.to_scalar::<f32>()?)
     }
 
     /// One optimiser step on the batch of the current step, at the scheduled learning rate.
@@ -454,16 +537,20 @@ impl Trainer {
     pub fn train_step_lr(&mut self, pool: &ScenePool, lr: f64) -> Result<StepStats> {
         let step = self.step;
         let batch = self.batch(pool, step)?;
-        for t in &batch.texts {
-            self.words.extend(text_words(t));
+        // the words of texts that truly describe a window of the batch (an anchor text no
+        // window shows is only a negative: its words are not learned)
+        let u = batch.texts.len();
+        for (k, t) in batch.texts.iter().enumerate() {
+            if (0..batch.windows.len()).any(|b| batch.positive[b * u + k] > 0.0) {
+                self.words.extend(text_words(t));
+            }
         }
         self.assign_rows(&batch.texts)?;
         let model = self.train_model()?;
         let logits = self.logits(&model, &batch, true)?;
-        let loss = multi_positive_infonce(&logits, &batch.positive)?;
+        let loss = self.batch_loss(&logits, &batch)?;
         let grads = loss.backward()?;
         let lv: Vec<Vec<f32>> = logits.detach().to_vec2()?;
-        let u = batch.texts.len();
         let hits = lv
             .iter()
             .enumerate()
@@ -700,4 +787,71 @@ pub fn export_model(t: &Trainer, dir: &Path) -> Result<()> {
         &dir.join("train_config.json"),
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn t(v: Vec<f32>, b: usize, u: usize) -> Tensor {
+        Tensor::from_vec(v, (b, u), &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn infonce_by_hand_and_columns_without_positive_left_out() {
+        // 2 windows, 2 texts, the identity as positives; logits [[1, 0], [0, 1]]:
+        // every row and column is -log(e / (e + 1)) = ln(1 + e^-1)
+        let l = t(vec![1.0, 0.0, 0.0, 1.0], 2, 2);
+        let got = multi_positive_infonce(&l, &[1.0, 0.0, 0.0, 1.0])
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        let want = (1.0f32 + (-1.0f32).exp()).ln();
+        assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+        // a third text nobody shows: a negative in the rows, absent from the column mean.
+        // rows: -log(e / (e + 1 + e^0.5)); columns 0 and 1 unchanged
+        let l = t(vec![1.0, 0.0, 0.5, 0.0, 1.0, 0.5], 2, 3);
+        let got = multi_positive_infonce(&l, &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        let e = 1.0f32.exp();
+        let row = ((e + 1.0 + 0.5f32.exp()) / e).ln();
+        let col = (1.0f32 + (-1.0f32).exp()).ln();
+        let want = 0.5 * (row + col);
+        assert!((got - want).abs() < 1e-5, "{got} vs {want}");
+    }
+
+    #[test]
+    fn anchor_cross_entropy_by_hand() {
+        // 3 windows, 4 texts, anchors are columns 1 and 3. Window 0 is anchor 1, window 1
+        // anchor 3, window 2 has no true anchor (left out of the mean).
+        let l = t(
+            vec![
+                5.0, 2.0, 9.0, 0.0, //
+                0.0, 1.0, 9.0, 3.0, //
+                0.0, 4.0, 0.0, 4.0,
+            ],
+            3,
+            4,
+        );
+        let pos = [
+            1.0, 1.0, 0.0, 0.0, //
+            0.0, 0.0, 1.0, 1.0, //
+            1.0, 0.0, 0.0, 0.0,
+        ];
+        let got = anchor_cross_entropy(&l, &pos, &[1, 3])
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        // window 0: -log(e^2 / (e^2 + e^0)); window 1: -log(e^3 / (e^1 + e^3))
+        let w0 = (1.0f32 + (-2.0f32).exp()).ln();
+        let w1 = (1.0f32 + (-2.0f32).exp()).ln();
+        let want = 0.5 * (w0 + w1);
+        assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+        // no anchors: zero
+        let z = anchor_cross_entropy(&l, &pos, &[]).unwrap();
+        assert_eq!(z.to_scalar::<f32>().unwrap(), 0.0);
+    }
 }

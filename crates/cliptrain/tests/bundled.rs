@@ -55,6 +55,13 @@ fn bundled_model_ranks_the_right_description_first() {
         cc.windows >= 10 && cc.accuracy >= 0.5,
         "colour+class: {cc:?}"
     );
+    // and shape classes without their colour (trained by the anchor cross-entropy; the
+    // first bundled model, without it, had 18.8 % on seeds 0..20)
+    let class = r.task("class").unwrap();
+    assert!(
+        class.windows >= 10 && class.accuracy >= 0.5,
+        "class: {class:?}"
+    );
 }
 
 #[test]

@@ -51,6 +51,14 @@ pub struct RgbConfig {
     /// Progress at which each fine stage starts (same length as `fine_points`, increasing); the
     /// first fine stage never starts before `coarse_steps`.
     pub fine_at: Vec<f64>,
+    /// Smallest time budget (`max_seconds`) for which each fine stage runs (missing entries
+    /// are 0). A finer grid pays off only with time to train it: the default adds the
+    /// 8M-point stage to runs of 20 minutes or more and leaves shorter ones, and every run
+    /// without a time budget (`--max-steps`), as they were. The stages that run are the
+    /// longest prefix whose thresholds the budget meets. A config file without this field
+    /// (older runs, hand-written configs) gets none: every fine stage runs.
+    #[serde(default)]
+    pub fine_min_seconds: Vec<f64>,
     /// SH degree of the fine stages (0, 1 or 2).
     pub sh_degree: u32,
     /// Ray-marching step in voxels of the current grid.
@@ -101,8 +109,9 @@ impl Default for RgbConfig {
             coarse_points: 64 * 64 * 64,
             coarse_steps: 300,
             coarse_sh_degree: 0,
-            fine_points: vec![1_000_000, 4_000_000],
-            fine_at: vec![0.0, 0.3],
+            fine_points: vec![1_000_000, 4_000_000, 8_000_000],
+            fine_at: vec![0.0, 0.3, 0.6],
+            fine_min_seconds: vec![0.0, 0.0, 1200.0],
             sh_degree: 1,
             step_ratio: 0.5,
             alpha_init: 1e-4,
@@ -141,6 +150,17 @@ pub enum TrainError {
 }
 
 impl RgbConfig {
+    /// Fine stages a run with this config uses: the longest prefix whose
+    /// `fine_min_seconds` the time budget meets (a run without a time budget counts as
+    /// budget 0), at least one.
+    pub fn fine_stages(&self) -> usize {
+        let budget = self.max_seconds.unwrap_or(0.0);
+        let n = (0..self.fine_points.len())
+            .take_while(|&k| self.fine_min_seconds.get(k).copied().unwrap_or(0.0) <= budget)
+            .count();
+        n.max(1)
+    }
+
     pub fn validate(&self) -> Result<(), TrainError> {
         let bad = |m: String| Err(TrainError::Config(m));
         if self.fine_points.len() != self.fine_at.len() {
@@ -156,6 +176,23 @@ impl RgbConfig {
             return bad(format!(
                 "fine_at {:?} must increase within [0, 1]",
                 self.fine_at
+            ));
+        }
+        if self.fine_points.is_empty() {
+            return bad("fine_points must name at least one fine stage".into());
+        }
+        if self.fine_min_seconds.len() > self.fine_points.len()
+            || self.fine_min_seconds.first().is_some_and(|&s| s != 0.0)
+            || self
+                .fine_min_seconds
+                .iter()
+                .any(|s| !s.is_finite() || *s < 0.0)
+        {
+            return bad(format!(
+                "fine_min_seconds {:?} must have at most one entry per fine stage ({}), finite \
+                 and >= 0, the first 0",
+                self.fine_min_seconds,
+                self.fine_points.len()
             ));
         }
         if self.sh_degree > 2 || self.coarse_sh_degree > 2 {
@@ -425,7 +462,7 @@ impl Trainer {
                 .filter(|&&a| a <= p)
                 .count()
                 .max(1)
-                .min(self.cfg.fine_points.len())
+                .min(self.cfg.fine_stages())
         };
         if want <= self.state.stage {
             return Ok(());
@@ -671,5 +708,52 @@ impl Trainer {
             meta,
         )
         .map_err(|source| TrainError::Write { path: o, source })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fine_stages_follow_the_time_budget() {
+        let c = RgbConfig::default();
+        c.validate().unwrap_or_else(|e| panic!("{e}"));
+        // no time budget, or a short one: the two stages of before
+        assert_eq!(c.fine_stages(), 2);
+        let with = |s: f64| RgbConfig {
+            max_seconds: Some(s),
+            ..RgbConfig::default()
+        };
+        assert_eq!(with(600.0).fine_stages(), 2);
+        assert_eq!(with(1199.9).fine_stages(), 2);
+        assert_eq!(with(1200.0).fine_stages(), 3);
+        assert_eq!(with(1800.0).fine_stages(), 3);
+        // a config without thresholds (older runs) runs every stage
+        let old: RgbConfig =
+            serde_json::from_str(r#"{"fine_points": [1000, 2000], "fine_at": [0.0, 0.5]}"#)
+                .unwrap_or_else(|e| panic!("{e}"));
+        assert!(old.fine_min_seconds.is_empty());
+        old.validate().unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(old.fine_stages(), 2);
+        // thresholds are a prefix: a later stage never runs without the earlier ones
+        let gap = RgbConfig {
+            fine_min_seconds: vec![0.0, 900.0, 0.0],
+            max_seconds: Some(600.0),
+            ..RgbConfig::default()
+        };
+        assert_eq!(gap.fine_stages(), 1);
+        for bad in [
+            vec![5.0],
+            vec![0.0, -1.0],
+            vec![0.0, f64::NAN],
+            vec![0.0; 4],
+        ] {
+            let c = RgbConfig {
+                fine_min_seconds: bad.clone(),
+                ..RgbConfig::default()
+            };
+            assert!(c.validate().is_err(), "{bad:?} accepted");
+        }
     }
 }
