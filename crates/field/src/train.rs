@@ -55,8 +55,9 @@ pub struct RgbConfig {
     /// are 0). A finer grid pays off only with time to train it: the default adds the
     /// 8M-point stage to runs of 20 minutes or more and leaves shorter ones, and every run
     /// without a time budget (`--max-steps`), as they were. The stages that run are the
-    /// longest prefix whose thresholds the budget meets. A config file without this field
-    /// (older runs, hand-written configs) gets none: every fine stage runs.
+    /// longest prefix whose thresholds the budget meets; entries beyond `fine_points` are
+    /// ignored. A config file without this field (older runs, hand-written configs) gets
+    /// none: every fine stage runs.
     #[serde(default)]
     pub fine_min_seconds: Vec<f64>,
     /// SH degree of the fine stages (0, 1 or 2).
@@ -181,18 +182,15 @@ impl RgbConfig {
         if self.fine_points.is_empty() {
             return bad("fine_points must name at least one fine stage".into());
         }
-        if self.fine_min_seconds.len() > self.fine_points.len()
-            || self.fine_min_seconds.first().is_some_and(|&s| s != 0.0)
+        if self.fine_min_seconds.first().is_some_and(|&s| s != 0.0)
             || self
                 .fine_min_seconds
                 .iter()
                 .any(|s| !s.is_finite() || *s < 0.0)
         {
             return bad(format!(
-                "fine_min_seconds {:?} must have at most one entry per fine stage ({}), finite \
-                 and >= 0, the first 0",
-                self.fine_min_seconds,
-                self.fine_points.len()
+                "fine_min_seconds {:?} must be finite and >= 0, the first 0",
+                self.fine_min_seconds
             ));
         }
         if self.sh_degree > 2 || self.coarse_sh_degree > 2 {
@@ -743,12 +741,17 @@ mod tests {
             ..RgbConfig::default()
         };
         assert_eq!(gap.fine_stages(), 1);
-        for bad in [
-            vec![5.0],
-            vec![0.0, -1.0],
-            vec![0.0, f64::NAN],
-            vec![0.0; 4],
-        ] {
+        // entries beyond the fine stages are ignored (a config that sets fine_points alone
+        // over the defaults)
+        let one = RgbConfig {
+            fine_points: vec![1000],
+            fine_at: vec![0.0],
+            max_seconds: Some(1800.0),
+            ..RgbConfig::default()
+        };
+        one.validate().unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(one.fine_stages(), 1);
+        for bad in [vec![5.0], vec![0.0, -1.0], vec![0.0, f64::NAN]] {
             let c = RgbConfig {
                 fine_min_seconds: bad.clone(),
                 ..RgbConfig::default()
