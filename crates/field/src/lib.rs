@@ -16,3 +16,4 @@ pub mod rgb;
 pub mod run;
 pub mod sh;
 pub mod train;
+pub mod tv;

@@ -20,6 +20,7 @@ use crate::adam::{split_at_bounds, union_of_marks};
 use crate::checkpoint::{self, CheckpointError, TrainState};
 use crate::grid::{GridGeom, Occupancy};
 use crate::rgb::{shift_for_alpha, train_ray, Grads, MarchParams, RadianceField};
+use crate::tv::add_laplacian_grad;
 
 /// Every knob of radiance-field training. Written next to the run as `rgb_config.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -89,6 +90,13 @@ pub struct RgbConfig {
     pub lr_sh: f32,
     /// Learning rates decay exponentially to this factor at the end of the schedule.
     pub lr_final_factor: f32,
+    /// Weight of the smoothness prior on the raw density (`tv::add_laplacian_grad`, Plenoxels'
+    /// TV), per touched point: the prior's gradient `w * sum_j (x_i - x_j)` over the 6
+    /// neighbours is scaled by `w = tv_density / touched points`, like the photometric loss,
+    /// which is a mean over the batch's rays. 0 turns it off.
+    pub tv_density: f32,
+    /// Weight of the same prior on the SH coefficients.
+    pub tv_sh: f32,
     pub adam_beta1: f32,
     pub adam_beta2: f32,
     pub adam_eps: f32,
@@ -125,7 +133,9 @@ impl Default for RgbConfig {
             occupancy_every: 64,
             lr_density: 0.3,
             lr_sh: 0.1,
-            lr_final_factor: 0.1,
+            lr_final_factor: 0.3,
+            tv_density: 0.0,
+            tv_sh: 0.0,
             adam_beta1: 0.9,
             adam_beta2: 0.99,
             adam_eps: 1e-8,
@@ -608,6 +618,23 @@ impl Trainer {
             idx_parts.push(rest);
         }
         let split = |s, stride| split_at_bounds(s, &bounds, stride);
+        // The smoothness prior's gradient goes into the first buffer, read off the field before
+        // any point moves.
+        let (tv_d, tv_s) = (self.cfg.tv_density, self.cfg.tv_sh);
+        if (tv_d > 0.0 || tv_s > 0.0) && !bufs.is_empty() {
+            let per_point = 1.0 / touched.len() as f32;
+            let field = &self.field;
+            let Grads { density, sh, .. } = &mut *bufs[0];
+            idx_parts
+                .par_iter()
+                .zip(split_at_bounds(density, &bounds, 1))
+                .zip(split_at_bounds(sh, &bounds, ch))
+                .for_each(|((idx, (lo, gd)), (_, gs))| {
+                    let g = &field.geom;
+                    add_laplacian_grad(g, &field.density, 1, idx, lo, tv_d * per_point, gd);
+                    add_laplacian_grad(g, &field.sh, ch, idx, lo, tv_s * per_point, gs);
+                });
+        }
         let dens = split(&mut self.field.density, 1);
         let shs = split(&mut self.field.sh, ch);
         let md = split(&mut a.m_d, 1);

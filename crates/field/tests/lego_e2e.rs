@@ -7,6 +7,7 @@ use clipgrasp_data::load_transforms;
 use clipgrasp_field::metrics::psnr;
 use clipgrasp_field::run::render_view;
 use clipgrasp_field::train::{RgbConfig, TrainImages, Trainer};
+use clipgrasp_field::tv::laplacian_energy;
 
 fn lego() -> Option<PathBuf> {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -23,11 +24,9 @@ fn lego() -> Option<PathBuf> {
     }
 }
 
-#[test]
-fn small_lego_training_reaches_psnr_threshold() {
-    let Some(path) = lego() else { return };
-    let mut ds = load_transforms(&path).expect("lego parses");
-    // 24 training views, 3 held out, at 100x100 (downscale 8).
+/// 24 training views and 3 held-out ones of lego at 100x100 (downscale 8).
+fn small_lego(path: &std::path::Path) -> (clipgrasp_data::Dataset, Vec<clipgrasp_data::Frame>) {
+    let mut ds = load_transforms(path).expect("lego parses");
     let all = std::mem::take(&mut ds.frames);
     let held: Vec<_> = all.iter().skip(5).step_by(29).cloned().collect();
     ds.frames = all
@@ -38,8 +37,11 @@ fn small_lego_training_reaches_psnr_threshold() {
         .step_by(3)
         .collect();
     assert!(ds.frames.len() >= 20 && held.len() == 3);
-    let images = ds.load_images_rgba(8).expect("images load");
-    let cfg = RgbConfig {
+    (ds, held)
+}
+
+fn small_config() -> RgbConfig {
+    RgbConfig {
         max_steps: 500,
         batch_rays: 2048,
         coarse_points: 32 * 32 * 32,
@@ -47,11 +49,23 @@ fn small_lego_training_reaches_psnr_threshold() {
         fine_points: vec![64 * 64 * 64],
         fine_at: vec![0.0],
         ..RgbConfig::default()
-    };
+    }
+}
+
+fn train(ds: &clipgrasp_data::Dataset, cfg: RgbConfig) -> Trainer {
+    let images = ds.load_images_rgba(8).expect("images load");
     let mut t = Trainer::new(cfg, TrainImages::new(images), ds.default_aabb()).expect("trainer");
     while !t.done() {
         t.step().expect("step");
     }
+    t
+}
+
+#[test]
+fn small_lego_training_reaches_psnr_threshold() {
+    let Some(path) = lego() else { return };
+    let (ds, held) = small_lego(&path);
+    let t = train(&ds, small_config());
     assert_eq!(
         t.state.stage, 1,
         "went through the coarse stage into the fine grid"
@@ -66,4 +80,36 @@ fn small_lego_training_reaches_psnr_threshold() {
     let mean = scores.iter().sum::<f64>() / scores.len() as f64;
     eprintln!("held-out PSNR {scores:?}, mean {mean:.2}");
     assert!(mean > 26.0, "held-out PSNR {mean:.2} dB");
+}
+
+#[test]
+fn smoothness_prior_smooths_the_trained_grids() {
+    let Some(path) = lego() else { return };
+    let (ds, _) = small_lego(&path);
+    let cfg = RgbConfig {
+        max_steps: 300,
+        ..small_config()
+    };
+    let plain = train(&ds, cfg.clone());
+    let smooth = train(
+        &ds,
+        RgbConfig {
+            tv_density: 1e-2,
+            tv_sh: 1e-2,
+            ..cfg
+        },
+    );
+    let energy = |t: &Trainer| {
+        let f = &t.field;
+        (
+            laplacian_energy(&f.geom, &f.density, 1, 1.0),
+            laplacian_energy(&f.geom, &f.sh, f.channels(), 1.0),
+        )
+    };
+    let (e_plain, e_smooth) = (energy(&plain), energy(&smooth));
+    eprintln!("prior energy (density, sh): without {e_plain:?}, with {e_smooth:?}");
+    assert!(
+        e_smooth.0 < 0.8 * e_plain.0 && e_smooth.1 < 0.8 * e_plain.1,
+        "the prior did not smooth the grids: without {e_plain:?}, with {e_smooth:?}"
+    );
 }
