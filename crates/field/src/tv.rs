@@ -30,7 +30,7 @@ pub fn add_laplacian_grad(
     let (sj, si) = (nz, ny * nz);
     for &p in idx {
         let p = p as usize;
-        let (k, j, i) = (p % nz, (p / nz) % ny, p / si);
+        let [i, j, k] = geom.unflatten(p);
         let neighbours = [
             (i > 0).then(|| p - si),
             (i + 1 < nx).then(|| p + si),
