@@ -421,6 +421,7 @@ pub fn train_ray(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testing::central_difference;
     use clipgrasp_core::Aabb;
 
     fn lcg(s: &mut u64) -> f32 {
@@ -547,13 +548,7 @@ mod tests {
             for &idx in g.touched.iter().step_by(3) {
                 for c in [0usize, 1, 5] {
                     let j = idx as usize * 6 + c;
-                    let orig = f2.params[j];
-                    f2.params[j] = orig + h;
-                    let lp = loss(&f2);
-                    f2.params[j] = orig - h;
-                    let lm = loss(&f2);
-                    f2.params[j] = orig;
-                    let fd = (lp - lm) / (2.0 * h as f64);
+                    let fd = central_difference(&mut f2, |f| &mut f.params[j], h, loss);
                     let an = g.params[j] as f64;
                     assert!(
                         (fd - an).abs() < 2e-3 + 2e-2 * an.abs(),
@@ -564,13 +559,7 @@ mod tests {
             }
             assert!(checked > 10);
             for k in 0..5 {
-                let orig = f2.background[k];
-                f2.background[k] = orig + h;
-                let lp = loss(&f2);
-                f2.background[k] = orig - h;
-                let lm = loss(&f2);
-                f2.background[k] = orig;
-                let fd = (lp - lm) / (2.0 * h as f64);
+                let fd = central_difference(&mut f2, |f| &mut f.background[k], h, loss);
                 assert!((fd - g.background[k] as f64).abs() < 2e-3 + 2e-2 * fd.abs());
             }
         }

@@ -143,9 +143,12 @@ impl Occupancy {
     pub fn full(geom: &GridGeom) -> Self {
         let cells = geom.res.map(|r| r - 1);
         let blocks = cells.map(|c| c.div_ceil(BLOCK));
+        let mut occ = vec![0u8; cells[0] * cells[1] * cells[2]];
+        crate::mem::advise_huge_pages(&mut occ);
+        occ.fill(1);
         Self {
             cells,
-            occ: vec![1; cells[0] * cells[1] * cells[2]],
+            occ,
             blocks,
             block_occ: vec![1; blocks[0] * blocks[1] * blocks[2]],
         }

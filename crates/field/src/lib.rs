@@ -9,11 +9,14 @@ pub mod feature;
 pub mod feature_run;
 pub mod feature_train;
 pub mod grid;
+pub mod mem;
 pub mod metrics;
 pub mod pca;
 pub mod render;
 pub mod rgb;
 pub mod run;
 pub mod sh;
+#[cfg(test)]
+mod testing;
 pub mod train;
 pub mod tv;

@@ -77,8 +77,8 @@ impl Grads {
     pub fn new(field: &RadianceField) -> Self {
         let n = field.geom.len();
         Self {
-            density: vec![0.0; n],
-            sh: vec![0.0; field.sh.len()],
+            density: crate::mem::zeroed(n),
+            sh: crate::mem::zeroed(field.sh.len()),
             touched: TouchSet::new(n),
             scratch: Vec::with_capacity(1024),
         }
@@ -123,8 +123,8 @@ impl RadianceField {
         Self {
             geom,
             sh_degree,
-            density: vec![0.0; n],
-            sh: vec![0.0; n * 3 * sh::basis_len(sh_degree)],
+            density: crate::mem::zeroed(n),
+            sh: crate::mem::zeroed(n * 3 * sh::basis_len(sh_degree)),
             density_shift,
             ref_len,
         }
@@ -278,9 +278,18 @@ impl RadianceField {
 
     /// Occupancy for skipping: cells whose corner maximum gives opacity above `alpha_threshold`.
     pub fn occupancy(&self, step: f32, alpha_threshold: f32) -> Occupancy {
-        Occupancy::from_values(&self.geom, &self.density, |raw| {
-            self.alpha(raw, step) > alpha_threshold
-        })
+        // The opacity increases with the raw density: comparing raw values with the raw density
+        // of the threshold opacity spares two transcendentals per grid point.
+        let raw_threshold = self.raw_for_alpha(alpha_threshold, step);
+        Occupancy::from_values(&self.geom, &self.density, |raw| raw > raw_threshold)
+    }
+
+    /// The raw density whose opacity over `step` is `alpha` (inverse of [`Self::alpha`]):
+    /// `softplus^-1(-ln(1 - alpha) ref_len / step) - shift`, with `softplus^-1(y) = y +
+    /// ln(1 - e^-y)`, in f64 for thresholds as small as 1e-9.
+    pub fn raw_for_alpha(&self, alpha: f32, step: f32) -> f32 {
+        let y = -(-(alpha as f64)).ln_1p() * self.ref_len as f64 / step as f64;
+        (y + (-(-y).exp_m1()).ln()) as f32 - self.density_shift
     }
 
     /// Renders one ray (no gradients). `jitter` in `[0, 1)` offsets the first sample.
@@ -368,8 +377,32 @@ impl RadianceField {
     }
 }
 
-/// Fused forward + backward of one training ray against `target` under the loss
-/// `scale * |C - target|^2`; gradients are added to `grads`. Returns `|C - target|^2`.
+/// The loss of one training ray: `scale * (|C - target|^2 + per_sample * sum_i w_i |c_i -
+/// target|^2)`, `C` the rendered colour, `c_i` and `w_i` the colour and weight of sample `i`.
+/// The second term is DVGO's per-sample colour loss (Sun et al. 2022, "Direct Voxel Grid
+/// Optimization", `weight_rgbper`): every sample that contributes should have the pixel's
+/// colour by itself, not only in the mix. Its weights `w_i` are held fixed (no density
+/// gradient), as in DVGO.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RayLoss {
+    /// Weight of the whole loss (`1 / (3 * batch)` makes it a mean over the batch).
+    pub scale: f32,
+    /// Weight of the per-sample term relative to the photometric one (0: off).
+    pub per_sample: f32,
+}
+
+impl RayLoss {
+    /// The photometric term alone.
+    pub fn photometric(scale: f32) -> Self {
+        Self {
+            scale,
+            per_sample: 0.0,
+        }
+    }
+}
+
+/// Fused forward + backward of one training ray against `target` under `loss`; gradients
+/// are added to `grads`. Returns `|C - target|^2`.
 pub fn train_ray(
     field: &RadianceField,
     occ: &Occupancy,
@@ -377,13 +410,13 @@ pub fn train_ray(
     mp: &MarchParams,
     jitter: f32,
     target: [f32; 3],
-    scale: f32,
+    loss: RayLoss,
     grads: &mut Grads,
 ) -> f32 {
     match field.sh_degree {
-        0 => train_ray_impl::<3>(field, occ, ray, mp, jitter, target, scale, grads),
-        1 => train_ray_impl::<12>(field, occ, ray, mp, jitter, target, scale, grads),
-        _ => train_ray_impl::<27>(field, occ, ray, mp, jitter, target, scale, grads),
+        0 => train_ray_impl::<3>(field, occ, ray, mp, jitter, target, loss, grads),
+        1 => train_ray_impl::<12>(field, occ, ray, mp, jitter, target, loss, grads),
+        _ => train_ray_impl::<27>(field, occ, ray, mp, jitter, target, loss, grads),
     }
 }
 
@@ -394,7 +427,7 @@ fn train_ray_impl<const CH: usize>(
     mp: &MarchParams,
     jitter: f32,
     target: [f32; 3],
-    scale: f32,
+    loss: RayLoss,
     grads: &mut Grads,
 ) -> f32 {
     let mut basis = [0.0f32; 9];
@@ -431,8 +464,9 @@ fn train_ray_impl<const CH: usize>(
         c_out[c] += trans * mp.background[c];
         let e = c_out[c] - target[c];
         err2 += e * e;
-        g[c] = 2.0 * e * scale;
+        g[c] = 2.0 * e * loss.scale;
     }
+    let per_sample = 2.0 * loss.scale * loss.per_sample;
     // Backward, back to front. `behind` is the colour seen behind sample i per unit
     // transmittance (B_{i+1}); see `render::composite_backward`.
     let off = field.geom.corner_offsets();
@@ -445,7 +479,8 @@ fn train_ray_impl<const CH: usize>(
         let mut d_logit = [0.0f32; 3];
         for c in 0..3 {
             d_alpha += g[c] * s.trans * (s.rgb[c] - behind[c]);
-            d_logit[c] = g[c] * w * s.rgb[c] * (1.0 - s.rgb[c]);
+            let d_rgb = w * (g[c] + per_sample * (s.rgb[c] - target[c]));
+            d_logit[c] = d_rgb * s.rgb[c] * (1.0 - s.rgb[c]);
             behind[c] = s.alpha * s.rgb[c] + (1.0 - s.alpha) * behind[c];
         }
         // alpha = 1 - exp(-softplus(x) k)  =>  d alpha / d x = (1 - alpha) k sigmoid(x)
@@ -478,6 +513,7 @@ fn train_ray_impl<const CH: usize>(
 mod tests {
     use super::*;
     use crate::render;
+    use crate::testing::central_difference;
 
     fn small_field(sh_degree: u32) -> RadianceField {
         let geom = GridGeom::with_voxel(Aabb::cube(1.0), 0.25);
@@ -538,7 +574,8 @@ mod tests {
             assert!((want[c] - got.rgb[c]).abs() < 1e-5);
         }
         let mut g = Grads::new(&f);
-        let err = train_ray(&f, &occ, &ray, &mp, 0.3, [0.2, 0.4, 0.6], 1.0, &mut g);
+        let loss = RayLoss::photometric(1.0);
+        let err = train_ray(&f, &occ, &ray, &mp, 0.3, [0.2, 0.4, 0.6], loss, &mut g);
         let e: f32 = (0..3)
             .map(|c| (got.rgb[c] - [0.2, 0.4, 0.6][c]).powi(2))
             .sum();
@@ -554,7 +591,8 @@ mod tests {
             let ray = test_ray();
             let target = [0.3, 0.5, 0.1];
             let mut g = Grads::new(&f);
-            train_ray(&f, &occ, &ray, &mp, 0.3, target, 1.0, &mut g);
+            let loss = RayLoss::photometric(1.0);
+            train_ray(&f, &occ, &ray, &mp, 0.3, target, loss, &mut g);
             assert!(!g.touched.is_empty());
             let loss = |f: &RadianceField| {
                 let o = f.render_ray(&occ, &ray, &mp, 0.3);
@@ -566,13 +604,7 @@ mod tests {
             let mut checked = 0;
             for &idx in g.touched.iter().step_by(3) {
                 let i = idx as usize;
-                let orig = f.density[i];
-                f.density[i] = orig + h;
-                let lp = loss(&f);
-                f.density[i] = orig - h;
-                let lm = loss(&f);
-                f.density[i] = orig;
-                let fd = (lp - lm) / (2.0 * h as f64);
+                let fd = central_difference(&mut f, |f| &mut f.density[i], h, loss);
                 let an = g.density[i] as f64;
                 assert!(
                     (fd - an).abs() < 2e-3 + 2e-2 * an.abs(),
@@ -581,13 +613,7 @@ mod tests {
                 let ch = f.channels();
                 for c in [0, ch / 2, ch - 1] {
                     let j = i * ch + c;
-                    let orig = f.sh[j];
-                    f.sh[j] = orig + h;
-                    let lp = loss(&f);
-                    f.sh[j] = orig - h;
-                    let lm = loss(&f);
-                    f.sh[j] = orig;
-                    let fd = (lp - lm) / (2.0 * h as f64);
+                    let fd = central_difference(&mut f, |f| &mut f.sh[j], h, loss);
                     let an = g.sh[j] as f64;
                     assert!(
                         (fd - an).abs() < 2e-3 + 2e-2 * an.abs(),
@@ -597,6 +623,93 @@ mod tests {
                 checked += 1;
             }
             assert!(checked > 5);
+        }
+    }
+
+    #[test]
+    fn per_sample_colour_loss_matches_finite_differences() {
+        // The weights do not depend on the SH coefficients, so the SH gradient of the
+        // per-sample term is exact: compare it with finite differences of the full loss.
+        let mut f = small_field(1);
+        let occ = Occupancy::full(&f.geom);
+        let mp = params();
+        let ray = test_ray();
+        let target = [0.3, 0.5, 0.1];
+        let loss = RayLoss {
+            scale: 0.7,
+            per_sample: 0.5,
+        };
+        let mut g = Grads::new(&f);
+        train_ray(&f, &occ, &ray, &mp, 0.3, target, loss, &mut g);
+        let total = |f: &RadianceField| {
+            let mut basis = [0.0f32; 9];
+            sh::eval::<9>(ray.dir, &mut basis);
+            let (mut trans, mut per) = (1.0f64, 0.0f64);
+            f.march(&occ, &ray, mp.step, 0.3, |_, c| {
+                let a = f.alpha(f.raw_density(c), mp.step) as f64;
+                let rgb = f.color::<12>(c, &trilinear_weights(c.frac), &basis);
+                let e: f64 = (0..3).map(|k| ((rgb[k] - target[k]) as f64).powi(2)).sum();
+                per += trans * a * e;
+                trans *= 1.0 - a;
+                true
+            });
+            let o = f.render_ray(&occ, &ray, &mp, 0.3);
+            let photo: f64 = (0..3)
+                .map(|c| ((o.rgb[c] - target[c]) as f64).powi(2))
+                .sum();
+            loss.scale as f64 * (photo + loss.per_sample as f64 * per)
+        };
+        let mut plain = Grads::new(&f);
+        train_ray(
+            &f,
+            &occ,
+            &ray,
+            &mp,
+            0.3,
+            target,
+            RayLoss::photometric(0.7),
+            &mut plain,
+        );
+        let h = 1e-2f32;
+        let mut checked = 0;
+        for &idx in g.touched.iter().step_by(3) {
+            for c in [0, 5, 11] {
+                let j = idx as usize * 12 + c;
+                let fd = central_difference(&mut f, |f| &mut f.sh[j], h, total);
+                let an = g.sh[j] as f64;
+                assert!(
+                    (fd - an).abs() < 2e-3 + 2e-2 * an.abs(),
+                    "sh {j}: fd {fd} vs {an}"
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 10);
+        // and the term is not negligible next to the photometric gradient
+        let l1 = |v: &[f32]| v.iter().map(|x| x.abs()).sum::<f32>();
+        let diff: Vec<f32> = g.sh.iter().zip(&plain.sh).map(|(a, b)| a - b).collect();
+        assert!(
+            l1(&diff) > 0.1 * l1(&plain.sh),
+            "{} vs {}",
+            l1(&diff),
+            l1(&plain.sh)
+        );
+    }
+
+    #[test]
+    fn raw_for_alpha_inverts_alpha() {
+        let f = small_field(0);
+        for step in [0.01f32, 0.1, 0.7] {
+            for a in [1e-4f32, 1e-2, 0.3, 0.9] {
+                let raw = f.raw_for_alpha(a, step);
+                let back = f.alpha(raw, step);
+                // `alpha` itself is f32: 1 - exp(-x) resolves about 6e-8
+                assert!(
+                    (back - a).abs() < 2e-3 * a + 1e-7,
+                    "step {step} alpha {a}: {back}"
+                );
+                assert!(f.alpha(raw - 0.05, step) < a && f.alpha(raw + 0.05, step) > a);
+            }
         }
     }
 

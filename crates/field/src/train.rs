@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::adam::{split_at_bounds, union_of_marks};
 use crate::checkpoint::{self, CheckpointError, TrainState};
 use crate::grid::{GridGeom, Occupancy};
-use crate::rgb::{shift_for_alpha, train_ray, Grads, MarchParams, RadianceField};
+use crate::rgb::{shift_for_alpha, train_ray, Grads, MarchParams, RadianceField, RayLoss};
 use crate::tv::add_laplacian_grad;
 
 /// Every knob of radiance-field training. Written next to the run as `rgb_config.json`.
@@ -97,6 +97,9 @@ pub struct RgbConfig {
     pub tv_density: f32,
     /// Weight of the same prior on the SH coefficients.
     pub tv_sh: f32,
+    /// Weight of DVGO's per-sample colour loss relative to the photometric loss
+    /// (`rgb::RayLoss::per_sample`; DVGO uses 0.01 in its fine stage). 0 turns it off.
+    pub rgb_per_sample: f32,
     pub adam_beta1: f32,
     pub adam_beta2: f32,
     pub adam_eps: f32,
@@ -136,6 +139,7 @@ impl Default for RgbConfig {
             lr_final_factor: 0.3,
             tv_density: 0.0,
             tv_sh: 0.0,
+            rgb_per_sample: 0.1,
             adam_beta1: 0.9,
             adam_beta2: 0.99,
             adam_eps: 1e-8,
@@ -280,10 +284,10 @@ struct Adam {
 impl Adam {
     fn new(f: &RadianceField) -> Self {
         Self {
-            m_d: vec![0.0; f.density.len()],
-            v_d: vec![0.0; f.density.len()],
-            m_s: vec![0.0; f.sh.len()],
-            v_s: vec![0.0; f.sh.len()],
+            m_d: crate::mem::zeroed(f.density.len()),
+            v_d: crate::mem::zeroed(f.density.len()),
+            m_s: crate::mem::zeroed(f.sh.len()),
+            v_s: crate::mem::zeroed(f.sh.len()),
             t: 0,
         }
     }
@@ -524,7 +528,10 @@ impl Trainer {
             .collect();
         let chunk_seed: u64 = self.rng.gen();
         let mp = self.march_params();
-        let scale = 1.0 / (3.0 * b as f32);
+        let loss = RayLoss {
+            scale: 1.0 / (3.0 * b as f32),
+            per_sample: self.cfg.rgb_per_sample,
+        };
         let random_bg = self.cfg.random_background;
         let (field, occ, data, grads) = (&self.field, &self.occ, &self.data, &self.grads);
         let sse: f64 = batch
@@ -554,7 +561,7 @@ impl Trainer {
                         &mp,
                         rng.gen::<f32>(),
                         target,
-                        scale,
+                        loss,
                         &mut g,
                     ) as f64;
                 }
@@ -672,33 +679,29 @@ impl Trainer {
             .zip(gd_parts)
             .zip(gs_parts)
             .collect();
+        // Bias correction folded into the step: lr * m / (sqrt(v) / sqrt(bc2) + eps)
+        //   = (lr sqrt(bc2)) * m / (sqrt(v) + eps sqrt(bc2)).
+        let sq2 = bc2.sqrt();
+        let hd = AdamStep {
+            b1,
+            b2,
+            lr: lr_d * sq2,
+            eps: eps * sq2,
+        };
+        let hs = AdamStep {
+            lr: lr_s * sq2,
+            ..hd
+        };
         work.into_par_iter().for_each(
             |(
                 (((((((idx, (lo, dens)), (_, shs)), (_, md)), (_, vd)), (_, ms)), (_, vs)), mut gd),
                 mut gs,
             )| {
-                let sq2 = bc2.sqrt();
-                for &i in idx {
-                    let l = i as usize - lo;
-                    let mut g = 0.0;
-                    for b in gd.iter_mut() {
-                        g += b[l];
-                        b[l] = 0.0;
-                    }
-                    md[l] = b1 * md[l] + (1.0 - b1) * g;
-                    vd[l] = b2 * vd[l] + (1.0 - b2) * g * g;
-                    dens[l] -= lr_d * md[l] / (vd[l].sqrt() / sq2 + eps);
-                    for c in 0..ch {
-                        let j = l * ch + c;
-                        let mut g = 0.0;
-                        for b in gs.iter_mut() {
-                            g += b[j];
-                            b[j] = 0.0;
-                        }
-                        ms[j] = b1 * ms[j] + (1.0 - b1) * g;
-                        vs[j] = b2 * vs[j] + (1.0 - b2) * g * g;
-                        shs[j] -= lr_s * ms[j] / (vs[j].sqrt() / sq2 + eps);
-                    }
+                adam_rows::<1>(idx, lo, dens, md, vd, &mut gd, hd);
+                match ch {
+                    3 => adam_rows::<3>(idx, lo, shs, ms, vs, &mut gs, hs),
+                    12 => adam_rows::<12>(idx, lo, shs, ms, vs, &mut gs, hs),
+                    _ => adam_rows::<27>(idx, lo, shs, ms, vs, &mut gs, hs),
                 }
             },
         );
@@ -733,6 +736,53 @@ impl Trainer {
             meta,
         )
         .map_err(|source| TrainError::Write { path: o, source })
+    }
+}
+
+/// One Adam update's constants, bias correction folded in (see `Trainer::apply_adam`).
+#[derive(Clone, Copy, Debug)]
+struct AdamStep {
+    b1: f32,
+    b2: f32,
+    lr: f32,
+    eps: f32,
+}
+
+/// Adam on the rows (of `CH` values) of the points `idx` of one part: `params`, `m`, `v` and
+/// every per-thread gradient slice start at point `lo`. The gradient rows are summed over the
+/// buffers and zeroed. Rows of a width known at compile time let the update vectorise
+/// (square root and division included), which a loop over a runtime width did not.
+#[inline(always)]
+fn adam_rows<const CH: usize>(
+    idx: &[u32],
+    lo: usize,
+    params: &mut [f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    grads: &mut [&mut [f32]],
+    h: AdamStep,
+) {
+    fn row<const CH: usize>(s: &mut [f32], l: usize) -> &mut [f32; CH] {
+        (&mut s[l * CH..l * CH + CH])
+            .try_into()
+            .expect("a CH-wide row")
+    }
+    for &i in idx {
+        let l = i as usize - lo;
+        let mut g = [0.0f32; CH];
+        for b in grads.iter_mut() {
+            let r = row::<CH>(b, l);
+            for c in 0..CH {
+                g[c] += r[c];
+            }
+            *r = [0.0; CH];
+        }
+        let (p, m, v) = (row::<CH>(params, l), row::<CH>(m, l), row::<CH>(v, l));
+        for c in 0..CH {
+            m[c] = h.b1 * m[c] + (1.0 - h.b1) * g[c];
+            v[c] = h.b2 * v[c] + (1.0 - h.b2) * g[c] * g[c];
+            p[c] -= h.lr * m[c] / (v[c].sqrt() + h.eps);
+        }
     }
 }
 
