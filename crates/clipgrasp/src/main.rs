@@ -1,5 +1,7 @@
-//! `clipgrasp`: the command line of the whole pipeline. Each subcommand lives in its own
-//! module under `cmd/`; this file only parses arguments and maps errors to exit codes.
+//! `clipgrasp`: the command line of the whole pipeline, a thin binary over
+//! `clipgrasp_pipeline`. Each subcommand lives in its own module under `cmd/` (its arguments
+//! and what it prints); `progress` draws the pipeline's progress as bars; this file parses
+//! arguments and maps errors to exit codes.
 //!
 //! Exit codes: 0 success, 2 bad input or any other error (one line on stderr, never a panic).
 
@@ -8,6 +10,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod cmd;
+mod progress;
 
 #[derive(Parser, Debug)]
 #[command(

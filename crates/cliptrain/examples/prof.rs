@@ -1,7 +1,7 @@
 //! Rough timing of the parts of one training step (not a benchmark; for choosing shapes).
 use std::time::Instant;
 
-use clipgrasp_cliptrain::data::ScenePool;
+use clipgrasp_cliptrain::ScenePool;
 use clipgrasp_cliptrain::{TrainClipConfig, Trainer};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

@@ -6,11 +6,10 @@
 //! input with the Pillow-exact bicubic filter and normalised with CLIP's mean/std; its label
 //! is `describe_window` over the part of the window inside the view.
 
-use clipgrasp_encoder::features::crop_clamped;
+use clipgrasp_encoder::crop_clamped;
 use clipgrasp_encoder::preprocess::{normalize_to_slice, resize_bicubic_pil, CLIP_MEAN, CLIP_STD};
-use clipgrasp_synth::io::scene_gt;
-use clipgrasp_synth::rng::Rng;
 use clipgrasp_synth::{cameras, describe_window, generate, render_view, Description, SceneGt};
+use clipgrasp_synth::{scene_gt, Rng};
 use clipgrasp_synth::{SynthConfig, ViewGt};
 use image::RgbImage;
 use rayon::prelude::*;
@@ -268,7 +267,7 @@ mod tests {
         let (i, j, s, side) = (3usize, 5usize, 8usize, 40u32);
         let c = ((s * j) as f64 + 4.0, (s * i) as f64 + 4.0);
         let win = around(0, c.0, c.1, side);
-        let a = clipgrasp_encoder::features::window_crop(&v.rgb, i, j, s, side as usize);
+        let a = clipgrasp_encoder::window_crop(&v.rgb, i, j, s, side as usize);
         let b = crop_clamped(&v.rgb, win.x0, win.y0, side as usize);
         assert_eq!(a, b);
         let s = Sampling {

@@ -36,6 +36,9 @@ pub enum TrainError {
     /// A failure inside candle.
     #[error("tensor op: {0}")]
     Candle(#[from] candle_core::Error),
+    /// A write that did not happen.
+    #[error(transparent)]
+    Write(#[from] clipgrasp_core::WriteError),
 }
 
 /// Result alias of this crate.
@@ -46,11 +49,17 @@ pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) ->
     move |source| TrainError::Io { path, source }
 }
 
-/// Write `bytes` to `path` atomically (`<name>.tmp` in the same folder, then rename).
-pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io_err(path))
+/// Write `bytes` to `path` atomically.
+pub(crate) fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    Ok(clipgrasp_core::write_atomic(path, bytes)?)
+}
+
+/// Write candle tensors to `path` as safetensors, atomically.
+pub(crate) fn save_tensors(
+    path: &std::path::Path,
+    map: &std::collections::HashMap<String, candle_core::Tensor>,
+) -> Result<()> {
+    Ok(clipgrasp_core::write_atomic_with(path, |tmp| {
+        candle_core::safetensors::save(map, tmp).map_err(std::io::Error::other)
+    })?)
 }

@@ -20,10 +20,9 @@
 use std::collections::HashMap;
 
 use candle_core::{Device, Tensor};
-use clipgrasp_encoder::model::l2_normalize;
+use clipgrasp_encoder::l2_normalize;
 use clipgrasp_encoder::Clip;
-use clipgrasp_synth::describe::with_article;
-use clipgrasp_synth::rng::{hash_words, Rng};
+use clipgrasp_synth::{hash_words, with_article, Rng};
 use clipgrasp_synth::{ClassKind, Description, SceneGt, Target};
 use serde::{Deserialize, Serialize};
 

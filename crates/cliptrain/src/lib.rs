@@ -10,20 +10,22 @@
 //! positive (multi-positive InfoNCE: `-log` of the summed softmax over the positives, in
 //! both directions), instead of calling a true pair a negative.
 //!
-//! - [`config`]: `TrainClipConfig` (serde defaults) and the model shapes.
-//! - [`data`]: the scene pool (seed range 1000..; evaluation uses seeds < 1000), window
+//! Modules (private; the root re-exports the trainer's surface):
+//! - `config`: `TrainClipConfig` (serde defaults) and the model shapes.
+//! - `data`: the scene pool (seed range 1000..; evaluation uses seeds < 1000), window
 //!   sampling, crops and labels.
-//! - [`train`]: initialisation, the loss, AdamW, checkpoints, export in the Hugging Face
+//! - `train`: initialisation, the loss, AdamW, checkpoints, export in the Hugging Face
 //!   layout read by `clipgrasp_encoder::Clip::load`.
-//! - [`eval`]: zero-shot top-1 accuracy on held-out windows.
+//! - `eval`: zero-shot top-1 accuracy on held-out windows.
 
-pub mod config;
-pub mod data;
-pub mod error;
-pub mod eval;
-pub mod train;
+mod config;
+mod data;
+mod error;
+mod eval;
+mod train;
 
 pub use config::{ModelShape, TrainClipConfig};
+pub use data::ScenePool;
 pub use error::{Result, TrainError};
 pub use eval::{eval_windows, EvalConfig, EvalReport, TaskScore};
-pub use train::{export_model, Trainer};
+pub use train::{export_model, StepStats, Trainer};

@@ -10,15 +10,15 @@ use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor, Var};
-use clipgrasp_encoder::model::{l2_normalize, TensorStore};
+use clipgrasp_encoder::{l2_normalize, TensorStore};
 use clipgrasp_encoder::{text_words, Clip, ClipConfig, ClipModel, ClipTokenizer};
-use clipgrasp_synth::rng::{hash_words, Rng};
+use clipgrasp_synth::{hash_words, Rng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::config::TrainClipConfig;
 use crate::data::{Sampling, ScenePool, Window};
-use crate::error::{io_err, write_atomic, Result, TrainError};
+use crate::error::{io_err, save_tensors, write_atomic, Result, TrainError};
 use crate::eval::anchor_texts;
 
 /// Name of the learned temperature (as in transformers' `CLIPModel`, a 0-d tensor).
@@ -622,10 +622,7 @@ impl Trainer {
             map.insert(format!("adam_v.{n}"), self.v[k].clone());
         }
         let file = format!("state-{:07}.safetensors", self.step);
-        let path = dir.join(&file);
-        let tmp = dir.join(format!("{file}.tmp"));
-        candle_core::safetensors::save(&map, &tmp)?;
-        std::fs::rename(&tmp, &path).map_err(io_err(&path))?;
+        save_tensors(&dir.join(&file), &map)?;
         let state = State {
             format: STATE_FORMAT.into(),
             step: self.step,
@@ -755,10 +752,7 @@ pub fn export_model(t: &Trainer, dir: &Path) -> Result<()> {
     for (n, x) in t.tensors()? {
         map.insert(n, x.to_dtype(dtype)?);
     }
-    let p = dir.join("model.safetensors");
-    let tmp = dir.join("model.safetensors.tmp");
-    candle_core::safetensors::save(&map, &tmp)?;
-    std::fs::rename(&tmp, &p).map_err(io_err(&p))?;
+    save_tensors(&dir.join("model.safetensors"), &map)?;
     let mut cfg = t.cfg.model.hf_config();
     if !t.cfg.export_f16 {
         cfg["torch_dtype"] = "float32".into();

@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-use clipgrasp_cliptrain::data::ScenePool;
+use clipgrasp_cliptrain::ScenePool;
 use clipgrasp_cliptrain::{export_model, ModelShape, TrainClipConfig, Trainer};
 use clipgrasp_encoder::Clip;
 

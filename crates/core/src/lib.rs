@@ -8,10 +8,17 @@
 //! - Pixel `(u, v)` has its centre at `(u + 0.5, v + 0.5)`; `u` grows to the right, `v` grows
 //!   downward, as in image files.
 //! - Matrices are named `<to>_from_<from>` so that `a_from_c = a_from_b * b_from_c` reads right.
+//!
+//! Also shared by every stage: the one atomic writer ([`write_atomic`]) and the one progress
+//! interface ([`Progress`]).
 
-pub mod camera;
-pub mod geometry;
+mod camera;
+mod geometry;
+mod io;
+pub mod progress;
 
 pub use camera::{rigid_from_rows, Camera, Distortion, PoseError};
 pub use geometry::{Aabb, Ray};
 pub use glam;
+pub use io::{temp_path, write_atomic, write_atomic_with, write_json_atomic, WriteError};
+pub use progress::{Progress, Silent};

@@ -20,13 +20,19 @@ impl RgbImage {
     }
 
     /// Saves as 8-bit sRGB PNG (values clamped to `[0, 1]`).
-    pub fn save_png(&self, path: &Path) -> std::result::Result<(), image::ImageError> {
+    /// 8 bits per channel, values clamped to `[0, 1]` and rounded.
+    pub fn to_rgb8(&self) -> image::RgbImage {
         let mut out = image::RgbImage::new(self.width, self.height);
         for (o, p) in out.pixels_mut().zip(&self.pixels) {
-            *o = image::Rgb(p.map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8));
+            *o = image::Rgb(p.map(quantize8));
         }
-        out.save(path)
+        out
     }
+}
+
+/// A `[0, 1]` value as 8 bits: clamped, then rounded.
+pub fn quantize8(v: f32) -> u8 {
+    (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
 }
 
 /// Premultiplied RGBA image (`rgb * alpha`, `alpha`), row-major, area-downscaled.

@@ -14,7 +14,7 @@
 mod image_io;
 mod transforms;
 
-pub use image_io::{load_rgb, load_rgba, RgbImage, RgbaImage};
+pub use image_io::{load_rgb, load_rgba, quantize8, RgbImage, RgbaImage};
 pub use transforms::{load_transforms, Dataset, Frame};
 
 use std::path::PathBuf;

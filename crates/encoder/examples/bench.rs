@@ -12,7 +12,7 @@
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use clipgrasp_encoder::features::DenseParams;
+use clipgrasp_encoder::DenseParams;
 use clipgrasp_encoder::{Clip, ClipConfig, ClipModel, WindowParams};
 use image::RgbImage;
 
@@ -84,7 +84,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let im = img(side, side);
             let p = WindowParams::default();
             let t = Instant::now();
-            let fm = clip.window_features(&im, &p, None)?;
+            let fm = clip.window_features(&im, &p, &clipgrasp_core::Silent)?;
             (fm.h * fm.w, t.elapsed().as_secs_f64(), "crops/s")
         }
         _ => {

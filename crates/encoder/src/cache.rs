@@ -6,13 +6,17 @@
 //! `cell_w`, `cell_h`, `grid` ("centre(i,j) = ((j+0.5)*cell_w, (i+0.5)*cell_h) px"), `format`.
 //! File name: `<first 16 hex of sha256(image bytes)>-<first 12 hex of sha256(model | mode |
 //! settings)>.safetensors`, so the same image with the same encoder is found again and skipped.
+//!
+//! `index.json` ([`FeatureIndex`]) lists a folder's files: the encoder identity, the feature
+//! dimension, and per frame the image, its sha256 and its feature file. `clipgrasp train
+//! feature` matches frames to feature maps by the sha256.
 
 use std::collections::HashMap;
-use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use half::f16;
 use safetensors::tensor::{Dtype, TensorView};
+use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::error::{io_err, EncoderError, Result};
@@ -27,6 +31,92 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
     d.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// Name of a feature folder's index.
+pub const INDEX_FILE: &str = "index.json";
+
+/// `index.json` of a feature folder, written by every encoder mode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FeatureIndex {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// The encoder's model id (a folder's canonical path or a hub id).
+    pub model: String,
+    /// `window`, `dense` or `oracle`.
+    pub mode: String,
+    /// The mode's settings ([`crate::WindowParams`], [`crate::DenseParams`] or the oracle's
+    /// stride), part of each file's cache key.
+    pub settings: serde_json::Value,
+    /// Feature dimension (the model's joint embedding width).
+    pub dim: usize,
+    /// How a cell maps to pixels (documentation for readers of the files).
+    #[serde(default)]
+    pub grid: String,
+    /// The dataset that was encoded.
+    pub data: PathBuf,
+    /// Oracle mode: distinct descriptions embedded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub descriptions: Option<usize>,
+    pub frames: Vec<IndexFrame>,
+}
+
+/// One frame of a [`FeatureIndex`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IndexFrame {
+    /// `file_path` as the transforms file gives it.
+    pub file_path: String,
+    /// The image file encoded.
+    pub image: PathBuf,
+    /// Its feature file, relative to the folder.
+    pub features: String,
+    /// sha256 of the image file's bytes.
+    pub sha256: String,
+}
+
+/// What the grid of a feature file means, as `index.json` documents it.
+pub const GRID_DOC: &str = "feature cell (i, j) (row, column) of a file is centred at pixel \
+     ((j + 0.5) * cell_w, (i + 0.5) * cell_h); cell_w, cell_h in each file's metadata \
+     (window mode and oracle: cell = stride)";
+
+impl FeatureIndex {
+    /// Reads `<dir>/index.json`.
+    pub fn read(dir: &Path) -> Result<Self> {
+        let path = dir.join(INDEX_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|e| EncoderError::Io {
+            path: path.clone(),
+            source: std::io::Error::new(
+                e.kind(),
+                format!("{e} (is it a folder written by `clipgrasp encode`?)"),
+            ),
+        })?;
+        let index: FeatureIndex = serde_json::from_str(&text).map_err(|e| EncoderError::Json {
+            path: path.clone(),
+            msg: e.to_string(),
+        })?;
+        if index.format != FORMAT {
+            return Err(EncoderError::Json {
+                path,
+                msg: format!("format {:?}, expected {FORMAT:?}", index.format),
+            });
+        }
+        Ok(index)
+    }
+
+    /// Writes `<dir>/index.json` atomically and returns its path.
+    pub fn write(&self, dir: &Path) -> Result<PathBuf> {
+        let path = dir.join(INDEX_FILE);
+        clipgrasp_core::write_json_atomic(&path, self)?;
+        Ok(path)
+    }
+
+    /// The feature file of each image, by the image's sha256.
+    pub fn by_sha(&self) -> HashMap<&str, PathBuf> {
+        self.frames
+            .iter()
+            .map(|f| (f.sha256.as_str(), PathBuf::from(&f.features)))
+            .collect()
+    }
+}
+
 /// Cache file name for an image hash and an encoder identity.
 pub fn cache_file_name(image_sha: &str, model: &str, mode: &str, settings: &str) -> String {
     let key = sha256_hex(format!("{model}|{mode}|{settings}").as_bytes());
@@ -35,19 +125,6 @@ pub fn cache_file_name(image_sha: &str, model: &str, mode: &str, settings: &str)
         &image_sha[..16.min(image_sha.len())],
         &key[..12]
     )
-}
-
-/// Write `path` atomically (`<name>.tmp` then rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = std::path::PathBuf::from(tmp);
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(io_err(&tmp))?;
-        f.write_all(bytes).map_err(io_err(&tmp))?;
-        f.sync_all().map_err(io_err(&tmp))?;
-    }
-    std::fs::rename(&tmp, path).map_err(io_err(path))
 }
 
 /// Save a feature map (f16) with metadata; `meta` adds to the geometry fields.
@@ -75,7 +152,7 @@ pub fn save_feature_map(
     );
     let out = safetensors::serialize([("features", view)], Some(m))
         .map_err(|e| EncoderError::Invalid(format!("serialise {}: {e}", path.display())))?;
-    write_atomic(path, &out)
+    Ok(clipgrasp_core::write_atomic(path, &out)?)
 }
 
 /// A feature map read back, with its metadata.
@@ -146,6 +223,39 @@ pub fn load_feature_map(path: &Path) -> Result<LoadedFeatureMap> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn index_roundtrip_and_errors_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let index = FeatureIndex {
+            format: FORMAT.into(),
+            model: "m".into(),
+            mode: "window".into(),
+            settings: serde_json::json!({"window": 40}),
+            dim: 4,
+            grid: GRID_DOC.into(),
+            data: dir.path().join("transforms.json"),
+            descriptions: None,
+            frames: vec![IndexFrame {
+                file_path: "r_0".into(),
+                image: dir.path().join("r_0.png"),
+                features: "abc-def.safetensors".into(),
+                sha256: "abc".into(),
+            }],
+        };
+        let p = index.write(dir.path()).unwrap();
+        assert_eq!(p, dir.path().join(INDEX_FILE));
+        let back = FeatureIndex::read(dir.path()).unwrap();
+        assert_eq!(back, index);
+        assert_eq!(back.by_sha()["abc"], PathBuf::from("abc-def.safetensors"));
+        // Not an index: the error names the file.
+        std::fs::write(&p, r#"{"format": "other"}"#).unwrap();
+        let e = FeatureIndex::read(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("index.json"), "{e}");
+        let none = tempfile::tempdir().unwrap();
+        let e = FeatureIndex::read(none.path()).unwrap_err().to_string();
+        assert!(e.contains("clipgrasp encode"), "{e}");
+    }
 
     #[test]
     fn roundtrip_f16() {

@@ -68,6 +68,9 @@ pub enum EncoderError {
     /// A failure inside candle.
     #[error("tensor op: {0}")]
     Candle(#[from] candle_core::Error),
+    /// A write that did not happen.
+    #[error(transparent)]
+    Write(#[from] clipgrasp_core::WriteError),
 }
 
 /// Result alias of this crate.

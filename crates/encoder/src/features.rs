@@ -17,8 +17,8 @@
 //! grid = the patch grid, cell `(i, j)` centred at `((j + 0.5) * W / gw, (i + 0.5) * H / gh)`.
 
 use candle_core::{Device, Tensor};
+use clipgrasp_core::Progress;
 use image::RgbImage;
-use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -188,7 +188,7 @@ impl Clip {
         &self,
         img: &RgbImage,
         p: &WindowParams,
-        progress: Option<&ProgressBar>,
+        progress: &dyn Progress,
     ) -> Result<FeatureMap> {
         p.validate()?;
         let (iw, ih) = (img.width() as usize, img.height() as usize);
@@ -237,9 +237,7 @@ impl Clip {
                 for (a, v) in acc[start * dim..(start + b) * dim].iter_mut().zip(&e) {
                     *a += v;
                 }
-                if let Some(pb) = progress {
-                    pb.inc(b as u64);
-                }
+                progress.advance(b as u64);
                 start += b;
             }
         }

@@ -2,30 +2,38 @@
 //! around each pixel on a stride-8 grid), plus the dense MaskCLIP fast path, on the CPU with
 //! candle.
 //!
-//! - [`load`]: CLIP checkpoints in the Hugging Face layout from a folder or the hub.
-//! - [`tokenizer`]: OpenAI CLIP BPE.
-//! - [`preprocess`]: `CLIPImageProcessor` resizing / cropping / normalisation.
-//! - [`model`]: the two towers and the MaskCLIP value path.
-//! - [`features`]: sliding-window and dense feature maps.
-//! - [`cache`]: f16 safetensors feature maps with metadata, keyed by content.
-//! - [`vocab`]: the training vocabulary of models trained here, and unknown query words.
+//! Modules (private; the crate root re-exports what other stages use):
+//! - `load`: CLIP checkpoints in the Hugging Face layout from a folder or the hub ([`Clip`]).
+//! - `tokenizer`: OpenAI CLIP BPE ([`ClipTokenizer`]).
+//! - [`preprocess`] (public): `CLIPImageProcessor` resizing / cropping / normalisation,
+//!   Pillow-exact, also used by the CLIP trainer.
+//! - `model`: the two towers and the MaskCLIP value path ([`ClipModel`]).
+//! - `features`: sliding-window and dense feature maps ([`FeatureMap`]).
+//! - `cache`: f16 safetensors feature maps with metadata, keyed by content, and the feature
+//!   folder's `index.json` ([`FeatureIndex`]).
+//! - `vocab`: the training vocabulary of models trained here, and unknown query words.
+//! - `heatmap`: the turbo colour map and 2D relevancy overlays.
 
-pub mod cache;
-pub mod config;
-pub mod error;
-pub mod features;
-pub mod heatmap;
-pub mod load;
-pub mod model;
+mod cache;
+mod config;
+mod error;
+mod features;
+mod heatmap;
+mod load;
+mod model;
 pub mod preprocess;
-pub mod tokenizer;
-pub mod vocab;
+mod tokenizer;
+mod vocab;
 
-pub use cache::{load_feature_map, save_feature_map};
-pub use config::ClipConfig;
+pub use cache::{
+    cache_file_name, load_feature_map, save_feature_map, sha256_hex, FeatureIndex, IndexFrame,
+    LoadedFeatureMap, FORMAT as FEATURE_FORMAT, GRID_DOC, INDEX_FILE,
+};
+pub use config::{Activation, ClipConfig, TextConfig, VisionConfig};
 pub use error::{EncoderError, Result};
-pub use features::{FeatureMap, WindowParams};
+pub use features::{crop_clamped, window_crop, DenseParams, FeatureMap, WindowParams};
+pub use heatmap::{heatmap_overlay, side_by_side, turbo};
 pub use load::Clip;
-pub use model::ClipModel;
+pub use model::{l2_normalize, ClipModel, TensorStore};
 pub use tokenizer::ClipTokenizer;
-pub use vocab::{text_words, unknown_words, unknown_words_in, TRAINING_WORDS_FILE};
+pub use vocab::{text_words, unknown_words_in, TRAINING_WORDS_FILE};

@@ -28,7 +28,7 @@ pub struct Clip {
     pub model_id: String,
     /// Words of the training texts (`training_words.json`, models trained by
     /// `clipgrasp train-clip`); `None` for models without one (real CLIP). See
-    /// [`crate::vocab::unknown_words`].
+    /// [`crate::vocab::unknown_words_in`].
     pub training_words: Option<BTreeSet<String>>,
 }
 
@@ -131,9 +131,12 @@ impl Clip {
         })
     }
 
-    /// Words of `text` never seen in training (see [`crate::vocab::unknown_words`]).
+    /// Words of `text` never seen in training (see [`crate::vocab::unknown_words_in`]).
     pub fn unknown_words(&self, text: &str) -> Vec<String> {
-        crate::vocab::unknown_words(self, text)
+        match &self.training_words {
+            Some(v) => crate::vocab::unknown_words_in(v, text),
+            None => Vec::new(),
+        }
     }
 
     /// Normalised text embedding and the token ids it came from.

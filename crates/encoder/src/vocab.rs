@@ -1,7 +1,7 @@
 //! The training vocabulary of a model trained here (`clipgrasp train-clip`): the words its
 //! training texts contained, stored next to the weights as `training_words.json` (a JSON
 //! array of lower-case words). A model trained on a tiny generated world knows only those
-//! words; [`unknown_words`] lists the words of a query it never saw, so the CLI can warn.
+//! words; [`unknown_words_in`] lists the words of a query it never saw, so the CLI can warn.
 //! Real CLIP checkpoints have no such file and know every word (the list is empty).
 //!
 //! (Not `vocab.json`: in the Hugging Face layout that name is the tokenizer's vocabulary.)
@@ -10,7 +10,6 @@ use std::collections::BTreeSet;
 use std::path::Path;
 
 use crate::error::{io_err, EncoderError, Result};
-use crate::load::Clip;
 
 /// File name of the training vocabulary inside a model folder.
 pub const TRAINING_WORDS_FILE: &str = "training_words.json";
@@ -49,15 +48,6 @@ pub fn unknown_words_in(vocab: &BTreeSet<String>, text: &str) -> Vec<String> {
         }
     }
     out
-}
-
-/// Words of `text` never seen in `clip`'s training texts; empty when the model has no
-/// training vocabulary (e.g. a real CLIP checkpoint).
-pub fn unknown_words(clip: &Clip, text: &str) -> Vec<String> {
-    match &clip.training_words {
-        Some(v) => unknown_words_in(v, text),
-        None => Vec::new(),
-    }
 }
 
 #[cfg(test)]

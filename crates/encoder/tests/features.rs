@@ -6,8 +6,8 @@
 
 use std::path::{Path, PathBuf};
 
-use clipgrasp_encoder::features::{window_crop, DenseParams};
 use clipgrasp_encoder::preprocess::load_rgb;
+use clipgrasp_encoder::{window_crop, DenseParams};
 use clipgrasp_encoder::{Clip, EncoderError, WindowParams};
 
 fn fixtures() -> PathBuf {
@@ -28,7 +28,9 @@ fn window_cell_is_clip_of_its_crop() {
         batch: 5,
         ..WindowParams::default()
     };
-    let fm = c.window_features(&img, &p, None).unwrap();
+    let fm = c
+        .window_features(&img, &p, &clipgrasp_core::Silent)
+        .unwrap();
     assert_eq!((fm.h, fm.w, fm.dim), (75 / 16, 100 / 16, 24));
     assert_eq!(fm.centre(1, 2), (40.0, 24.0));
     for (i, j) in [(0, 0), (1, 3), (3, 5)] {
@@ -60,7 +62,7 @@ fn multiscale_is_normalised_mean_of_scales() {
                 stride: 16,
                 ..WindowParams::default()
             },
-            None,
+            &clipgrasp_core::Silent,
         )
         .unwrap()
     };
@@ -73,7 +75,7 @@ fn multiscale_is_normalised_mean_of_scales() {
                 stride: 16,
                 ..WindowParams::default()
             },
-            None,
+            &clipgrasp_core::Silent,
         )
         .unwrap();
     let (x, y, z) = (a.cell(1, 2), b.cell(1, 2), ms.cell(1, 2));

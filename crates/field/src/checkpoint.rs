@@ -8,7 +8,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use clipgrasp_core::Aabb;
+use clipgrasp_core::{write_atomic_with, Aabb, WriteError};
 use glam::Vec3;
 use safetensors::{tensor::TensorView, Dtype, SafeTensors};
 
@@ -40,28 +40,31 @@ fn f32_bytes(v: &[f32]) -> &[u8] {
     bytemuck::cast_slice(v)
 }
 
-/// Writes `tensors` + `meta` to `path` through `<path>.tmp` and a rename.
-pub fn write_atomic(
+/// Writes f32 `tensors` + `meta` to `path` as safetensors, atomically
+/// ([`clipgrasp_core::write_atomic_with`]).
+pub fn write_tensors(
     path: &Path,
     tensors: &[(&str, Vec<usize>, &[f32])],
     meta: HashMap<String, String>,
-) -> std::io::Result<()> {
-    let views: Vec<(String, TensorView<'_>)> = tensors
-        .iter()
-        .map(|(name, shape, data)| {
-            let view = TensorView::new(Dtype::F32, shape.clone(), f32_bytes(data))
-                .map_err(|e| std::io::Error::other(format!("tensor {name}: {e}")))?;
-            Ok((name.to_string(), view))
+) -> Result<(), WriteError> {
+    write_atomic_with(path, |tmp| {
+        let views: Vec<(String, TensorView<'_>)> = tensors
+            .iter()
+            .map(|(name, shape, data)| {
+                let view = TensorView::new(Dtype::F32, shape.clone(), f32_bytes(data))
+                    .map_err(|e| std::io::Error::other(format!("tensor {name}: {e}")))?;
+                Ok((name.to_string(), view))
+            })
+            .collect::<std::io::Result<_>>()?;
+        safetensors::serialize_to_file(views, Some(meta), tmp).map_err(|e| match e {
+            safetensors::SafeTensorError::IoError(io) => io,
+            e => std::io::Error::other(e.to_string()),
         })
-        .collect::<std::io::Result<_>>()?;
-    let tmp = path.with_extension("safetensors.tmp");
-    safetensors::serialize_to_file(views, &Some(meta), &tmp)
-        .map_err(|e| std::io::Error::other(e.to_string()))?;
-    std::fs::rename(&tmp, path)
+    })
 }
 
 /// Saves the field and its training state.
-pub fn save_field(path: &Path, f: &RadianceField, state: TrainState) -> std::io::Result<()> {
+pub fn save_field(path: &Path, f: &RadianceField, state: TrainState) -> Result<(), WriteError> {
     let r = f.geom.res;
     let m = f.geom.aabb.min;
     let meta: HashMap<String, String> = [
@@ -78,7 +81,7 @@ pub fn save_field(path: &Path, f: &RadianceField, state: TrainState) -> std::io:
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
-    write_atomic(
+    write_tensors(
         path,
         &[
             ("density", vec![r[0], r[1], r[2]], &f.density),

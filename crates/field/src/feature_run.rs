@@ -153,6 +153,49 @@ pub struct SurfaceCloud {
     pub counts: Vec<u32>,
 }
 
+impl SurfaceCloud {
+    /// Reads a cloud cached by [`SurfaceCloud::save`] when it was saved under `key` with
+    /// features of `dim` values; `None` for a missing, stale or unreadable cache.
+    pub fn load_cached(path: &Path, key: &str, dim: usize) -> Option<SurfaceCloud> {
+        let m = crate::checkpoint::Mapped::open(path).ok()?;
+        let (st, meta) = m.parse().ok()?;
+        if meta.get("key").map(String::as_str) != Some(key) {
+            return None;
+        }
+        let n: usize = meta.get("points")?.parse().ok()?;
+        let pts = m.tensor(&st, "points", &[n, 3]).ok()?;
+        let features = m.tensor(&st, "features", &[n, dim]).ok()?;
+        let counts = m.tensor(&st, "counts", &[n]).ok()?;
+        Some(SurfaceCloud {
+            dim,
+            points: pts.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            features,
+            counts: counts.iter().map(|&c| c as u32).collect(),
+        })
+    }
+
+    /// Caches the cloud at `path` (safetensors: `points [n, 3]`, `features [n, dim]`,
+    /// `counts [n]`, metadata `key` and `points`), atomically.
+    pub fn save(&self, path: &Path, key: &str) -> Result<(), clipgrasp_core::WriteError> {
+        let n = self.points.len();
+        let pts: Vec<f32> = self.points.iter().flatten().copied().collect();
+        let counts: Vec<f32> = self.counts.iter().map(|&v| v as f32).collect();
+        let meta = [("key", key.to_string()), ("points", n.to_string())]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
+        crate::checkpoint::write_tensors(
+            path,
+            &[
+                ("points", vec![n, 3], &pts),
+                ("features", vec![n, self.dim], &self.features),
+                ("counts", vec![n], &counts),
+            ],
+            meta,
+        )
+    }
+}
+
 impl LoadedFeature {
     pub fn scene(&self) -> FeatureScene<'_> {
         FeatureScene {

@@ -106,11 +106,8 @@ pub enum FeatureTrainError {
     NoRays,
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
-    #[error("{path}: cannot write: {source}")]
-    Write {
-        path: std::path::PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Write(#[from] clipgrasp_core::WriteError),
 }
 
 impl FeatureConfig {
@@ -165,7 +162,7 @@ pub fn save_feature_field(
     f: &FeatureField,
     pca: &Pca,
     state: TrainState,
-) -> std::io::Result<()> {
+) -> Result<(), clipgrasp_core::WriteError> {
     let r = f.geom.res;
     let m = f.geom.aabb.min;
     let meta: HashMap<String, String> = [
@@ -184,7 +181,7 @@ pub fn save_feature_field(
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
-    checkpoint::write_atomic(
+    checkpoint::write_tensors(
         path,
         &[
             ("params", vec![r[0], r[1], r[2], f.stride()], &f.params),
@@ -432,9 +429,9 @@ impl<'a> FeatureTrainer<'a> {
         }
         let b = self.cfg.batch_rays;
         let batch: Vec<u32> = (0..b)
-            .map(|_| self.pool[self.rng.gen_range(0..self.pool.len())])
+            .map(|_| self.pool[self.rng.random_range(0..self.pool.len())])
             .collect();
-        let chunk_seed: u64 = self.rng.gen();
+        let chunk_seed: u64 = self.rng.random();
         let d = self.field.dim;
         let scale = 1.0 / (d * b) as f32;
         let mode = self.cfg.train_opacity;
@@ -454,7 +451,8 @@ impl<'a> FeatureTrainer<'a> {
                     let r = targets.rays[i as usize];
                     let ray = targets.cameras[r.camera as usize].ray_at(r.u, r.v);
                     let target = &targets.values[i as usize * d..(i as usize + 1) * d];
-                    sse += train_ray(&scene, mode, &ray, rng.gen(), target, scale, &mut g) as f64;
+                    sse +=
+                        train_ray(&scene, mode, &ray, rng.random(), target, scale, &mut g) as f64;
                 }
                 sse
             })
@@ -497,12 +495,7 @@ impl<'a> FeatureTrainer<'a> {
     /// Writes `feature.safetensors` and `feature_optim.safetensors` atomically.
     pub fn save(&self, run_dir: &Path) -> Result<(), FeatureTrainError> {
         let p = run_dir.join("feature.safetensors");
-        save_feature_field(&p, &self.field, &self.pca, self.state).map_err(|source| {
-            FeatureTrainError::Write {
-                path: p.clone(),
-                source,
-            }
-        })?;
+        save_feature_field(&p, &self.field, &self.pca, self.state)?;
         let o = run_dir.join("feature_optim.safetensors");
         let meta = [
             ("step", self.state.step.to_string()),
@@ -512,7 +505,7 @@ impl<'a> FeatureTrainer<'a> {
         .map(|(k, v)| (k.to_string(), v))
         .collect();
         let (n, d) = (self.field.params.len(), self.field.dim);
-        checkpoint::write_atomic(
+        checkpoint::write_tensors(
             &o,
             &[
                 ("m", vec![n], &self.adam.m),
@@ -522,6 +515,6 @@ impl<'a> FeatureTrainer<'a> {
             ],
             meta,
         )
-        .map_err(|source| FeatureTrainError::Write { path: o, source })
+        .map_err(FeatureTrainError::from)
     }
 }

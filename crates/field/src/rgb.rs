@@ -393,6 +393,7 @@ pub struct RayLoss {
 
 impl RayLoss {
     /// The photometric term alone.
+    #[cfg(test)]
     pub fn photometric(scale: f32) -> Self {
         Self {
             scale,

@@ -40,26 +40,6 @@ pub enum RunError {
     NoField { dir: PathBuf },
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
-    #[error("{path}: cannot write: {source}")]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-}
-
-/// Writes `value` as pretty JSON through a temp file and a rename.
-pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<(), RunError> {
-    let tmp = path.with_extension("json.tmp");
-    let text = serde_json::to_string_pretty(value).map_err(|e| RunError::Write {
-        path: path.to_path_buf(),
-        source: std::io::Error::other(e),
-    })?;
-    std::fs::write(&tmp, text + "\n")
-        .and_then(|_| std::fs::rename(&tmp, path))
-        .map_err(|source| RunError::Write {
-            path: path.to_path_buf(),
-            source,
-        })
 }
 
 /// Reads `rgb_config.json` of a run folder.
@@ -119,6 +99,13 @@ pub fn open_rgb(dir: &Path) -> Result<LoadedRgb, RunError> {
         occupancy,
         march,
     })
+}
+
+impl LoadedRgb {
+    /// Renders every pixel of `camera` (see [`render_view`]).
+    pub fn render(&self, camera: &Camera) -> RenderedView {
+        render_view(&self.field, &self.occupancy, camera, &self.march)
+    }
 }
 
 /// A rendered view: colour, accumulated opacity, and depth (distance along the ray, weighted

@@ -16,7 +16,7 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::adam::{split_at_bounds, union_of_marks};
+use crate::adam::{union_of_marks, Partition, SparseAdam};
 use crate::checkpoint::{self, CheckpointError, TrainState};
 use crate::grid::{GridGeom, Occupancy};
 use crate::rgb::{shift_for_alpha, train_ray, Grads, MarchParams, RadianceField, RayLoss};
@@ -155,11 +155,8 @@ pub enum TrainError {
     Config(String),
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
-    #[error("{path}: cannot write: {source}")]
-    Write {
-        path: std::path::PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Write(#[from] clipgrasp_core::WriteError),
     #[error("no training ray crosses the scene box {min:?}..{max:?}: check the poses and the box")]
     NoRays { min: [f32; 3], max: [f32; 3] },
 }
@@ -273,22 +270,18 @@ impl TrainImages {
     }
 }
 
+/// The radiance field's optimiser: one sparse Adam per parameter array, stepped together.
 struct Adam {
-    m_d: Vec<f32>,
-    v_d: Vec<f32>,
-    m_s: Vec<f32>,
-    v_s: Vec<f32>,
-    t: u64,
+    density: SparseAdam,
+    sh: SparseAdam,
 }
 
 impl Adam {
-    fn new(f: &RadianceField) -> Self {
+    fn new(f: &RadianceField, cfg: &RgbConfig) -> Self {
+        let (b1, b2, eps) = (cfg.adam_beta1, cfg.adam_beta2, cfg.adam_eps);
         Self {
-            m_d: crate::mem::zeroed(f.density.len()),
-            v_d: crate::mem::zeroed(f.density.len()),
-            m_s: crate::mem::zeroed(f.sh.len()),
-            v_s: crate::mem::zeroed(f.sh.len()),
-            t: 0,
+            density: SparseAdam::new(f.density.len(), 1, b1, b2, eps),
+            sh: SparseAdam::new(f.sh.len(), f.channels(), b1, b2, eps),
         }
     }
 }
@@ -348,14 +341,16 @@ impl Trainer {
             let n = t.field.density.len();
             let ns = t.field.sh.len();
             if meta.get("step").and_then(|s| s.parse::<u64>().ok()) == Some(state.step) {
-                t.adam.m_d = m.tensor(&st, "m_density", &[n])?;
-                t.adam.v_d = m.tensor(&st, "v_density", &[n])?;
-                t.adam.m_s = m.tensor(&st, "m_sh", &[ns])?;
-                t.adam.v_s = m.tensor(&st, "v_sh", &[ns])?;
-                t.adam.t = meta
+                let a = &mut t.adam;
+                a.density.m = m.tensor(&st, "m_density", &[n])?;
+                a.density.v = m.tensor(&st, "v_density", &[n])?;
+                a.sh.m = m.tensor(&st, "m_sh", &[ns])?;
+                a.sh.v = m.tensor(&st, "v_sh", &[ns])?;
+                a.density.t = meta
                     .get("adam_t")
                     .and_then(|s| s.parse().ok())
                     .unwrap_or(state.step);
+                a.sh.t = a.density.t;
             } else {
                 tracing::warn!(
                     "{}: from another step, Adam moments restart",
@@ -382,7 +377,7 @@ impl Trainer {
             grads: (0..threads)
                 .map(|_| Mutex::new(Grads::new(&field)))
                 .collect(),
-            adam: Adam::new(&field),
+            adam: Adam::new(&field, &cfg),
             pool: Vec::new(),
             cfg,
             field,
@@ -506,7 +501,7 @@ impl Trainer {
         );
         self.field = self.field.resampled(geom, self.cfg.sh_degree);
         self.state.stage = want;
-        self.adam = Adam::new(&self.field);
+        self.adam = Adam::new(&self.field, &self.cfg);
         self.grads = (0..self.grads.len())
             .map(|_| Mutex::new(Grads::new(&self.field)))
             .collect();
@@ -524,9 +519,9 @@ impl Trainer {
         }
         let b = self.cfg.batch_rays;
         let batch: Vec<u32> = (0..b)
-            .map(|_| self.pool[self.rng.gen_range(0..self.pool.len())])
+            .map(|_| self.pool[self.rng.random_range(0..self.pool.len())])
             .collect();
-        let chunk_seed: u64 = self.rng.gen();
+        let chunk_seed: u64 = self.rng.random();
         let mp = self.march_params();
         let loss = RayLoss {
             scale: 1.0 / (3.0 * b as f32),
@@ -550,7 +545,11 @@ impl Trainer {
                     let px = data.pixels[gidx as usize];
                     let mut mp = mp;
                     if random_bg && data.has_alpha[img] {
-                        mp.background = [rng.gen::<f32>(), rng.gen::<f32>(), rng.gen::<f32>()];
+                        mp.background = [
+                            rng.random::<f32>(),
+                            rng.random::<f32>(),
+                            rng.random::<f32>(),
+                        ];
                     }
                     let bg = mp.background;
                     let target = [0, 1, 2].map(|c| px[c] + (1.0 - px[3]) * bg[c]);
@@ -559,7 +558,7 @@ impl Trainer {
                         occ,
                         &ray,
                         &mp,
-                        rng.gen::<f32>(),
+                        rng.random::<f32>(),
                         target,
                         loss,
                         &mut g,
@@ -600,189 +599,68 @@ impl Trainer {
         if touched.is_empty() {
             return;
         }
-        self.adam.t += 1;
-        let a = &mut self.adam;
-        let (b1, b2, eps) = (self.cfg.adam_beta1, self.cfg.adam_beta2, self.cfg.adam_eps);
-        let bc1 = 1.0 - b1.powi(a.t.min(i32::MAX as u64) as i32);
-        let bc2 = 1.0 - b2.powi(a.t.min(i32::MAX as u64) as i32);
-        let (lr_d, lr_s) = (self.cfg.lr_density * f / bc1, self.cfg.lr_sh * f / bc1);
         let ch = self.field.channels();
-        // Split every array at the same point boundaries so each part owns a disjoint range.
-        let parts = (rayon::current_num_threads() * 4).max(1);
-        let mut bounds: Vec<usize> = (1..parts)
-            .map(|k| touched[k * touched.len() / parts] as usize)
-            .collect();
-        bounds.dedup();
-        let mut idx_parts = Vec::with_capacity(parts);
-        {
-            let mut rest: &[u32] = &touched;
-            for &bd in &bounds {
-                let cut = rest.partition_point(|&i| (i as usize) < bd);
-                let (a, b) = rest.split_at(cut);
-                idx_parts.push(a);
-                rest = b;
-            }
-            idx_parts.push(rest);
-        }
-        let split = |s, stride| split_at_bounds(s, &bounds, stride);
         // The smoothness prior's gradient goes into the first buffer, read off the field before
         // any point moves.
         let (tv_d, tv_s) = (self.cfg.tv_density, self.cfg.tv_sh);
         if (tv_d > 0.0 || tv_s > 0.0) && !bufs.is_empty() {
             let per_point = 1.0 / touched.len() as f32;
             let field = &self.field;
+            let part = Partition::new(&touched);
             let Grads { density, sh, .. } = &mut *bufs[0];
-            idx_parts
+            part.parts
                 .par_iter()
-                .zip(split_at_bounds(density, &bounds, 1))
-                .zip(split_at_bounds(sh, &bounds, ch))
+                .zip(part.split(density, 1))
+                .zip(part.split(sh, ch))
                 .for_each(|((idx, (lo, gd)), (_, gs))| {
                     let g = &field.geom;
                     add_laplacian_grad(g, &field.density, 1, idx, lo, tv_d * per_point, gd);
                     add_laplacian_grad(g, &field.sh, ch, idx, lo, tv_s * per_point, gs);
                 });
         }
-        let dens = split(&mut self.field.density, 1);
-        let shs = split(&mut self.field.sh, ch);
-        let md = split(&mut a.m_d, 1);
-        let vd = split(&mut a.v_d, 1);
-        let ms = split(&mut a.m_s, ch);
-        let vs = split(&mut a.v_s, ch);
-        let mut gd: Vec<Vec<(usize, &mut [f32])>> = Vec::new();
-        let mut gs: Vec<Vec<(usize, &mut [f32])>> = Vec::new();
+        let mut gd: Vec<&mut [f32]> = Vec::with_capacity(bufs.len());
+        let mut gs: Vec<&mut [f32]> = Vec::with_capacity(bufs.len());
         for g in bufs.iter_mut() {
             let Grads { density, sh, .. } = &mut **g;
-            gd.push(split(density, 1));
-            gs.push(split(sh, ch));
+            gd.push(density);
+            gs.push(sh);
         }
-        // Transpose buffer-major to part-major.
-        let mut gd_parts: Vec<Vec<&mut [f32]>> = (0..idx_parts.len()).map(|_| Vec::new()).collect();
-        let mut gs_parts: Vec<Vec<&mut [f32]>> = (0..idx_parts.len()).map(|_| Vec::new()).collect();
-        for v in gd {
-            for (k, (_, s)) in v.into_iter().enumerate() {
-                gd_parts[k].push(s);
-            }
-        }
-        for v in gs {
-            for (k, (_, s)) in v.into_iter().enumerate() {
-                gs_parts[k].push(s);
-            }
-        }
-        let work: Vec<_> = idx_parts
-            .into_iter()
-            .zip(dens)
-            .zip(shs)
-            .zip(md)
-            .zip(vd)
-            .zip(ms)
-            .zip(vs)
-            .zip(gd_parts)
-            .zip(gs_parts)
-            .collect();
-        // Bias correction folded into the step: lr * m / (sqrt(v) / sqrt(bc2) + eps)
-        //   = (lr sqrt(bc2)) * m / (sqrt(v) + eps sqrt(bc2)).
-        let sq2 = bc2.sqrt();
-        let hd = AdamStep {
-            b1,
-            b2,
-            lr: lr_d * sq2,
-            eps: eps * sq2,
-        };
-        let hs = AdamStep {
-            lr: lr_s * sq2,
-            ..hd
-        };
-        work.into_par_iter().for_each(
-            |(
-                (((((((idx, (lo, dens)), (_, shs)), (_, md)), (_, vd)), (_, ms)), (_, vs)), mut gd),
-                mut gs,
-            )| {
-                adam_rows::<1>(idx, lo, dens, md, vd, &mut gd, hd);
-                match ch {
-                    3 => adam_rows::<3>(idx, lo, shs, ms, vs, &mut gs, hs),
-                    12 => adam_rows::<12>(idx, lo, shs, ms, vs, &mut gs, hs),
-                    _ => adam_rows::<27>(idx, lo, shs, ms, vs, &mut gs, hs),
-                }
-            },
+        let lr_s = vec![self.cfg.lr_sh * f; ch];
+        self.adam.density.step(
+            &mut self.field.density,
+            &mut gd,
+            &touched,
+            &[self.cfg.lr_density * f],
         );
+        self.adam
+            .sh
+            .step(&mut self.field.sh, &mut gs, &touched, &lr_s);
     }
 
     /// Writes `rgb.safetensors` and `rgb_optim.safetensors` into `run_dir` atomically.
     pub fn save(&self, run_dir: &Path) -> Result<(), TrainError> {
         let p = run_dir.join("rgb.safetensors");
-        checkpoint::save_field(&p, &self.field, self.state).map_err(|source| {
-            TrainError::Write {
-                path: p.clone(),
-                source,
-            }
-        })?;
+        checkpoint::save_field(&p, &self.field, self.state)?;
         let o = run_dir.join("rgb_optim.safetensors");
         let meta = [
             ("step", self.state.step.to_string()),
-            ("adam_t", self.adam.t.to_string()),
+            ("adam_t", self.adam.density.t.to_string()),
         ]
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
         let (n, ns) = (self.field.density.len(), self.field.sh.len());
-        checkpoint::write_atomic(
+        checkpoint::write_tensors(
             &o,
             &[
-                ("m_density", vec![n], &self.adam.m_d),
-                ("v_density", vec![n], &self.adam.v_d),
-                ("m_sh", vec![ns], &self.adam.m_s),
-                ("v_sh", vec![ns], &self.adam.v_s),
+                ("m_density", vec![n], &self.adam.density.m),
+                ("v_density", vec![n], &self.adam.density.v),
+                ("m_sh", vec![ns], &self.adam.sh.m),
+                ("v_sh", vec![ns], &self.adam.sh.v),
             ],
             meta,
         )
-        .map_err(|source| TrainError::Write { path: o, source })
-    }
-}
-
-/// One Adam update's constants, bias correction folded in (see `Trainer::apply_adam`).
-#[derive(Clone, Copy, Debug)]
-struct AdamStep {
-    b1: f32,
-    b2: f32,
-    lr: f32,
-    eps: f32,
-}
-
-/// Adam on the rows (of `CH` values) of the points `idx` of one part: `params`, `m`, `v` and
-/// every per-thread gradient slice start at point `lo`. The gradient rows are summed over the
-/// buffers and zeroed. Rows of a width known at compile time let the update vectorise
-/// (square root and division included), which a loop over a runtime width did not.
-#[inline(always)]
-fn adam_rows<const CH: usize>(
-    idx: &[u32],
-    lo: usize,
-    params: &mut [f32],
-    m: &mut [f32],
-    v: &mut [f32],
-    grads: &mut [&mut [f32]],
-    h: AdamStep,
-) {
-    fn row<const CH: usize>(s: &mut [f32], l: usize) -> &mut [f32; CH] {
-        (&mut s[l * CH..l * CH + CH])
-            .try_into()
-            .expect("a CH-wide row")
-    }
-    for &i in idx {
-        let l = i as usize - lo;
-        let mut g = [0.0f32; CH];
-        for b in grads.iter_mut() {
-            let r = row::<CH>(b, l);
-            for c in 0..CH {
-                g[c] += r[c];
-            }
-            *r = [0.0; CH];
-        }
-        let (p, m, v) = (row::<CH>(params, l), row::<CH>(m, l), row::<CH>(v, l));
-        for c in 0..CH {
-            m[c] = h.b1 * m[c] + (1.0 - h.b1) * g[c];
-            v[c] = h.b2 * v[c] + (1.0 - h.b2) * g[c] * g[c];
-            p[c] -= h.lr * m[c] / (v[c].sqrt() + h.eps);
-        }
+        .map_err(TrainError::from)
     }
 }
 

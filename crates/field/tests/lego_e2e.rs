@@ -5,9 +5,7 @@ use std::path::PathBuf;
 
 use clipgrasp_data::load_transforms;
 use clipgrasp_field::metrics::psnr;
-use clipgrasp_field::run::render_view;
-use clipgrasp_field::train::{RgbConfig, TrainImages, Trainer};
-use clipgrasp_field::tv::laplacian_energy;
+use clipgrasp_field::{laplacian_energy, render_view, RgbConfig, TrainImages, Trainer};
 
 fn lego() -> Option<PathBuf> {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))

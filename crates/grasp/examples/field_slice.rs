@@ -1,10 +1,10 @@
 //! ASCII slice of a run's σ1 occupancy at height z (debugging aid):
 //! `cargo run --release -p clipgrasp-grasp --example field_slice -- RUN Z X0 X1 Y0 Y1 [ALPHA]`
 //! `#` solid in density mode (with filling), `+` solid only in visibility mode, `.` free.
-use clipgrasp_grasp::field_scene::{FieldGeometryConfig, FieldScene, OccupancyMode};
-use clipgrasp_grasp::frames::Similarity;
 use clipgrasp_grasp::nalgebra::Point3;
-use clipgrasp_grasp::scene::SceneGeometry;
+use clipgrasp_grasp::SceneGeometry;
+use clipgrasp_grasp::Similarity;
+use clipgrasp_grasp::{FieldGeometryConfig, FieldScene, OccupancyMode};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a: Vec<String> = std::env::args().collect();
@@ -16,7 +16,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|s| s.parse())
         .collect::<Result<_, _>>()?;
     let alpha: f32 = a.get(7).map_or(Ok(0.5), |s| s.parse())?;
-    let loaded = clipgrasp_field::run::open_rgb(std::path::Path::new(&a[1]))?;
+    let loaded = clipgrasp_field::open_rgb(std::path::Path::new(&a[1]))?;
     let mk = |mode| {
         FieldScene::new(
             &loaded.field,

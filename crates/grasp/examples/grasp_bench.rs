@@ -2,11 +2,11 @@
 //! `cargo run --release -p clipgrasp-grasp --example grasp_bench -- [REPEATS]`
 use std::time::Instant;
 
-use clipgrasp_grasp::frames::Calibration;
-use clipgrasp_grasp::grasp::{plan_grasps, TargetPoint};
 use clipgrasp_grasp::nalgebra::{Isometry3, Point3, Vector3};
-use clipgrasp_grasp::pick::{plan_pick, PickConfig};
-use clipgrasp_grasp::scene::{AnalyticScene, Shape};
+use clipgrasp_grasp::Calibration;
+use clipgrasp_grasp::{plan_grasps, TargetPoint};
+use clipgrasp_grasp::{plan_pick, PickConfig};
+use clipgrasp_grasp::{AnalyticScene, Shape};
 
 fn main() {
     let n: usize = std::env::args()

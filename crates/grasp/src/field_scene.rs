@@ -26,9 +26,7 @@
 //! The gradient-of-density normal is the one of the paper's design (DESIGN.md "Grasp") and of
 //! NeRF surface-normal estimation generally (Srinivasan et al., "NeRV", 2021, Sec. 4).
 
-use clipgrasp_field::grid::GridGeom;
-use clipgrasp_field::rgb::softplus;
-use clipgrasp_field::rgb::RadianceField;
+use clipgrasp_field::{softplus, GridGeom, RadianceField};
 use glam::Vec3;
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
@@ -146,7 +144,7 @@ pub enum FieldSceneError {
 }
 
 /// How the table plane was found.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TableEstimate {
     /// Table top height (world z).
     pub z: f64,
@@ -157,7 +155,7 @@ pub struct TableEstimate {
 }
 
 /// What construction found (for logs and `grasp.json`).
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct FieldSceneStats {
     /// Grid points of the field.
     pub grid_points: usize,
@@ -180,7 +178,7 @@ pub struct FieldSceneStats {
     /// Table height used (world z), if any.
     pub table_z: Option<f64>,
     /// Where it came from: "calibration", "field" or "none".
-    pub table_source: &'static str,
+    pub table_source: String,
     /// Construction time (ms).
     pub build_ms: f64,
 }
@@ -319,7 +317,7 @@ impl FieldScene {
         };
         scene.table = z.map(Plane::table);
         scene.stats.table_z = z;
-        scene.stats.table_source = source;
+        scene.stats.table_source = source.to_string();
         scene.stats.build_ms = t0.elapsed().as_secs_f64() * 1e3;
         Ok(scene)
     }
@@ -350,7 +348,7 @@ impl FieldScene {
         let Some(c) = self.geom.locate(p) else {
             return empty;
         };
-        let w = clipgrasp_field::grid::trilinear_weights(c.frac);
+        let w = clipgrasp_field::trilinear_weights(c.frac);
         let off = self.geom.corner_offsets();
         let b = c.base as usize;
         let mut v = 0.0;

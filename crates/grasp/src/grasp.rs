@@ -18,7 +18,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::panda::{self, EndFrame, IkOptions, IkSolution, Joints};
-use crate::scene::SceneGeometry;
+use crate::scene::{SceneGeometry, TargetPoint};
 
 /// Franka Hand maximum opening between the fingers (m), Franka Hand datasheet.
 pub const MAX_OPENING: f64 = 0.08;
@@ -259,15 +259,6 @@ impl Default for GraspConfig {
             },
         }
     }
-}
-
-/// A point of the grounded region (world frame) with its relevancy.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TargetPoint {
-    /// Position (world).
-    pub position: Point3<f64>,
-    /// Relevancy (any scale; normalised by the planner).
-    pub relevancy: f64,
 }
 
 /// One 6-DoF grasp.

@@ -1,27 +1,56 @@
 //! clipgrasp-grasp: from a grounded region to a Franka Panda pick.
 //!
-//! - [`panda`]: Franka Panda forward / inverse kinematics (FCI documentation).
-//! - [`frames`]: similarity transforms (`world_from_nerf`, `world_from_base`), calibration.
-//! - [`scene`]: the [`scene::SceneGeometry`] trait the planner queries (occupancy, normals,
+//! - [`panda`] (public): Franka Panda forward / inverse kinematics (FCI documentation).
+//! - `frames`: similarity transforms (`world_from_nerf`, `world_from_base`), calibration.
+//! - `scene`: the [`SceneGeometry`] trait the planner queries (occupancy, normals,
 //!   table) and an analytic implementation (boxes, cylinders) for ground truth and tests.
-//! - [`field_scene`]: the trained radiance field's σ1 as a [`scene::SceneGeometry`] (occupancy
+//! - `field_scene`: the trained radiance field's σ1 as a [`SceneGeometry`] (occupancy
 //!   by opacity per voxel, normals from ∇σ1, table plane from the σ1 surface).
-//! - [`grasp`]: antipodal parallel-jaw candidates for the Franka Hand, scoring, collision and
+//! - `grasp`: antipodal parallel-jaw candidates for the Franka Hand, scoring, collision and
 //!   reachability checks.
-//! - [`grounding`]: reader of the `grounding.json` contract.
-//! - [`motion`]: pre-grasp → grasp → close → lift joint trajectory within velocity limits.
-//! - [`pick`]: grasps then motion in one call (CLI and ROS node).
+//! - `motion`: pre-grasp → grasp → close → lift joint trajectory within velocity limits.
+//! - `pick`: grasps then motion in one call ([`plan_pick`]); `plan`: the plan as a file
+//!   (`grasp.json`, [`PickPlanFile`]).
+//! - `eval`: the plan scored against a generated scene's ground truth ([`score_plan`]), the
+//!   ground truth as analytic geometry, σ1 occupancy against the true surfaces.
+//!
+//! The grasp stage takes target points ([`TargetPoint`], world frame); turning a grounding
+//! into them is the pipeline's job (`clipgrasp-pipeline`), so this crate does not depend on
+//! the query stage. Modules are private except [`panda`]; the root re-exports the surface.
 //!
 //! Frames are named `<to>_from_<from>`; `base` is the robot's `panda_link0`, `world` the
 //! metric frame shared by cameras and robot (+z up), `nerf` the run's reconstruction frame.
 
-pub mod field_scene;
-pub mod frames;
-pub mod grasp;
-pub mod grounding;
-pub mod motion;
+mod eval;
+mod field_scene;
+mod frames;
+mod grasp;
+mod motion;
 pub mod panda;
-pub mod pick;
-pub mod scene;
+mod pick;
+mod plan;
+mod scene;
 
+pub use eval::{
+    analytic_scene, occupancy_agreement, score_plan, DepthAgreement, GraspCheck, GtError,
+    OccupancyRow,
+};
+pub use field_scene::{
+    FieldGeometryConfig, FieldScene, FieldSceneError, FieldSceneStats, OccupancyMode,
+    TableEstimate, TableSource,
+};
+pub use frames::{Calibration, FrameError, Similarity, SimilarityJson};
+pub use grasp::{
+    approach_opening, hand_collides, joint_distance, plan_grasps, Grasp, GraspConfig, GraspError,
+    HandBox, HandModel, HandSamples, MAX_OPENING,
+};
+pub use motion::{
+    plan_motion, Motion, MotionConfig, MotionError, TrajectoryPoint, Waypoint, JOINT_NAMES,
+};
 pub use nalgebra;
+pub use pick::{plan_pick, PickConfig, PickError, PickPlan};
+pub use plan::{
+    GeometryRecord, GraspRecord, PickPlanFile, PlanFileError, PlanTiming, PoseRecord,
+    TrajectoryPointRecord, TrajectoryRecord, WaypointRecord,
+};
+pub use scene::{AnalyticScene, Plane, SceneGeometry, Shape, TargetPoint};

@@ -6,10 +6,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::field_scene::FieldGeometryConfig;
 use crate::frames::Calibration;
-use crate::grasp::{plan_grasps, Grasp, GraspConfig, GraspError, HandModel, TargetPoint};
+use crate::grasp::{plan_grasps, Grasp, GraspConfig, GraspError, HandModel};
 use crate::motion::{plan_motion, Motion, MotionConfig, MotionError};
 use crate::panda::Q_READY;
-use crate::scene::SceneGeometry;
+use crate::scene::{SceneGeometry, TargetPoint};
 
 /// Settings of [`plan_pick`].
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]

@@ -8,7 +8,14 @@
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::grasp::TargetPoint;
+/// A point of the grounded region (world frame) with its relevancy.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TargetPoint {
+    /// Position (world).
+    pub position: Point3<f64>,
+    /// Relevancy (any scale; normalised by the planner).
+    pub relevancy: f64,
+}
 
 /// A plane `{p : normal . (p - point) = 0}`; the side against `normal` is solid.
 #[derive(Clone, Copy, Debug, PartialEq)]

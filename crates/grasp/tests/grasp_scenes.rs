@@ -4,13 +4,13 @@
 //! its width is at most 0.08 m, the hand model is free of the other objects and the table,
 //! and the Panda reaches it (checked here by forward kinematics of the returned joints).
 
-use clipgrasp_grasp::grasp::{
-    plan_grasps, Grasp, GraspConfig, GraspError, HandModel, TargetPoint, MAX_OPENING,
-};
-use clipgrasp_grasp::motion::{plan_motion, MotionConfig, MotionError};
 use clipgrasp_grasp::nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use clipgrasp_grasp::panda::{self, EndFrame, DQ_MAX, Q_READY};
-use clipgrasp_grasp::scene::{AnalyticScene, Shape};
+use clipgrasp_grasp::{
+    plan_grasps, Grasp, GraspConfig, GraspError, HandModel, TargetPoint, MAX_OPENING,
+};
+use clipgrasp_grasp::{plan_motion, MotionConfig, MotionError};
+use clipgrasp_grasp::{AnalyticScene, Shape};
 
 /// Robot base 0.45 m behind the table centre, facing +x, on the table top (z = 0).
 fn world_from_base() -> Isometry3<f64> {

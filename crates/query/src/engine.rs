@@ -9,10 +9,9 @@ use std::time::Instant;
 
 use clipgrasp_core::Camera;
 use clipgrasp_encoder::Clip;
-use clipgrasp_field::feature::Opacity;
-use clipgrasp_field::feature_run::{open_feature, FeatureRunError, LoadedFeature, SurfaceCloud};
-use clipgrasp_field::pca::PcaError;
-use clipgrasp_field::run::{render_view, RenderedView};
+use clipgrasp_field::{
+    open_feature, FeatureRunError, LoadedFeature, Opacity, PcaError, RenderedView, SurfaceCloud,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::ground::{ground_points, GroundParams, Grounding, Timing};
@@ -211,26 +210,27 @@ impl QueryEngine {
         }
         let key = cache_key(&self.dir, &self.run, &self.surface, mode);
         let path = self.dir.join(format!("surface_{mode}.safetensors"));
-        let cloud = read_cloud(&path, &key, self.run.field.dim).unwrap_or_else(|| {
-            let t = Instant::now();
-            let c = self.run.surface_cloud(
-                &self.cameras,
-                mode,
-                self.surface.stride,
-                self.surface.min_opacity,
-                self.merge_voxel(),
-            );
-            tracing::info!(
-                "surface cloud ({mode} opacity): {} points from {} views in {:.1}s",
-                c.points.len(),
-                self.cameras.len(),
-                t.elapsed().as_secs_f64()
-            );
-            if let Err(e) = write_cloud(&path, &key, &c) {
-                tracing::warn!("{}: cannot cache the surface cloud: {e}", path.display());
-            }
-            c
-        });
+        let cloud =
+            SurfaceCloud::load_cached(&path, &key, self.run.field.dim).unwrap_or_else(|| {
+                let t = Instant::now();
+                let c = self.run.surface_cloud(
+                    &self.cameras,
+                    mode,
+                    self.surface.stride,
+                    self.surface.min_opacity,
+                    self.merge_voxel(),
+                );
+                tracing::info!(
+                    "surface cloud ({mode} opacity): {} points from {} views in {:.1}s",
+                    c.points.len(),
+                    self.cameras.len(),
+                    t.elapsed().as_secs_f64()
+                );
+                if let Err(e) = c.save(&path, &key) {
+                    tracing::warn!("{}: cannot cache the surface cloud: {e}", path.display());
+                }
+                c
+            });
         let cloud = Arc::new(cloud);
         self.clouds
             .lock()
@@ -284,8 +284,8 @@ impl QueryEngine {
             } else {
                 req.negatives.clone()
             },
-            score: req.score,
-            opacity: req.opacity,
+            score: Some(req.score),
+            opacity: Some(req.opacity),
             frame: "world".into(),
             best: g.best,
             clusters: g.clusters,
@@ -296,6 +296,7 @@ impl QueryEngine {
                 text: text_ms,
                 ground: t1.elapsed().as_secs_f64() * 1e3,
             },
+            ground_truth: None,
         }
     }
 
@@ -307,44 +308,6 @@ impl QueryEngine {
 
     /// The RGB render of `camera` (for overlays).
     pub fn render_rgb(&self, camera: &Camera) -> RenderedView {
-        let r = &self.run.rgb;
-        render_view(&r.field, &r.occupancy, camera, &r.march)
+        self.run.rgb.render(camera)
     }
-}
-
-fn read_cloud(path: &Path, key: &str, dim: usize) -> Option<SurfaceCloud> {
-    let m = clipgrasp_field::checkpoint::Mapped::open(path).ok()?;
-    let (st, meta) = m.parse().ok()?;
-    if meta.get("key").map(String::as_str) != Some(key) {
-        return None;
-    }
-    let n: usize = meta.get("points")?.parse().ok()?;
-    let pts = m.tensor(&st, "points", &[n, 3]).ok()?;
-    let features = m.tensor(&st, "features", &[n, dim]).ok()?;
-    let counts = m.tensor(&st, "counts", &[n]).ok()?;
-    Some(SurfaceCloud {
-        dim,
-        points: pts.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-        features,
-        counts: counts.iter().map(|&c| c as u32).collect(),
-    })
-}
-
-fn write_cloud(path: &Path, key: &str, c: &SurfaceCloud) -> std::io::Result<()> {
-    let n = c.points.len();
-    let pts: Vec<f32> = c.points.iter().flatten().copied().collect();
-    let counts: Vec<f32> = c.counts.iter().map(|&v| v as f32).collect();
-    let meta = [("key", key.to_string()), ("points", n.to_string())]
-        .into_iter()
-        .map(|(k, v)| (k.to_string(), v))
-        .collect();
-    clipgrasp_field::checkpoint::write_atomic(
-        path,
-        &[
-            ("points", vec![n, 3], &pts),
-            ("features", vec![n, c.dim], &c.features),
-            ("counts", vec![n], &counts),
-        ],
-        meta,
-    )
 }

@@ -24,14 +24,16 @@ use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use clipgrasp_field::feature::Opacity;
-use clipgrasp_synth::gt::SceneGt;
-use clipgrasp_synth::io::{read_scene, read_view, ViewGt};
+use clipgrasp_core::Progress;
+use clipgrasp_field::Opacity;
+use clipgrasp_synth::{read_scene, read_view, ObjectGt, SceneGt, ViewGt};
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
 use crate::engine::{GroundRequest, QueryEngine, QueryError};
-use crate::ground::{threshold, GroundParams};
+use crate::ground::{
+    threshold, ClusterOut, GroundParams, GroundTruthSource, Grounding, ObbOut, Timing,
+};
 use crate::relevancy::Score;
 
 #[derive(Debug, thiserror::Error)]
@@ -54,6 +56,127 @@ pub enum EvalError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error("{scene}: {message}")]
+    Scene { scene: PathBuf, message: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Settings of [`ground_truth_grounding`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GtGroundingParams {
+    /// Views used, spread evenly over all the scene's views.
+    pub views: usize,
+    /// Every n-th pixel in x and y.
+    pub pixel_stride: u32,
+    /// At most this many points (evenly subsampled).
+    pub max_points: usize,
+}
+
+impl Default for GtGroundingParams {
+    fn default() -> Self {
+        Self {
+            views: 8,
+            pixel_stride: 2,
+            max_points: 4000,
+        }
+    }
+}
+
+/// A grounding whose points are an object's (or part's) true surface: the depth pixels of that
+/// instance (and part) in a few views of the generated scene, back-projected to the world.
+/// It stands in for the feature-field grounding so that the grasp stage is measured alone;
+/// its one cluster's box is the target's true box, and `score`/`opacity` are `None`.
+pub fn ground_truth_grounding(
+    scene_dir: &Path,
+    gt: &SceneGt,
+    object: &ObjectGt,
+    part: Option<&str>,
+    p: &GtGroundingParams,
+) -> Result<Grounding, EvalError> {
+    if p.views == 0 || p.pixel_stride == 0 || p.max_points == 0 {
+        return Err(EvalError::Invalid(
+            "views, pixel stride and max points must be at least 1".into(),
+        ));
+    }
+    let target = object.target(part)?;
+    let n = gt.views.len();
+    if n == 0 {
+        return Err(EvalError::Scene {
+            scene: scene_dir.to_path_buf(),
+            message: "scene.json lists no views".into(),
+        });
+    }
+    let k = p.views.min(n);
+    let mut pts: Vec<[f32; 3]> = Vec::new();
+    for i in 0..k {
+        let v = read_view(scene_dir, gt, i * n / k)?;
+        for y in (0..v.height()).step_by(p.pixel_stride as usize) {
+            for x in (0..v.width()).step_by(p.pixel_stride as usize) {
+                let pix = (y * v.width() + x) as usize;
+                if v.instance[pix] != object.id || target.part_id.is_some_and(|q| v.part[pix] != q)
+                {
+                    continue;
+                }
+                if let Some(w) = v.back_project(x, y) {
+                    pts.push(w.to_array());
+                }
+            }
+        }
+    }
+    if pts.is_empty() {
+        return Err(EvalError::Scene {
+            scene: scene_dir.to_path_buf(),
+            message: format!("{} is not seen in any of the {k} views used", target.name),
+        });
+    }
+    let seen = pts.len();
+    if pts.len() > p.max_points {
+        let step = pts.len() as f64 / p.max_points as f64;
+        pts = (0..p.max_points)
+            .map(|i| pts[((i as f64 * step) as usize).min(seen - 1)])
+            .collect();
+    }
+    let sum = pts.iter().fold([0.0f64; 3], |acc, q| {
+        [
+            acc[0] + q[0] as f64,
+            acc[1] + q[1] as f64,
+            acc[2] + q[2] as f64,
+        ]
+    });
+    let m = pts.len() as f64;
+    let b = target.obb;
+    Ok(Grounding {
+        query: target.name,
+        minus: None,
+        negatives: vec![],
+        score: None,
+        opacity: None,
+        frame: "world".into(),
+        best: None,
+        clusters: vec![ClusterOut {
+            centroid: sum.map(|v| (v / m) as f32),
+            score: 1.0,
+            mean_score: 1.0,
+            points: pts.len(),
+            obb: ObbOut {
+                center: b.center.to_array(),
+                axes: b.axes.map(|a| a.to_array()),
+                half_extents: b.half_extents.to_array(),
+            },
+        }],
+        points: pts.iter().map(|q| [q[0], q[1], q[2], 1.0]).collect(),
+        relevancy_range: [1.0, 1.0],
+        surface_points: pts.len(),
+        timing_ms: Timing::default(),
+        ground_truth: Some(GroundTruthSource {
+            object: object.id,
+            part: part.map(str::to_string),
+            views: k,
+            pixels_seen: seen,
+        }),
+    })
 }
 
 /// What a query asks for.
@@ -133,7 +256,7 @@ pub fn derive_queries(gt: &SceneGt) -> Vec<EvalQuery> {
             e.targets.push(t);
         }
     };
-    let article = clipgrasp_synth::describe::with_article;
+    let article = clipgrasp_synth::with_article;
     for o in &gt.objects {
         let obj = TargetRef {
             instance: o.id,
@@ -344,7 +467,7 @@ pub fn check_scene(engine: &QueryEngine, scene_dir: &Path, gt: &SceneGt) -> Resu
     for v in &gt.views {
         let p = scene_dir.join(&v.rgb);
         let bytes = std::fs::read(&p).map_err(|source| EvalError::Io { path: p, source })?;
-        shas.insert(clipgrasp_encoder::cache::sha256_hex(&bytes));
+        shas.insert(clipgrasp_encoder::sha256_hex(&bytes));
     }
     let run = &engine.run.config.image_sha256;
     let missing = run.iter().filter(|s| !shas.contains(*s)).count();
@@ -359,13 +482,13 @@ pub fn check_scene(engine: &QueryEngine, scene_dir: &Path, gt: &SceneGt) -> Resu
     Ok(())
 }
 
-/// Runs the evaluation; `progress` is called with a line per finished stage.
+/// Runs the evaluation; `progress` gets a line per finished stage.
 pub fn evaluate(
     engine: &QueryEngine,
     scene_dir: &Path,
     queries: Option<Vec<EvalQuery>>,
     params: &EvalParams,
-    mut progress: impl FnMut(&str),
+    progress: &dyn Progress,
 ) -> Result<EvalReport, EvalError> {
     let gt = read_scene(scene_dir)?;
     check_scene(engine, scene_dir, &gt)?;
@@ -388,7 +511,7 @@ pub fn evaluate(
     let mut modes = Vec::new();
     for &mode in &params.modes {
         let cloud = engine.surface_cloud(mode);
-        progress(&format!(
+        progress.log(&format!(
             "{mode}: surface cloud of {} points",
             cloud.points.len()
         ));
@@ -510,7 +633,7 @@ pub fn evaluate(
             surface_points: cloud.points.len(),
             queries: results,
         };
-        progress(&format!(
+        progress.log(&format!(
             "{mode}: 3D localisation {:.0}% (class {}, colour+class {}, part {}), 2D {:.0}%",
             100.0 * report.loc_3d.all.unwrap_or(0.0),
             pct(report.loc_3d.class),
@@ -598,7 +721,8 @@ mod tests {
             classes: Some(vec!["mug".into(), "mug".into(), "bottle".into()]),
             ..Default::default()
         };
-        let sum = clipgrasp_synth::write_dataset(&cfg, dir.path(), false, &|| {}).expect("synth");
+        let sum = clipgrasp_synth::write_dataset(&cfg, dir.path(), false, &clipgrasp_core::Silent)
+            .expect("synth");
         let gt = sum.gt;
         let qs = derive_queries(&gt);
         let kinds = |k| qs.iter().filter(|q| q.kind == k).count();

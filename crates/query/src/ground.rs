@@ -1,7 +1,10 @@
 //! 3D grounding on a surface point cloud: score every point, keep the relevant ones, cluster
 //! them, and describe each cluster by its centroid and oriented box, in the world frame of the
-//! run. The result is `grounding.json`, the contract with the grasp stage (shared/DESIGN.md,
-//! "Grounding result").
+//! run. The result is [`Grounding`], written as `grounding.json`: the contract with the grasp
+//! stage (ARCHITECTURE.md, "Grounding result"). It is the one type of that file: the query
+//! stage writes it, the grasp stage (through the pipeline) and the ground-truth tools read and
+//! write the same type. Reading is lenient where a hand-written file may leave things out
+//! (negatives, timings, the relevancy range, `best`).
 //!
 //! Kept points: relevancy at least `keep` of the way from the cloud's minimum to its maximum
 //! (relative, so raw cosines and LERF scores are treated alike). Clusters: connected
@@ -14,7 +17,7 @@ use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::relevancy::Score;
-use clipgrasp_field::feature::Opacity;
+use clipgrasp_field::Opacity;
 
 /// Knobs of grounding (serde defaults; all lengths in world units).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -49,14 +52,29 @@ pub struct ObbOut {
     pub half_extents: [f32; 3],
 }
 
+impl ObbOut {
+    /// Whether `p` lies within the box grown by `margin` (computed in f64).
+    pub fn contains(&self, p: [f32; 3], margin: f64) -> bool {
+        let d: [f64; 3] = std::array::from_fn(|k| p[k] as f64 - self.center[k] as f64);
+        (0..3).all(|k| {
+            let a = self.axes[k];
+            let along = a[0] as f64 * d[0] + a[1] as f64 * d[1] + a[2] as f64 * d[2];
+            along.abs() <= self.half_extents[k] as f64 + margin
+        })
+    }
+}
+
 /// One cluster of the grounded region.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ClusterOut {
     pub centroid: [f32; 3],
     /// Best relevancy in the cluster.
+    #[serde(default)]
     pub score: f32,
     /// Mean relevancy of its points.
+    #[serde(default)]
     pub mean_score: f32,
+    #[serde(default)]
     pub points: usize,
     pub obb: ObbOut,
 }
@@ -77,26 +95,116 @@ pub struct Timing {
     pub ground: f64,
 }
 
+/// Where a ground-truth grounding's points came from (`clipgrasp grasp-gt grounding`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GroundTruthSource {
+    /// Object id in `scene.json`.
+    pub object: u16,
+    /// Part name, for a part.
+    pub part: Option<String>,
+    /// Views whose depth pixels were back-projected.
+    pub views: usize,
+    /// Pixels of the target seen in them (before subsampling).
+    pub pixels_seen: usize,
+}
+
+fn world() -> String {
+    "world".into()
+}
+
 /// `grounding.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Grounding {
+    #[serde(default)]
     pub query: String,
+    #[serde(default)]
     pub minus: Option<String>,
+    #[serde(default)]
     pub negatives: Vec<String>,
-    pub score: Score,
-    pub opacity: Opacity,
+    /// The relevancy score; `None` (null) for a grounding not scored by a feature field.
+    #[serde(default)]
+    pub score: Option<Score>,
+    /// The opacity the features were rendered under; `None` (null) likewise.
+    #[serde(default)]
+    pub opacity: Option<Opacity>,
     /// Always "world": the run's frame.
+    #[serde(default = "world")]
     pub frame: String,
+    #[serde(default)]
     pub best: Option<BestPoint>,
     /// Best first.
+    #[serde(default)]
     pub clusters: Vec<ClusterOut>,
     /// Kept points `[x, y, z, relevancy]`, best first.
+    #[serde(default)]
     pub points: Vec<[f32; 4]>,
     /// Minimum and maximum relevancy over the surface cloud.
+    #[serde(default)]
     pub relevancy_range: [f32; 2],
     /// Points of the surface cloud scored.
+    #[serde(default)]
     pub surface_points: usize,
+    #[serde(default)]
     pub timing_ms: Timing,
+    /// Set for a ground-truth grounding.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ground_truth: Option<GroundTruthSource>,
+}
+
+/// Why a `grounding.json` cannot be used, with the file at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum GroundingError {
+    #[error("cannot read grounding {}: {cause}", path.display())]
+    Io {
+        path: std::path::PathBuf,
+        cause: std::io::Error,
+    },
+    #[error("grounding {} is not a valid grounding.json: {cause}", path.display())]
+    Json {
+        path: std::path::PathBuf,
+        cause: serde_json::Error,
+    },
+    #[error("grounding {}: point {point:?} is not finite", path.display())]
+    NotFinite {
+        path: std::path::PathBuf,
+        point: [f32; 4],
+    },
+}
+
+impl Grounding {
+    /// Parses `grounding.json` text; `path` names the source in errors.
+    pub fn from_json_str(text: &str, path: &std::path::Path) -> Result<Self, GroundingError> {
+        let g: Grounding = serde_json::from_str(text).map_err(|cause| GroundingError::Json {
+            path: path.to_path_buf(),
+            cause,
+        })?;
+        if let Some(p) = g.points.iter().find(|p| p.iter().any(|v| !v.is_finite())) {
+            return Err(GroundingError::NotFinite {
+                path: path.to_path_buf(),
+                point: *p,
+            });
+        }
+        Ok(g)
+    }
+
+    /// Reads a `grounding.json`.
+    pub fn load(path: &std::path::Path) -> Result<Self, GroundingError> {
+        let text = std::fs::read_to_string(path).map_err(|cause| GroundingError::Io {
+            path: path.to_path_buf(),
+            cause,
+        })?;
+        Self::from_json_str(&text, path)
+    }
+
+    /// The points to act on, in the run's frame: those of the best cluster that lie inside
+    /// its box grown by `margin` (all points when there is no cluster).
+    pub fn target_points(&self, margin: f64) -> impl Iterator<Item = [f32; 4]> + '_ {
+        let obb = self.clusters.first().map(|c| &c.obb);
+        self.points
+            .iter()
+            .filter(move |p| obb.is_none_or(|b| b.contains([p[0], p[1], p[2]], margin)))
+            .copied()
+    }
 }
 
 /// What [`ground_points`] returns besides the clusters: the keep mask and range.
@@ -303,5 +411,35 @@ mod tests {
         let g = ground_points(&[[0.0; 3]], &[f32::NAN], &GroundParams::default(), 0.01);
         assert!(g.best.is_none() && g.clusters.is_empty());
         assert!((threshold([1.0, 3.0], 0.5) - 2.0).abs() < 1e-6);
+    }
+
+    /// A hand-written grounding (no negatives, timings or range) parses; the target points
+    /// are those of the best cluster inside its box grown by the margin; a non-finite point
+    /// is refused with the file named.
+    #[test]
+    fn grounding_json_reads_leniently_and_selects_target_points() {
+        let text = r#"{"query": "the red can", "score": "lerf", "opacity": "product",
+            "clusters": [{"centroid": [0, 0, 0], "score": 0.9,
+                "obb": {"center": [0, 0, 0], "axes": [[1,0,0],[0,1,0],[0,0,1]],
+                        "half_extents": [0.1, 0.1, 0.1]}}],
+            "points": [[0.05, 0, 0, 0.9], [0.105, 0, 0, 0.8], [0.5, 0, 0, 0.7]]}"#;
+        let path = std::path::Path::new("g.json");
+        let g = Grounding::from_json_str(text, path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(g.frame, "world");
+        assert_eq!(g.score, Some(Score::Lerf));
+        assert_eq!(g.opacity, Some(Opacity::Product));
+        assert!(g.negatives.is_empty() && g.best.is_none() && g.ground_truth.is_none());
+        let inside: Vec<[f32; 4]> = g.target_points(0.0).collect();
+        assert_eq!(inside, vec![[0.05, 0.0, 0.0, 0.9]]);
+        // 0.105 is 5 mm outside the box: kept with a 1 cm margin, not with none.
+        assert_eq!(g.target_points(0.01).count(), 2);
+        // Written back, it reads the same.
+        let again = serde_json::to_string(&g).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(Grounding::from_json_str(&again, path).ok(), Some(g));
+        let bad = text.replace("0.105", "1e999");
+        let e = Grounding::from_json_str(&bad, path).expect_err("not finite");
+        assert!(e.to_string().contains("g.json"), "{e}");
+        let e = Grounding::from_json_str("\"text\"", path).expect_err("not an object");
+        assert!(e.to_string().contains("not a valid grounding.json"), "{e}");
     }
 }

@@ -3,7 +3,7 @@
 //! with a colour bar on the right labelled with the minimum and maximum relevancy (a built-in
 //! 3x5 pixel font, so no font file is needed).
 
-use clipgrasp_encoder::heatmap::turbo;
+use clipgrasp_encoder::turbo;
 use image::{Rgb, RgbImage};
 
 /// 3x5 glyphs, rows top to bottom, 3 bits per row (bit 2 = left column).

@@ -2,17 +2,28 @@
 //! queries), per-view heatmaps, 3D grounding on the sigma1 surface (clusters, oriented boxes,
 //! `grounding.json`), PLY export, and evaluation against the ground truth of generated scenes.
 //!
-//! [`engine::QueryEngine`] is the entry point: it opens a run (both fields + the text tower)
-//! and answers [`engine::GroundRequest`]s.
+//! [`QueryEngine`] is the entry point: it opens a run (both fields + the text tower) and
+//! answers [`GroundRequest`]s with a [`Grounding`]. The modules are private; the root
+//! re-exports the surface, and [`testing`] holds the bag-of-words test CLIP.
 
-pub mod engine;
-pub mod eval;
-pub mod ground;
-pub mod heatmap;
-pub mod ply;
-pub mod relevancy;
+mod engine;
+mod eval;
+mod ground;
+mod heatmap;
+mod ply;
+mod relevancy;
 pub mod testing;
 
-pub use engine::{GroundRequest, QueryEngine, QueryError};
-pub use ground::{GroundParams, Grounding};
-pub use relevancy::{Score, Scorer};
+pub use engine::{GroundRequest, QueryEngine, QueryError, SurfaceParams};
+pub use eval::{
+    derive_queries, evaluate, ground_truth_grounding, markdown, read_queries, ByKind, EvalError,
+    EvalParams, EvalQuery, EvalReport, GtGroundingParams, ModeReport, QueryKind, QueryResult,
+    TargetRef,
+};
+pub use ground::{
+    ground_points, BestPoint, ClusterOut, GroundParams, GroundTruthSource, Grounding,
+    GroundingError, ObbOut, Timing,
+};
+pub use heatmap::{draw_box, draw_line, draw_text, overlay};
+pub use ply::{ply_bytes, write_ply};
+pub use relevancy::{lerf_relevancy, QueryEmbeddings, Score, Scorer, CANONICAL_NEGATIVES};

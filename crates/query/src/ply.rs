@@ -2,10 +2,9 @@
 //! Turbo colour `red green blue` (uchar) of the relevancy normalised to the cloud's range, so
 //! that viewers (MeshLab, CloudCompare, Open3D) show the heatmap directly.
 
-use std::io::Write;
 use std::path::Path;
 
-use clipgrasp_encoder::heatmap::turbo;
+use clipgrasp_encoder::turbo;
 
 /// Serialises `[x, y, z, relevancy]` points.
 pub fn ply_bytes(points: &[[f32; 4]]) -> Vec<u8> {
@@ -32,16 +31,9 @@ pub fn ply_bytes(points: &[[f32; 4]]) -> Vec<u8> {
     out
 }
 
-/// Writes a PLY file atomically (`<path>.tmp`, then rename).
-pub fn write_ply(path: &Path, points: &[[f32; 4]]) -> std::io::Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = std::path::PathBuf::from(tmp);
-    {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(&ply_bytes(points))?;
-    }
-    std::fs::rename(&tmp, path)
+/// Writes a PLY file atomically.
+pub fn write_ply(path: &Path, points: &[[f32; 4]]) -> Result<(), clipgrasp_core::WriteError> {
+    clipgrasp_core::write_atomic(path, &ply_bytes(points))
 }
 
 #[cfg(test)]

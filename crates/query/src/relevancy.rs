@@ -17,7 +17,7 @@
 //! Every text is projected into the scene's PCA space once ([`Pca::project_query`]); scoring a
 //! point costs a few `D`-dim dot products.
 
-use clipgrasp_field::pca::{NormTerms, Pca, PcaError, ProjectedQuery};
+use clipgrasp_field::{NormTerms, Pca, PcaError, ProjectedQuery};
 use serde::{Deserialize, Serialize};
 
 /// LERF's canonical negatives.

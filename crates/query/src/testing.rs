@@ -38,8 +38,8 @@ pub fn write_bag_of_words_clip(dir: &Path, dim: usize, seed: u64) -> Result<(), 
         }
     });
     let cfg_path = dir.join("config.json");
-    std::fs::write(&cfg_path, config.to_string())
-        .map_err(|e| format!("{}: {e}", cfg_path.display()))?;
+    clipgrasp_core::write_atomic(&cfg_path, config.to_string().as_bytes())
+        .map_err(|e| e.to_string())?;
     let cfg = ClipConfig::from_file(&cfg_path).map_err(|e| e.to_string())?;
     let mut map: HashMap<String, Tensor> =
         ClipModel::random_tensors(&cfg, seed).map_err(|e| e.to_string())?;
@@ -70,7 +70,10 @@ pub fn write_bag_of_words_clip(dir: &Path, dim: usize, seed: u64) -> Result<(), 
     map.insert("text_model.final_layer_norm.weight".into(), ones()?);
     map.insert("text_model.final_layer_norm.bias".into(), zeros(&[dim])?);
     map.insert("text_projection.weight".into(), eye()?);
-    candle_core::safetensors::save(&map, dir.join("model.safetensors")).map_err(err)
+    clipgrasp_core::write_atomic_with(&dir.join("model.safetensors"), |tmp| {
+        candle_core::safetensors::save(&map, tmp).map_err(std::io::Error::other)
+    })
+    .map_err(|e| e.to_string())
 }
 
 #[cfg(test)]

@@ -39,6 +39,11 @@ pub enum SynthError {
     },
     #[error("{path}: {reason}")]
     BadFile { path: PathBuf, reason: String },
+    #[error(transparent)]
+    Write(#[from] clipgrasp_core::WriteError),
+    /// An object or part that the scene does not have.
+    #[error("{0}")]
+    NoTarget(String),
     #[error("pixel ({u}, {v}) is outside the {width}x{height} image")]
     OutOfImage {
         u: u32,

@@ -202,6 +202,56 @@ impl SceneGt {
     pub fn object(&self, id: u16) -> Option<&ObjectGt> {
         self.objects.iter().find(|o| o.id == id)
     }
+
+    /// Object `id`, or an error that lists the ids there are.
+    pub fn find_object(&self, id: u16) -> Result<&ObjectGt, crate::SynthError> {
+        self.object(id).ok_or_else(|| {
+            let ids: Vec<String> = self.objects.iter().map(|o| o.id.to_string()).collect();
+            crate::SynthError::NoTarget(format!(
+                "no object {id} in the scene (objects: {})",
+                ids.join(", ")
+            ))
+        })
+    }
+}
+
+/// A grasp or grounding target of a scene: an object or one of its parts.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TargetGt {
+    /// Its oriented box (the object's, or the part's).
+    pub obb: Obb,
+    /// The part's global id, for a part.
+    pub part_id: Option<u16>,
+    /// "green cup", or "the handle of the green cup".
+    pub name: String,
+}
+
+impl ObjectGt {
+    /// The object itself (`part` = `None`) or its part named `part`, or an error that lists
+    /// the object's parts.
+    pub fn target(&self, part: Option<&str>) -> Result<TargetGt, crate::SynthError> {
+        let name = format!("{} {}", self.colour, self.noun);
+        let Some(p) = part else {
+            return Ok(TargetGt {
+                obb: self.obb,
+                part_id: None,
+                name,
+            });
+        };
+        let found = self.parts.iter().find(|q| q.name == p).ok_or_else(|| {
+            let names: Vec<&str> = self.parts.iter().map(|q| q.name.as_str()).collect();
+            crate::SynthError::NoTarget(format!(
+                "object {} ({name}) has no part {p:?} (parts: {})",
+                self.id,
+                names.join(", ")
+            ))
+        })?;
+        Ok(TargetGt {
+            obb: found.obb,
+            part_id: Some(found.id),
+            name: format!("the {p} of the {name}"),
+        })
+    }
 }
 
 /// Row-major rows of a matrix (the JSON layout of `transform_matrix`).

@@ -41,13 +41,8 @@ pub fn frame_name(k: usize) -> String {
     format!("frame_{k:04}")
 }
 
-/// Writes `bytes` to `path` atomically (`<path>.tmp` in the same folder, then rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    fs::write(&tmp, bytes).map_err(|e| SynthError::io(&tmp, e))?;
-    fs::rename(&tmp, path).map_err(|e| SynthError::io(path, e))
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
+    Ok(clipgrasp_core::write_atomic(path, bytes)?)
 }
 
 /// Depth in metres to its 16-bit code: `round(d / 1e-4)`, 0 for no hit, saturating at 65535.
@@ -329,14 +324,14 @@ pub struct DatasetSummary {
     pub test_views: usize,
 }
 
-/// Generates the scene of `cfg` and writes the whole dataset into `dir`; `progress` is called
+/// Generates the scene of `cfg` and writes the whole dataset into `dir`; `progress` advances
 /// once per finished view (from worker threads). Arguments are checked before anything is
 /// written.
 pub fn write_dataset(
     cfg: &SynthConfig,
     dir: &Path,
     force: bool,
-    progress: &(dyn Fn() + Sync),
+    progress: &dyn clipgrasp_core::Progress,
 ) -> Result<DatasetSummary, SynthError> {
     let scene = generate(cfg)?;
     let cams = cameras(cfg);
@@ -346,7 +341,7 @@ pub fn write_dataset(
         .try_for_each(|(k, cam)| -> Result<(), SynthError> {
             let view = render_view(&scene, cam, cfg.samples_per_pixel, k as u32);
             write_view(dir, k, &view)?;
-            progress();
+            progress.advance(1);
             Ok(())
         })?;
     let gt = scene_gt(&scene, cfg, &cams);

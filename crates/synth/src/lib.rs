@@ -12,27 +12,32 @@
 //! - [`io`]: the dataset on disk (nerfstudio and Blender transforms, PNG maps, `scene.json`)
 //!   and its readers; [`describe`]: text descriptions of pixels and windows from ground truth.
 //!
-//! File encodings and the `scene.json` schema: docs/synth.md.
+//! File encodings and the `scene.json` schema: docs/synth.md. The modules are private; the
+//! crate root re-exports what the other stages and the tests use.
 
-pub mod describe;
-pub mod error;
-pub mod gt;
-pub mod io;
-pub mod objects;
-pub mod palette;
-pub mod render;
-pub mod rng;
-pub mod scene;
-pub mod shapes;
+mod describe;
+mod error;
+mod gt;
+mod io;
+mod objects;
+mod palette;
+mod render;
+mod rng;
+mod scene;
+mod shapes;
 
-pub use describe::{describe_ids, describe_pixel, describe_window, Description, Target};
-pub use error::SynthError;
-pub use gt::{Obb, ObjectGt, PartGt, SceneGt};
-pub use io::{
-    read_depth_png, read_scene, read_u16_png, read_view, view_camera, write_dataset, DepthMap,
-    ViewGt,
+pub use describe::{
+    describe_ids, describe_pixel, describe_window, with_article, Description, Target,
 };
-pub use objects::ClassKind;
+pub use error::SynthError;
+pub use gt::{LightGt, Obb, ObjectGt, PartGt, SceneGt, TargetGt};
+pub use io::{
+    read_depth_png, read_scene, read_u16_png, read_view, scene_gt, view_camera, write_dataset,
+    write_view, DatasetSummary, DepthMap, U16Map, ViewGt,
+};
+pub use objects::{ClassKind, PartGeom};
 pub use palette::Colour;
 pub use render::{render_view, ViewRender};
-pub use scene::{cameras, generate, known_classes, Scene, SynthConfig};
+pub use rng::{hash_words, Rng};
+pub use scene::{cameras, generate, known_classes, look_at, Placement, Scene, SynthConfig};
+pub use shapes::{Shape, Solid};

@@ -480,6 +480,7 @@ impl Footprint {
     }
 
     /// Footprint of an oriented box (its xy cross-section; the box is yawed about z).
+    #[cfg(test)]
     pub fn of_obb(obb: &Obb) -> Self {
         Self {
             centre: [obb.center.x, obb.center.y],

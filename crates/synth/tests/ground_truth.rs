@@ -9,16 +9,11 @@ use glam::{Affine3A, Mat4, Vec3};
 use serde::Deserialize;
 
 use clipgrasp_core::{rigid_from_rows, Camera};
-use clipgrasp_synth::describe::Target;
-use clipgrasp_synth::gt::LightGt;
-use clipgrasp_synth::io::write_view;
-use clipgrasp_synth::objects::PartGeom;
-use clipgrasp_synth::scene::{look_at, Placement};
-use clipgrasp_synth::shapes::{Shape, Solid};
 use clipgrasp_synth::{
     describe_pixel, describe_window, read_depth_png, read_scene, read_view, render_view,
     write_dataset, ClassKind, Colour, Scene, SynthConfig,
 };
+use clipgrasp_synth::{look_at, write_view, LightGt, PartGeom, Placement, Shape, Solid, Target};
 
 fn small(seed: u64, objects: usize, views: u32, size: u32) -> SynthConfig {
     SynthConfig {
@@ -54,15 +49,21 @@ fn same_seed_same_bytes_other_seed_other_scene() {
     let b = tempfile::tempdir().expect("tmp");
     let c = tempfile::tempdir().expect("tmp");
     let cfg = small(11, 4, 3, 40);
-    write_dataset(&cfg, a.path(), false, &|| {}).expect("a");
+    write_dataset(&cfg, a.path(), false, &clipgrasp_core::Silent).expect("a");
     // One worker thread instead of the default pool: same bytes (no scheduling effects).
     rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .expect("pool")
-        .install(|| write_dataset(&cfg, b.path(), false, &|| {}))
+        .install(|| write_dataset(&cfg, b.path(), false, &clipgrasp_core::Silent))
         .expect("b");
-    write_dataset(&small(12, 4, 3, 40), c.path(), false, &|| {}).expect("c");
+    write_dataset(
+        &small(12, 4, 3, 40),
+        c.path(),
+        false,
+        &clipgrasp_core::Silent,
+    )
+    .expect("c");
     let (fa, fb, fc) = (files(a.path()), files(b.path()), files(c.path()));
     assert_eq!(
         fa.len(),
@@ -188,7 +189,7 @@ fn masks_agree_with_depth_and_back_projections_lie_in_boxes() {
     for seed in [3u64, 4, 5] {
         let dir = tempfile::tempdir().expect("tmp");
         let cfg = small(seed, 6, 4, 96);
-        write_dataset(&cfg, dir.path(), false, &|| {}).expect("write");
+        write_dataset(&cfg, dir.path(), false, &clipgrasp_core::Silent).expect("write");
         let gt = read_scene(dir.path()).expect("scene.json");
         let mut seen_parts = std::collections::HashSet::new();
         for k in 0..gt.views.len() {
@@ -273,7 +274,7 @@ fn camera_convention_round_trips_through_transforms_files() {
         classes: Some(vec!["ball".into()]),
         ..small(21, 3, 16, 80)
     };
-    write_dataset(&cfg, dir.path(), false, &|| {}).expect("write");
+    write_dataset(&cfg, dir.path(), false, &clipgrasp_core::Silent).expect("write");
     let gt = read_scene(dir.path()).expect("scene");
     let read = |f: &str| fs::read_to_string(dir.path().join(f)).expect("json");
     let ns: NsTransforms = serde_json::from_str(&read("transforms.json")).expect("nerfstudio");
@@ -340,7 +341,7 @@ fn descriptions_name_objects_parts_and_table() {
         classes: Some(vec!["mug".into()]),
         ..small(2, 2, 8, 128)
     };
-    write_dataset(&cfg, dir.path(), false, &|| {}).expect("write");
+    write_dataset(&cfg, dir.path(), false, &clipgrasp_core::Silent).expect("write");
     let gt = read_scene(dir.path()).expect("scene");
     let mugs: Vec<_> = gt.objects.iter().collect();
     assert_eq!(mugs.len(), 2);
@@ -370,8 +371,7 @@ fn descriptions_name_objects_parts_and_table() {
                     }
                     _ => {
                         let o = obj.expect("object");
-                        let want =
-                            clipgrasp_synth::describe::with_article(&format!("{} mug", o.colour));
+                        let want = clipgrasp_synth::with_article(&format!("{} mug", o.colour));
                         assert_eq!(d.text, want);
                         assert!(d.phrasings.contains(&format!("the {} mug", o.colour)));
                         assert!(d
@@ -414,7 +414,7 @@ fn dataset_loaders_read_the_scene_with_the_same_cameras() {
         classes: Some(vec!["ball".into()]),
         ..small(33, 3, 9, 64)
     };
-    write_dataset(&cfg, dir.path(), false, &|| {}).expect("write");
+    write_dataset(&cfg, dir.path(), false, &clipgrasp_core::Silent).expect("write");
     let gt = read_scene(dir.path()).expect("scene");
     let all = clipgrasp_data::load_transforms(&dir.path().join("transforms.json"))
         .expect("nerfstudio loader");
@@ -546,7 +546,13 @@ fn test_views_are_photo_consistent_with_train_views_through_depth_and_poses() {
     // images are (what a radiance field needs): warp every test pixel into the nearest train
     // views with the ground truth and compare colours.
     let dir = tempfile::tempdir().expect("tmp");
-    write_dataset(&small(7, 5, 32, 160), dir.path(), false, &|| {}).expect("write");
+    write_dataset(
+        &small(7, 5, 32, 160),
+        dir.path(),
+        false,
+        &clipgrasp_core::Silent,
+    )
+    .expect("write");
     let (psnr, n) = reprojection_psnr(dir.path(), false);
     println!("reprojection PSNR {psnr:.2} dB over {n} pixels");
     assert!(n > 50_000, "{n} consistent pixels");

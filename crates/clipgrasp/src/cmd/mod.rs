@@ -1,13 +1,12 @@
-//! One module per subcommand.
+//! One module per subcommand: its arguments (clap) and what it prints. The work is done by
+//! `clipgrasp_pipeline`.
 
-pub mod bundled;
 pub mod clip;
 pub mod demo;
 pub mod encode;
 pub mod eval;
 pub mod grasp;
 pub mod grasp_gt;
-pub mod oracle;
 pub mod panda;
 pub mod query;
 pub mod render;
@@ -15,4 +14,3 @@ pub mod ros;
 pub mod synth;
 pub mod train;
 pub mod train_clip;
-pub mod train_feature;

@@ -6,6 +6,7 @@ use anyhow::{bail, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use clipgrasp_grasp::nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use clipgrasp_grasp::panda::{self, EndFrame, IkOptions, Joints, DOF};
+use clipgrasp_grasp::PoseRecord;
 use serde_json::{json, Value};
 
 /// `clipgrasp panda ...`
@@ -65,15 +66,10 @@ fn joints(values: &[f64], what: &str) -> Result<Joints> {
     Ok(q)
 }
 
-/// JSON of a pose: position, quaternion (x y z w) and row-major homogeneous matrix.
-pub fn pose_json(p: &Isometry3<f64>) -> Value {
-    let t = p.translation.vector;
-    let q = p.rotation.coords;
-    let m = p.to_homogeneous();
-    let rows: Vec<Vec<f64>> = (0..4)
-        .map(|r| (0..4).map(|c| m[(r, c)]).collect())
-        .collect();
-    json!({"position": [t.x, t.y, t.z], "quaternion_xyzw": [q.x, q.y, q.z, q.w], "matrix": rows})
+/// JSON of a pose as `grasp.json` writes poses: position, quaternion (x y z w) and
+/// row-major homogeneous matrix.
+fn pose_json(p: &Isometry3<f64>) -> Value {
+    json!(PoseRecord::new(p))
 }
 
 /// Run `clipgrasp panda`.

@@ -1,14 +1,13 @@
-//! `clipgrasp synth`: generate a ground-truth tabletop scene (ToyBox-style, as evaluated in
-//! the paper via NeSF's ToyBox13) with the procedural generator of `clipgrasp-synth`.
+//! `clipgrasp synth`: generate a ground-truth tabletop scene (`clipgrasp_pipeline::scene`).
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
+use clipgrasp_synth::SynthConfig;
 
-use clipgrasp_synth::{write_dataset, SynthConfig};
+use crate::progress::Bars;
 
 /// Arguments of `clipgrasp synth`.
 #[derive(Args, Debug)]
@@ -49,17 +48,9 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
         samples_per_pixel: args.spp,
         ..SynthConfig::default()
     };
-    // Check everything before touching the output folder.
-    cfg.validate()?;
     let start = Instant::now();
-    let bar = ProgressBar::new(cfg.views as u64);
-    bar.set_style(
-        ProgressStyle::with_template("rendering {bar:40} {pos}/{len} views [{elapsed}<{eta}]")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    let result = write_dataset(&cfg, &args.out, args.force, &|| bar.inc(1));
-    bar.finish_and_clear();
-    let summary = result.with_context(|| format!("synth into {}", args.out.display()))?;
+    let summary = clipgrasp_pipeline::scene::synth_scene(&cfg, &args.out, args.force, &Bars::new())
+        .with_context(|| format!("synth into {}", args.out.display()))?;
     let objects: Vec<String> = summary
         .gt
         .objects

@@ -1,20 +1,16 @@
-//! `clipgrasp train-clip`: train the compact CLIP of `clipgrasp-cliptrain` on windows of
-//! generated scenes (seeds 1000..=1999), export it in the Hugging Face layout, and measure
-//! its zero-shot window accuracy on evaluation scenes (seeds below 1000); `--eval MODEL`
-//! measures any model folder. See docs/train-clip.md.
+//! `clipgrasp train-clip`: train the compact CLIP on windows of generated scenes, export it in
+//! the Hugging Face layout and measure its zero-shot window accuracy
+//! (`clipgrasp_pipeline::train_clip`); `--eval MODEL` measures any model folder. See
+//! docs/train-clip.md.
 
-use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
+use clipgrasp_cliptrain::{EvalReport, TrainClipConfig};
+use clipgrasp_pipeline::train_clip::{eval_model, train_clip, TrainClipOptions};
 
-use clipgrasp_cliptrain::data::ScenePool;
-use clipgrasp_cliptrain::Trainer;
-use clipgrasp_cliptrain::{eval_windows, export_model, EvalConfig, EvalReport, TrainClipConfig};
-use clipgrasp_encoder::Clip;
+use crate::progress::Bars;
 
 /// Arguments of `clipgrasp train-clip`.
 #[derive(Args, Debug)]
@@ -113,11 +109,7 @@ fn parse_range(s: &str) -> anyhow::Result<Vec<u64>> {
 
 fn config_from(args: &TrainClipArgs) -> anyhow::Result<TrainClipConfig> {
     let mut c: TrainClipConfig = match &args.config {
-        Some(p) => {
-            let s = std::fs::read_to_string(p).with_context(|| format!("{}", p.display()))?;
-            serde_json::from_str(&s)
-                .with_context(|| format!("{}: not a TrainClipConfig", p.display()))?
-        }
+        Some(p) => clipgrasp_pipeline::read_config(p, "TrainClipConfig")?,
         None => TrainClipConfig::default(),
     };
     macro_rules! set {
@@ -168,150 +160,37 @@ fn print_report(r: &EvalReport) {
     }
 }
 
-fn write_json(path: &Path, v: &impl serde::Serialize) -> anyhow::Result<()> {
-    let s = serde_json::to_vec_pretty(v)?;
-    clipgrasp_cliptrain::error::write_atomic(path, &s)?;
-    Ok(())
-}
-
 pub fn run(args: TrainClipArgs) -> anyhow::Result<()> {
     let seeds = parse_range(&args.eval_seeds)?;
     if let Some(model) = &args.eval {
-        let ecfg = EvalConfig {
-            seeds,
-            ..EvalConfig::default()
-        };
-        let clip = Clip::load(model).with_context(|| format!("loading CLIP from {model}"))?;
-        let t0 = Instant::now();
-        let r = eval_windows(&clip, &ecfg)?;
+        let t0 = std::time::Instant::now();
+        let r = eval_model(model, seeds).with_context(|| format!("evaluating {model}"))?;
         print_report(&r);
         eprintln!("evaluated in {:.1} s", t0.elapsed().as_secs_f64());
         if let Some(p) = &args.json {
-            write_json(p, &r)?;
+            clipgrasp_core::write_json_atomic(p, &r)?;
         }
         return Ok(());
     }
     let Some(out) = args.out.clone() else {
         bail!("pass --out DIR (train) or --eval MODEL (evaluate)");
     };
-    let cfg = config_from(&args)?;
-    let ckpt = out.join("checkpoint");
-    let has_ckpt = ckpt.join("state.json").is_file();
-    if args.resume && !has_ckpt {
-        bail!("--resume: {} has no checkpoint/state.json", out.display());
-    }
-    if !args.resume {
-        if has_ckpt {
-            bail!(
-                "{} already holds a training run; pass --resume to continue it or choose a new --out",
-                out.display()
-            );
-        }
-        if out.is_dir() && std::fs::read_dir(&out)?.next().is_some() {
-            bail!("{} is not empty; choose a new --out", out.display());
-        }
-    }
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let mut trainer = if args.resume {
-        Trainer::resume(&ckpt, cfg.clone())?
-    } else {
-        Trainer::new(cfg.clone())?
+    let o = TrainClipOptions {
+        config: config_from(&args)?,
+        out,
+        resume: args.resume,
+        max_minutes: args.max_minutes,
+        eval_seeds: seeds,
     };
-    let t0 = Instant::now();
-    let seeds_train: Vec<u64> =
-        (cfg.scene_seed_start..cfg.scene_seed_start + cfg.scenes as u64).collect();
+    let done = train_clip(&o, &Bars::new())?;
     eprintln!(
-        "rendering {} training scenes (seeds {}..{}) x {} views at {} px",
-        cfg.scenes,
-        seeds_train[0],
-        seeds_train[seeds_train.len() - 1] + 1,
-        cfg.views_per_scene,
-        cfg.view_px
+        "trained steps {}..{} in {:.1} min ({:.0} windows/s); model in {}",
+        done.first_step,
+        done.last_step,
+        done.minutes,
+        done.windows_per_s,
+        o.out.display()
     );
-    let pool = ScenePool::render(
-        &seeds_train,
-        (cfg.objects_min, cfg.objects_max),
-        cfg.views_per_scene,
-        cfg.view_px,
-        cfg.spp,
-    )?;
-    eprintln!(
-        "{} views in {:.1} s; training from step {} to {}",
-        pool.views.len(),
-        t0.elapsed().as_secs_f64(),
-        trainer.step,
-        cfg.steps
-    );
-    let bar = ProgressBar::new(cfg.steps as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg} [{elapsed}<{eta}]")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar.set_position(trainer.step as u64);
-    let log_path = out.join("train_log.jsonl");
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&log_path)
-        .with_context(|| format!("{}", log_path.display()))?;
-    let start = Instant::now();
-    let first = trainer.step;
-    let before = trainer.train_seconds;
-    let max_s = args.max_minutes.map(|m| m * 60.0);
-    let progress = |step: usize, total_s: f64| {
-        let p = step as f64 / cfg.steps as f64;
-        max_s.map_or(p, |m| p.max(total_s / m))
-    };
-    let mut ema: Option<f32> = None;
-    let mut over = false;
-    while trainer.step < cfg.steps && !over {
-        let lr = cfg.lr_at_progress(trainer.step, progress(trainer.step, trainer.train_seconds));
-        let st = trainer.train_step_lr(&pool, lr)?;
-        let e = ema.map_or(st.loss, |e| 0.95 * e + 0.05 * st.loss);
-        ema = Some(e);
-        let secs = start.elapsed().as_secs_f64();
-        trainer.train_seconds = before + secs;
-        over = progress(trainer.step, trainer.train_seconds) >= 1.0 && trainer.step < cfg.steps;
-        let wps = ((trainer.step - first) * cfg.batch) as f64 / secs.max(1e-9);
-        bar.set_position(trainer.step as u64);
-        bar.set_message(format!(
-            "loss {:.3} (avg {e:.3}) acc {:.2} scale {:.1} {wps:.0} win/s",
-            st.loss, st.acc, st.temperature_inv
-        ));
-        let mut j = serde_json::to_value(&st)?;
-        j["elapsed_s"] = secs.into();
-        writeln!(log, "{j}")?;
-        if trainer.step % cfg.checkpoint_every == 0 || trainer.step == cfg.steps || over {
-            trainer.save_checkpoint(&ckpt)?;
-            export_model(&trainer, &out)?;
-        }
-        if over {
-            bar.println(format!(
-                "--max-minutes reached at step {} ({:.1} min of training)",
-                trainer.step,
-                trainer.train_seconds / 60.0
-            ));
-        }
-    }
-    bar.finish();
-    let secs = start.elapsed().as_secs_f64();
-    eprintln!(
-        "trained steps {first}..{} in {:.1} min ({:.0} windows/s); model in {}",
-        trainer.step,
-        secs / 60.0,
-        ((trainer.step - first) * cfg.batch) as f64 / secs.max(1e-9),
-        out.display()
-    );
-    export_model(&trainer, &out)?;
-    let clip = Clip::load(&out.to_string_lossy()).context("re-loading the exported model")?;
-    let r = eval_windows(
-        &clip,
-        &EvalConfig {
-            seeds,
-            ..EvalConfig::default()
-        },
-    )?;
-    print_report(&r);
-    write_json(&out.join("eval.json"), &r)?;
+    print_report(&done.report);
     Ok(())
 }

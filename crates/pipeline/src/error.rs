@@ -1,0 +1,134 @@
+//! The pipeline's one error type: each stage crate's typed error passed through unchanged
+//! (their messages already name the file, shape or value at fault), plus what the pipeline
+//! itself checks. Every message reads once: a cause is part of the message, never repeated as
+//! a separate error source.
+
+use std::path::{Path, PathBuf};
+
+use serde::de::DeserializeOwned;
+
+/// Why a stage did not finish.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    #[error(transparent)]
+    Data(#[from] clipgrasp_data::DataError),
+    #[error(transparent)]
+    Synth(#[from] clipgrasp_synth::SynthError),
+    #[error(transparent)]
+    Encoder(#[from] clipgrasp_encoder::EncoderError),
+    #[error(transparent)]
+    ClipTrain(#[from] clipgrasp_cliptrain::TrainError),
+    #[error(transparent)]
+    Run(#[from] clipgrasp_field::RunError),
+    #[error(transparent)]
+    RgbTrain(#[from] clipgrasp_field::TrainError),
+    #[error(transparent)]
+    FeatureRun(#[from] clipgrasp_field::FeatureRunError),
+    #[error(transparent)]
+    FeatureTrain(#[from] clipgrasp_field::FeatureTrainError),
+    #[error(transparent)]
+    Checkpoint(#[from] clipgrasp_field::CheckpointError),
+    #[error(transparent)]
+    Pca(#[from] clipgrasp_field::PcaError),
+    #[error(transparent)]
+    Query(#[from] clipgrasp_query::QueryError),
+    #[error(transparent)]
+    Eval(#[from] clipgrasp_query::EvalError),
+    #[error(transparent)]
+    Grounding(#[from] clipgrasp_query::GroundingError),
+    #[error(transparent)]
+    Frame(#[from] clipgrasp_grasp::FrameError),
+    #[error(transparent)]
+    FieldScene(#[from] clipgrasp_grasp::FieldSceneError),
+    #[error(transparent)]
+    PlanFile(#[from] clipgrasp_grasp::PlanFileError),
+    #[error(transparent)]
+    GroundTruth(#[from] clipgrasp_grasp::GtError),
+    #[error(transparent)]
+    Write(#[from] clipgrasp_core::WriteError),
+    /// A file or folder that could not be read.
+    #[error("cannot read {}: {cause}", path.display())]
+    Read {
+        path: PathBuf,
+        cause: std::io::Error,
+    },
+    /// A folder that could not be created.
+    #[error("cannot create {}: {cause}", path.display())]
+    CreateDir {
+        path: PathBuf,
+        cause: std::io::Error,
+    },
+    /// A JSON settings file that is not the type it should be.
+    #[error("{}: not a valid {what}: {cause}", path.display())]
+    Config {
+        path: PathBuf,
+        what: &'static str,
+        cause: serde_json::Error,
+    },
+    /// An image that could not be decoded or encoded.
+    #[error("{}: {cause}", path.display())]
+    Image {
+        path: PathBuf,
+        cause: image::ImageError,
+    },
+    /// The grasp planner found no pick for a query.
+    #[error("no pick for {query:?}: {cause}")]
+    NoPick {
+        query: String,
+        cause: clipgrasp_grasp::PickError,
+    },
+    /// A query that grounds nothing.
+    #[error("{query:?}: nothing relevant found in {}", run.display())]
+    NothingFound { query: String, run: PathBuf },
+    /// A run folder that holds a stage already (and was not asked to resume).
+    #[error("{}: already holds {what}; pass --resume to continue it or choose another --out", dir.display())]
+    Exists { dir: PathBuf, what: &'static str },
+    /// A bad option or input; the message says which and why.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Result alias of the pipeline.
+pub type Result<T, E = PipelineError> = std::result::Result<T, E>;
+
+/// `PipelineError::Invalid` with a formatted message.
+macro_rules! invalid {
+    ($($t:tt)*) => {
+        $crate::error::PipelineError::Invalid(format!($($t)*))
+    };
+}
+pub(crate) use invalid;
+
+/// Creates `dir` and its parents.
+pub(crate) fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|cause| PipelineError::CreateDir {
+        path: dir.to_path_buf(),
+        cause,
+    })
+}
+
+/// Reads a whole file.
+pub(crate) fn read(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).map_err(|cause| PipelineError::Read {
+        path: path.to_path_buf(),
+        cause,
+    })
+}
+
+/// Reads a JSON settings file of type `T` (`what` names it in errors: "RgbConfig").
+pub fn read_config<T: DeserializeOwned>(path: &Path, what: &'static str) -> Result<T> {
+    let text = read(path)?;
+    serde_json::from_slice(&text).map_err(|cause| PipelineError::Config {
+        path: path.to_path_buf(),
+        what,
+        cause,
+    })
+}
+
+/// An absolute form of `path` (not resolving links), as recorded in run configs.
+pub(crate) fn absolute(path: &Path) -> Result<PathBuf> {
+    std::path::absolute(path).map_err(|cause| PipelineError::Read {
+        path: path.to_path_buf(),
+        cause,
+    })
+}

@@ -1,0 +1,41 @@
+//! clipgrasp-pipeline: the stages of clipgrasp as one library, the layer that the command
+//! line, the demo, the ROS node and (next) the web viewer all call. Each stage is a function
+//! that takes typed options and a [`Progress`] reporter and returns a typed outcome; it owns
+//! its loop, its checkpoints and the files it writes (atomically). The stage crates below
+//! hold the science; this crate wires them the way nerfstudio's `Pipeline`/`Trainer` do, so a
+//! front end only parses its input and presents the result.
+//!
+//! | stage | function | writes |
+//! |---|---|---|
+//! | generate a scene | [`scene::synth_scene`] | images, ground-truth maps, `scene.json`, transforms |
+//! | encode | [`encode::encode`] | feature maps + `index.json` |
+//! | train the radiance field | [`train::train_rgb`] | `rgb_config.json`, `rgb.safetensors`, `train_log.jsonl` |
+//! | train the feature field | [`train::train_feature`] | `feature_config.json`, `feature.safetensors` |
+//! | query | [`query::query`], [`query::ground`] | `grounding.json`, `points.ply`, heatmaps, `query.json` |
+//! | grasp | [`grasp::grasp`], [`grasp::plan`] | `grasp.json` |
+//! | answer queries repeatedly | [`node::Node`] | (in memory) |
+//! | score against ground truth | [`gt`], [`eval`] | `eval_*.json`, ground-truth files |
+//! | render | [`render::render_frames`] | colour, depth, opacity PNGs |
+//! | train the compact CLIP | [`train_clip::train_clip`] | model folder, checkpoint, `eval.json` |
+//! | the demo | [`demo::run_demo`] | all of the above, `report.html`, `demo.json` |
+//!
+//! Errors are one [`PipelineError`]; progress is `clipgrasp_core`'s [`Progress`].
+
+pub mod bundled;
+pub mod demo;
+pub mod encode;
+mod error;
+pub mod eval;
+pub mod grasp;
+pub mod gt;
+mod jsonl;
+pub mod node;
+pub mod query;
+pub mod render;
+pub mod scene;
+pub mod train;
+pub mod train_clip;
+
+pub use clipgrasp_core::progress::{Event, Recorder};
+pub use clipgrasp_core::{Progress, Silent};
+pub use error::{read_config, PipelineError, Result};

@@ -1,0 +1,283 @@
+//! The query stage on a run with both fields: [`ground`] (a text, or a part query as the
+//! difference of two texts, grounded in 3D with a warning for words the model never saw), and
+//! [`query`], which also draws relevancy heatmaps over RGB renders of some views and writes
+//! `grounding.json`, `points.ply`, the heatmaps and `query.json` ([`QuerySummary`]).
+
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::time::Instant;
+
+use clipgrasp_core::{write_json_atomic, Progress};
+use clipgrasp_data::Frame;
+use clipgrasp_field::Opacity;
+use clipgrasp_query::{
+    overlay, write_ply, BestPoint, GroundParams, GroundRequest, Grounding, QueryEngine, Score,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{create_dir, invalid, PipelineError, Result};
+
+/// Grounds `text` (minus `minus`, a part query) in the opened run with the defaults (LERF
+/// score, product opacity) and logs the words the text model never saw in training.
+pub fn ground(
+    engine: &QueryEngine,
+    text: &str,
+    minus: Option<&str>,
+    progress: &dyn Progress,
+) -> Result<Grounding> {
+    warn_unknown_words(engine, std::iter::once(text).chain(minus), progress);
+    let mut req = GroundRequest::new(text);
+    req.minus = minus.map(str::to_string);
+    Ok(engine.ground(&req)?)
+}
+
+/// Logs, for each text, the words the engine's text model never saw in training.
+pub fn warn_unknown_words<'a>(
+    engine: &QueryEngine,
+    texts: impl IntoIterator<Item = &'a str>,
+    progress: &dyn Progress,
+) {
+    for t in texts {
+        let unknown = engine.clip.unknown_words(t);
+        if !unknown.is_empty() {
+            progress.log(&format!(
+                "warning: {t:?}: words the model never saw in training: {}",
+                unknown.join(", ")
+            ));
+        }
+    }
+}
+
+/// Which views get heatmaps.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Views {
+    /// The `transforms_test.json` beside the training data.
+    Test,
+    /// Every frame of the transforms file.
+    All,
+    None,
+    /// Indices into the transforms file.
+    Indices(Vec<usize>),
+}
+
+impl FromStr for Views {
+    type Err = PipelineError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "test" => Ok(Views::Test),
+            "all" => Ok(Views::All),
+            "none" => Ok(Views::None),
+            list => list
+                .split(',')
+                .map(|v| {
+                    v.trim().parse().map_err(|_| {
+                        invalid!("--views {list}: expected test, all, none or indices like 0,3")
+                    })
+                })
+                .collect::<Result<_>>()
+                .map(Views::Indices),
+        }
+    }
+}
+
+/// One query with its outputs.
+#[derive(Clone, Debug)]
+pub struct QueryOptions {
+    /// Run folder with both fields.
+    pub run: PathBuf,
+    pub text: String,
+    /// Subtract the relevancy of this text (part queries).
+    pub minus: Option<String>,
+    /// Negatives of the LERF score (empty: LERF's canonical ones).
+    pub negatives: Vec<String>,
+    pub opacity: Opacity,
+    pub score: Score,
+    pub views: Views,
+    /// Transforms file the views come from (default: the test views for `Test`, the training
+    /// data otherwise).
+    pub transforms: Option<PathBuf>,
+    /// Downscale of the heatmap views.
+    pub downscale: u32,
+    /// Relative relevancy threshold of the kept 3D points, in `[0, 1]`.
+    pub keep: Option<f32>,
+    /// Text encoder (default: the model the feature maps were made with).
+    pub model: Option<String>,
+    pub out: PathBuf,
+}
+
+/// One heatmap of `query.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HeatmapRecord {
+    pub view: String,
+    pub file: String,
+    pub heatmap_ms: f64,
+    pub size: [u32; 2],
+}
+
+/// Timings of `query.json`, in milliseconds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct QueryTiming {
+    pub load: f64,
+    pub surface_cloud: f64,
+    pub text: f64,
+    pub ground: f64,
+}
+
+/// `query.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct QuerySummary {
+    pub query: String,
+    pub minus: Option<String>,
+    pub opacity: Opacity,
+    pub score: Score,
+    pub timing_ms: QueryTiming,
+    pub heatmaps: Vec<HeatmapRecord>,
+    pub clusters: usize,
+    pub best: Option<BestPoint>,
+}
+
+/// What [`query`] produced.
+#[derive(Clone, Debug)]
+pub struct QueryOutcome {
+    pub grounding: Grounding,
+    pub summary: QuerySummary,
+    /// `<out>/grounding.json`.
+    pub grounding_file: PathBuf,
+}
+
+/// The frames `views` selects.
+fn select_views(
+    engine: &QueryEngine,
+    views: &Views,
+    transforms: Option<&Path>,
+) -> Result<Vec<Frame>> {
+    if *views == Views::None {
+        return Ok(vec![]);
+    }
+    let data = &engine.run.config.data;
+    let path = match (transforms, views) {
+        (Some(t), _) => t.to_path_buf(),
+        (None, Views::Test) => {
+            let p = data.with_file_name("transforms_test.json");
+            if !p.is_file() {
+                return Err(invalid!(
+                    "--views test: no {} beside the training data; pass --transforms or --views all",
+                    p.display()
+                ));
+            }
+            p
+        }
+        (None, _) => data.clone(),
+    };
+    let frames = clipgrasp_data::load_transforms(&path)?.frames;
+    match views {
+        Views::Indices(list) => list
+            .iter()
+            .map(|&i| {
+                frames.get(i).cloned().ok_or_else(|| {
+                    invalid!(
+                        "--views: index {i} but {} has {} frames",
+                        path.display(),
+                        frames.len()
+                    )
+                })
+            })
+            .collect(),
+        _ => Ok(frames),
+    }
+}
+
+/// Runs one query (see the module header).
+pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> {
+    if o.text.trim().is_empty() {
+        return Err(invalid!("empty query text"));
+    }
+    if o.minus.as_deref().is_some_and(|m| m.trim().is_empty()) {
+        return Err(invalid!("empty --minus text"));
+    }
+    if o.downscale == 0 {
+        return Err(invalid!("--downscale must be >= 1"));
+    }
+    let mut params = GroundParams::default();
+    if let Some(k) = o.keep {
+        if !(0.0..=1.0).contains(&k) {
+            return Err(invalid!("--keep {k}: expected a value in [0, 1]"));
+        }
+        params.keep = k;
+    }
+    let t_load = Instant::now();
+    let engine = QueryEngine::open(&o.run, o.model.as_deref())?;
+    let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
+    let views = select_views(&engine, &o.views, o.transforms.as_deref())?;
+    create_dir(&o.out)?;
+    warn_unknown_words(
+        &engine,
+        std::iter::once(o.text.as_str()).chain(o.minus.as_deref()),
+        progress,
+    );
+    let req = GroundRequest {
+        text: o.text.clone(),
+        minus: o.minus.clone(),
+        negatives: o.negatives.clone(),
+        score: o.score,
+        opacity: o.opacity,
+        params,
+    };
+    // The first grounding of a mode computes the surface cloud (cached in the run folder).
+    let t_cloud = Instant::now();
+    engine.surface_cloud(o.opacity);
+    let cloud_ms = t_cloud.elapsed().as_secs_f64() * 1e3;
+    let g = engine.ground(&req)?;
+    let grounding_file = o.out.join("grounding.json");
+    write_json_atomic(&grounding_file, &g)?;
+    write_ply(&o.out.join("points.ply"), &g.points)?;
+
+    let q = engine.embed(&o.text, o.minus.as_deref(), &o.negatives)?;
+    let scorer = engine.scorer(&q, o.score)?;
+    let neutral = match (&o.minus, o.score) {
+        (_, Score::Lerf) => Some(0.5),
+        (Some(_), Score::Raw) => Some(0.0),
+        (None, Score::Raw) => None,
+    };
+    let mut heatmaps = Vec::new();
+    progress.begin("heatmaps", views.len() as u64, "views");
+    for f in &views {
+        let cam = f.camera.downscaled(o.downscale);
+        let t = Instant::now();
+        let scores = engine.heatmap(&cam, &scorer, o.opacity);
+        let heatmap_ms = t.elapsed().as_secs_f64() * 1e3;
+        let rgb = engine.render_rgb(&cam);
+        let img = overlay(&rgb.rgb, &scores, cam.width, cam.height, neutral);
+        let file = format!("heatmap_{}.png", f.stem);
+        crate::render::save_png(&img, &o.out.join(&file))?;
+        heatmaps.push(HeatmapRecord {
+            view: f.stem.clone(),
+            file,
+            heatmap_ms,
+            size: [cam.width, cam.height],
+        });
+        progress.advance(1);
+    }
+    progress.end();
+    let summary = QuerySummary {
+        query: o.text.clone(),
+        minus: o.minus.clone(),
+        opacity: o.opacity,
+        score: o.score,
+        timing_ms: QueryTiming {
+            load: load_ms,
+            surface_cloud: cloud_ms,
+            text: g.timing_ms.text,
+            ground: g.timing_ms.ground,
+        },
+        heatmaps,
+        clusters: g.clusters.len(),
+        best: g.best.clone(),
+    };
+    write_json_atomic(&o.out.join("query.json"), &summary)?;
+    Ok(QueryOutcome {
+        grounding: g,
+        summary,
+        grounding_file,
+    })
+}

@@ -1,0 +1,119 @@
+//! The demo as a library call on a small scene (three cans and mugs, 30 views of 256 px), with
+//! the bundled model, a step budget and a fast radiance-field schedule: every stage runs and
+//! reports, `report.html`, `demo.json` and `grasp.json` are written and read back as their
+//! types, and a second call reuses every trained stage. Seconds in release mode.
+
+use clipgrasp_grasp::PickPlanFile;
+use clipgrasp_pipeline::demo::{run_demo, DemoOptions, DemoSummary};
+use clipgrasp_pipeline::{Event, Recorder};
+use clipgrasp_synth::SynthConfig;
+
+fn began(events: &[Event], what: &str) -> bool {
+    events
+        .iter()
+        .any(|e| matches!(e, Event::Begin { task, .. } if task == what))
+}
+
+#[test]
+fn demo_runs_every_stage_then_reuses_them() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let rgb = dir.path().join("rgb.json");
+    std::fs::write(
+        &rgb,
+        r#"{"batch_rays": 2048, "coarse_points": 32768, "coarse_steps": 100,
+            "fine_points": [400000], "fine_at": [0.0], "log_every": 100}"#,
+    )
+    .expect("config");
+    let o = DemoOptions {
+        out: dir.path().join("demo"),
+        scene: SynthConfig {
+            seed: 3,
+            objects: 3,
+            views: 30,
+            size: 256,
+            classes: Some(vec!["can".into(), "mug".into()]),
+            samples_per_pixel: 1,
+            ..SynthConfig::default()
+        },
+        rgb_steps: Some(800),
+        rgb_config: Some(rgb),
+        feature_steps: 100,
+        queries: vec!["the lid of a can minus a can".into()],
+        ..DemoOptions::default()
+    };
+    let rec = Recorder::new();
+    let done =
+        run_demo(&o, &rec).unwrap_or_else(|e| panic!("demo: {e}\n{}", rec.lines().join("\n")));
+    let lines = rec.lines();
+    for k in 1..=8 {
+        let head = format!("[{k}/8] ");
+        assert!(
+            lines.iter().any(|l| l.starts_with(&head)),
+            "{head}: {lines:?}"
+        );
+    }
+    let ev = rec.events();
+    for task in ["rendering", "encoding", "radiance field", "feature field"] {
+        assert!(began(&ev, task), "{task} did not report");
+    }
+    let s = &done.summary;
+    let stages: Vec<&str> = s.timings_s.iter().map(|t| t.stage.as_str()).collect();
+    assert_eq!(
+        stages,
+        [
+            "scene",
+            "encode",
+            "radiance field",
+            "feature field",
+            "queries",
+            "grasp",
+            "evaluation",
+            "report"
+        ]
+    );
+    // The queries of the scene (object, attribute, part) and then the user's part query.
+    let user = s.queries.last().expect("queries");
+    assert_eq!(s.queries[0].query.kind, "object");
+    assert_eq!(user.query.kind, "user");
+    assert_eq!(user.query.minus.as_deref(), Some("a can"), "{user:?}");
+    assert_eq!(s.eval.len(), 3, "one row per opacity mode");
+    assert_eq!(done.report.modes.len(), 3);
+    // The files, read back as their types.
+    let back: DemoSummary =
+        serde_json::from_slice(&std::fs::read(o.out.join("demo.json")).expect("demo.json"))
+            .expect("a DemoSummary");
+    assert_eq!(&back, s);
+    let grasp = s.grasp.as_ref().expect("a grasp for the object query");
+    let plan = PickPlanFile::load(&grasp.file).expect("grasp.json");
+    assert_eq!(plan.query, s.queries[0].query.text);
+    assert!(
+        grasp.checks.is_some(),
+        "the object query has targets to check"
+    );
+    let html = std::fs::read_to_string(&done.html).expect("report.html");
+    assert!(html.contains("<h2>Grasp</h2>") && html.contains("800 steps"));
+    for q in &s.queries {
+        for img in &q.images {
+            assert!(o.out.join(img).is_file(), "{img}");
+        }
+    }
+
+    // Again: scene, features and both fields are reused; queries and evaluation rerun.
+    let rec = Recorder::new();
+    let again = run_demo(&o, &rec).unwrap_or_else(|e| panic!("second demo: {e}"));
+    let ev = rec.events();
+    for task in ["rendering", "radiance field", "feature field"] {
+        assert!(!began(&ev, task), "{task} ran again");
+    }
+    assert!(
+        rec.lines()
+            .iter()
+            .any(|l| l.contains("30 cached, 0 to encode")),
+        "{:?}",
+        rec.lines()
+    );
+    // Same fields, same groundings.
+    let best = |s: &DemoSummary| s.queries.iter().map(|q| q.best.clone()).collect::<Vec<_>>();
+    assert_eq!(best(&again.summary), best(s));
+    assert_eq!(again.summary.eval, s.eval);
+}

@@ -1,0 +1,315 @@
+//! The stage functions end to end on a small generated scene (two cans and a mug), called as
+//! a library with typed options and outcomes: scene -> radiance field (and its resume) ->
+//! oracle features from the bag-of-words test CLIP -> feature field -> grounding -> grasp
+//! plan and its ground-truth score -> the node that answers queries; plus the refusals of
+//! the training stages and the progress each stage reports. Seconds in release mode.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use clipgrasp_encoder::{DenseParams, FeatureIndex, WindowParams};
+use clipgrasp_grasp::{Calibration, PickConfig, PickPlanFile};
+use clipgrasp_pipeline::encode::{encode, EncodeMode, EncodeOptions};
+use clipgrasp_pipeline::node::{Node, NodeOptions};
+use clipgrasp_pipeline::train::{train_feature, train_rgb, Budget, FeatureOptions, RgbOptions};
+use clipgrasp_pipeline::{Event, PipelineError, Recorder, Silent};
+use clipgrasp_query::QueryEngine;
+use clipgrasp_synth::{read_scene, SceneGt, SynthConfig};
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+    gt: SceneGt,
+    /// Progress of the radiance-field training.
+    rgb_events: Vec<Event>,
+}
+
+impl Fixture {
+    fn p(&self, rel: &str) -> PathBuf {
+        self.root.join(rel)
+    }
+}
+
+/// A fast radiance-field schedule for 96 px views.
+const RGB_CONFIG: &str = r#"{"max_steps": 300, "batch_rays": 2048, "coarse_points": 32768,
+    "coarse_steps": 100, "fine_points": [400000], "fine_at": [0.0], "log_every": 100}"#;
+
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let dir = tempfile::tempdir().expect("tmp");
+        let root = dir.path().to_path_buf();
+        let cfg = SynthConfig {
+            seed: 3,
+            objects: 3,
+            views: 30,
+            size: 96,
+            classes: Some(vec!["can".into(), "mug".into()]),
+            samples_per_pixel: 1,
+            ..SynthConfig::default()
+        };
+        let scene = root.join("scene");
+        let rec = Recorder::new();
+        let s = clipgrasp_pipeline::scene::synth_scene(&cfg, &scene, false, &rec).expect("synth");
+        assert_eq!(s.train_views + s.test_views, 30);
+        // One advance per rendered view.
+        let advances = rec
+            .events()
+            .iter()
+            .filter(|e| **e == Event::Advance(1))
+            .count();
+        assert_eq!(advances, 30);
+        clipgrasp_query::testing::write_bag_of_words_clip(&root.join("bow"), 64, 7)
+            .expect("bow clip");
+        std::fs::write(root.join("rgb.json"), RGB_CONFIG).expect("config");
+        let rec = Recorder::new();
+        let rgb = RgbOptions {
+            data: Some(scene.join("transforms_train.json")),
+            out: root.join("run"),
+            budget: Budget {
+                config: Some(root.join("rgb.json")),
+                max_steps: Some(250),
+                ..Budget::default()
+            },
+            ..RgbOptions::default()
+        };
+        let done = train_rgb(&rgb, &rec).expect("train rgb");
+        assert_eq!((done.steps, done.resumed_from), (250, None));
+        assert!(done.field.is_file() && done.mse.is_finite());
+        // Continued to the config's full schedule.
+        let more = RgbOptions {
+            data: None,
+            budget: Budget {
+                max_steps: Some(300),
+                resume: true,
+                ..Budget::default()
+            },
+            ..rgb
+        };
+        let done = train_rgb(&more, &Silent).expect("resume rgb");
+        assert_eq!((done.steps, done.resumed_from), (300, Some(250)));
+        let enc = EncodeOptions {
+            data: None,
+            scene: Some(scene.clone()),
+            model: root.join("bow").display().to_string(),
+            mode: EncodeMode::Oracle,
+            window: WindowParams {
+                stride: 4,
+                ..WindowParams::default()
+            },
+            dense: DenseParams::default(),
+            out: root.join("features"),
+        };
+        let e = encode(&enc, &Silent).expect("encode");
+        assert_eq!(e.frames, 30);
+        train_feature(
+            &FeatureOptions {
+                features: root.join("features"),
+                out: root.join("run"),
+                budget: Budget {
+                    max_steps: Some(200),
+                    ..Budget::default()
+                },
+                ..FeatureOptions::default()
+            },
+            &Silent,
+        )
+        .expect("train feature");
+        Fixture {
+            gt: read_scene(&scene).expect("scene.json"),
+            _dir: dir,
+            root,
+            rgb_events: rec.events(),
+        }
+    })
+}
+
+#[test]
+fn training_reports_progress_and_writes_its_config() {
+    let f = fixture();
+    let ev = &f.rgb_events;
+    assert!(ev
+        .iter()
+        .any(|e| matches!(e, Event::Log(l) if l.starts_with("loaded "))));
+    assert!(ev
+        .iter()
+        .any(|e| matches!(e, Event::Begin { task, total: 1000, .. } if task == "radiance field")));
+    // A status line every log_every (100) steps and at the end: steps 100 and 200, 250.
+    let status: Vec<&String> = ev
+        .iter()
+        .filter_map(|e| match e {
+            Event::Status(s) => Some(s),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(status.len(), 3, "{status:?}");
+    assert!(status[0].starts_with("step 100 ") && status[2].starts_with("step 250 "));
+    // Positions never go back, and the task ends.
+    let pos: Vec<u64> = ev
+        .iter()
+        .filter_map(|e| match e {
+            Event::Position(p) => Some(*p),
+            _ => None,
+        })
+        .collect();
+    assert!(pos.windows(2).all(|w| w[0] <= w[1]) && pos.last() == Some(&1000));
+    assert_eq!(ev.last(), Some(&Event::End));
+    // The resolved config and the log are next to the field.
+    let run = clipgrasp_field::read_run_config(&f.p("run")).expect("rgb_config.json");
+    assert_eq!(run.rgb.batch_rays, 2048);
+    let log = std::fs::read_to_string(f.p("run/train_log.jsonl")).expect("log");
+    assert_eq!(log.lines().count(), 4, "{log}");
+    // The feature index is typed and names every frame.
+    let index = FeatureIndex::read(&f.p("features")).expect("index.json");
+    assert_eq!((index.mode.as_str(), index.frames.len()), ("oracle", 30));
+    assert!(clipgrasp_field::read_feature_config(&f.p("run")).is_ok());
+}
+
+#[test]
+fn training_stages_refuse_what_would_overwrite_or_mismatch() {
+    let f = fixture();
+    let again = RgbOptions {
+        data: Some(f.p("scene/transforms_train.json")),
+        out: f.p("run"),
+        ..RgbOptions::default()
+    };
+    let e = train_rgb(&again, &Silent).expect_err("a run exists");
+    assert!(matches!(e, PipelineError::Exists { .. }), "{e}");
+    assert!(e.to_string().contains("pass --resume"), "{e}");
+    let e = train_feature(
+        &FeatureOptions {
+            features: f.p("features"),
+            out: f.p("run"),
+            ..FeatureOptions::default()
+        },
+        &Silent,
+    )
+    .expect_err("a feature field exists");
+    assert!(matches!(e, PipelineError::Exists { .. }), "{e}");
+    // Features that are not an encoder's folder: the error says what the folder should be.
+    let e = train_feature(
+        &FeatureOptions {
+            features: f.p("scene"),
+            out: f.p("run2"),
+            rgb: Some(f.p("run")),
+            ..FeatureOptions::default()
+        },
+        &Silent,
+    )
+    .expect_err("no index.json");
+    assert!(e.to_string().contains("clipgrasp encode"), "{e}");
+    assert!(!f.p("run2").exists(), "nothing created for bad input");
+}
+
+/// The object query grounds on its object (oracle features), the plan built from that
+/// grounding without a file round trip grasps inside the object's box, and the plan file
+/// reads back equal and scores the same.
+#[test]
+fn grounding_then_grasp_inside_the_target() {
+    let f = fixture();
+    let can =
+        f.gt.objects
+            .iter()
+            .find(|o| o.class == "can")
+            .expect("a can");
+    let text = format!("a {} can", can.colour);
+    let engine = QueryEngine::open(&f.p("run"), None).expect("engine");
+    let g =
+        clipgrasp_pipeline::grasp::ground_for_grasp(&engine, &text, None, &Silent).expect("ground");
+    let best = g.best.as_ref().expect("best point").point;
+    assert!(
+        can.obb
+            .contains(clipgrasp_core::glam::Vec3::from_array(best), 0.01),
+        "{text}: best point {best:?} off {:?}",
+        can.obb
+    );
+    let (calib, table) =
+        Calibration::load_with_table(&f.p("scene/scene.json")).expect("calibration");
+    let cfg = PickConfig::default();
+    let geometry = clipgrasp_pipeline::grasp::run_geometry(&f.p("run"), &calib, table, &cfg.field)
+        .expect("σ1 geometry");
+    let (plan, targets) =
+        clipgrasp_pipeline::grasp::plan(&geometry, &g, &calib, &cfg).expect("a pick");
+    assert!(targets > 0);
+    let file = PickPlanFile::new(&plan, &g.query, None);
+    let check = clipgrasp_grasp::score_plan(&f.gt, can, None, &file, &cfg.hand).expect("score");
+    assert!(check.inside && check.reachable, "{check:?}");
+    let path = f.p("grasp.json");
+    file.write(&path).expect("write");
+    let back = PickPlanFile::load(&path).expect("read back");
+    let again = clipgrasp_grasp::score_plan(&f.gt, can, None, &back, &cfg.hand).expect("score");
+    assert_eq!(again, check);
+    // The file-level scorer of the ground-truth tools agrees.
+    let via_file =
+        clipgrasp_pipeline::gt::score(&f.p("scene"), can.id, None, &path, None).expect("gt score");
+    assert_eq!(via_file, check);
+}
+
+/// The node loads the run once and answers text, JSON and bad messages.
+#[test]
+fn node_answers_queries_from_the_feature_field() {
+    let f = fixture();
+    let node = Node::open(&NodeOptions {
+        run: Some(f.p("run")),
+        ..NodeOptions::default()
+    })
+    .expect("node");
+    let mug =
+        f.gt.objects
+            .iter()
+            .find(|o| o.class == "mug")
+            .expect("a mug");
+    let text = format!("a {} mug", mug.colour);
+    let a = node.answer(&text, &Silent).expect("answer");
+    assert!(a.summary.starts_with("ok: "), "{}", a.summary);
+    assert!(a.target.starts_with("cluster at"));
+    let json = format!(r#"{{"query": "{text}"}}"#);
+    assert!(node.answer(&json, &Silent).is_ok());
+    let e = node
+        .answer("{\"query\": 3}", &Silent)
+        .err()
+        .expect("bad JSON");
+    assert!(e.contains("query JSON is invalid"), "{e}");
+}
+
+#[test]
+fn ground_truth_grounding_is_typed_and_named() {
+    let f = fixture();
+    let can = f.gt.objects.iter().find(|o| o.class == "can").expect("can");
+    let out = f.p("gt_grounding.json");
+    let g = clipgrasp_pipeline::gt::grounding(
+        &f.p("scene"),
+        can.id,
+        None,
+        &clipgrasp_query::GtGroundingParams::default(),
+        &out,
+    )
+    .expect("gt grounding");
+    assert_eq!((g.score, g.opacity), (None, None));
+    assert_eq!(g.ground_truth.as_ref().map(|s| s.object), Some(can.id));
+    let back = clipgrasp_query::Grounding::load(&out).expect("reads back");
+    assert_eq!(back, g);
+    // Every point lies in the object's true box.
+    assert!(g.points.iter().all(|p| can
+        .obb
+        .contains(clipgrasp_core::glam::Vec3::new(p[0], p[1], p[2]), 0.005)));
+    let e = clipgrasp_pipeline::gt::grounding(
+        &f.p("scene"),
+        99,
+        None,
+        &Default::default(),
+        &f.p("x.json"),
+    )
+    .expect_err("no object 99");
+    assert!(e.to_string().contains("no object 99"), "{e}");
+    let parts = clipgrasp_pipeline::gt::grounding(
+        &f.p("scene"),
+        can.id,
+        Some("spout"),
+        &Default::default(),
+        &f.p("x.json"),
+    )
+    .expect_err("no spout");
+    assert!(parts.to_string().contains("parts:"), "{parts}");
+    assert!(!Path::new(&f.p("x.json")).exists());
+}

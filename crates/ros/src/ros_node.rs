@@ -1,0 +1,296 @@
+//! The rosrust side of the node: connection, publishers, messages.
+
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use clipgrasp_grasp::nalgebra::{Isometry3, Point3};
+use clipgrasp_grasp::panda::{self, EndFrame};
+use clipgrasp_grasp::Calibration;
+use clipgrasp_pipeline::node::{Answer, Node};
+use rosrust_msg::{geometry_msgs, std_msgs, trajectory_msgs, visualization_msgs};
+
+use crate::{RosError, RosOptions};
+
+const BASE_FRAME: &str = "panda_link0";
+
+fn connect(args: &RosOptions) -> Result<(), RosError> {
+    let master = std::env::var("ROS_MASTER_URI")
+        .unwrap_or_else(|_| "http://localhost:11311 (default)".into());
+    let start = Instant::now();
+    loop {
+        match rosrust::try_init_with_options(&args.name, true) {
+            Ok(()) => {
+                tracing::info!("connected to the ROS master at {master} as /{}", args.name);
+                return Ok(());
+            }
+            Err(e) => {
+                let waited = start.elapsed().as_secs_f64();
+                if args.max_wait_s > 0.0 && waited >= args.max_wait_s {
+                    return Err(RosError::NoMaster {
+                        master,
+                        waited_s: waited,
+                        cause: e.to_string(),
+                    });
+                }
+                tracing::warn!(
+                    "ROS master at {master} not reachable ({e}); retrying in {:.1} s",
+                    args.retry_s
+                );
+                std::thread::sleep(Duration::from_secs_f64(args.retry_s));
+            }
+        }
+    }
+}
+
+fn header(stamp: rosrust::Time, seq: u32) -> std_msgs::Header {
+    std_msgs::Header {
+        seq,
+        stamp,
+        frame_id: BASE_FRAME.into(),
+    }
+}
+
+fn pose_msg(p: &Isometry3<f64>) -> geometry_msgs::Pose {
+    let t = p.translation.vector;
+    let q = p.rotation.coords;
+    geometry_msgs::Pose {
+        position: geometry_msgs::Point {
+            x: t.x,
+            y: t.y,
+            z: t.z,
+        },
+        orientation: geometry_msgs::Quaternion {
+            x: q.x,
+            y: q.y,
+            z: q.z,
+            w: q.w,
+        },
+    }
+}
+
+fn point_msg(p: &Point3<f64>) -> geometry_msgs::Point {
+    geometry_msgs::Point {
+        x: p.x,
+        y: p.y,
+        z: p.z,
+    }
+}
+
+fn color(r: f32, g: f32, b: f32, a: f32) -> std_msgs::ColorRGBA {
+    std_msgs::ColorRGBA { r, g, b, a }
+}
+
+fn trajectory_msg(a: &Answer, h: std_msgs::Header) -> trajectory_msgs::JointTrajectory {
+    let m = &a.plan.motion;
+    trajectory_msgs::JointTrajectory {
+        header: h,
+        joint_names: m.joint_names.iter().map(|s| s.to_string()).collect(),
+        points: m
+            .points
+            .iter()
+            .map(|p| trajectory_msgs::JointTrajectoryPoint {
+                positions: p.positions.to_vec(),
+                velocities: p.velocities.to_vec(),
+                accelerations: Vec::new(),
+                effort: Vec::new(),
+                time_from_start: rosrust::Duration::from_nanos(
+                    (p.time_from_start * 1e9).round() as i64
+                ),
+            })
+            .collect(),
+    }
+}
+
+/// A marker of `type_` in namespace `ns` drawn through `points` (base frame, identity pose).
+fn marker(
+    h: &std_msgs::Header,
+    ns: &str,
+    id: i32,
+    type_: impl Into<i32>,
+    points: Vec<geometry_msgs::Point>,
+    scale: [f64; 3],
+    rgba: std_msgs::ColorRGBA,
+) -> visualization_msgs::Marker {
+    use visualization_msgs::Marker;
+    Marker {
+        header: h.clone(),
+        ns: ns.into(),
+        id,
+        type_: type_.into(),
+        action: i32::from(Marker::ADD),
+        pose: geometry_msgs::Pose {
+            orientation: geometry_msgs::Quaternion {
+                w: 1.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        },
+        points,
+        scale: geometry_msgs::Vector3 {
+            x: scale[0],
+            y: scale[1],
+            z: scale[2],
+        },
+        color: rgba,
+        ..Default::default()
+    }
+}
+
+fn markers_msg(
+    a: &Answer,
+    calib: &Calibration,
+    h: &std_msgs::Header,
+) -> visualization_msgs::MarkerArray {
+    use visualization_msgs::Marker;
+    let base_from_world = calib.world_from_base.inverse();
+    let mut markers = vec![Marker {
+        header: h.clone(),
+        ns: "clipgrasp".into(),
+        action: i32::from(Marker::DELETEALL),
+        ..Default::default()
+    }];
+    for (i, g) in a.plan.grasps.iter().enumerate() {
+        // An arrow along the approach ending at the TCP.
+        let tip = Point3::from(g.base_from_tcp.translation.vector);
+        let tail = g.base_from_tcp * Point3::new(0.0, 0.0, -0.1);
+        let rgba = if i == a.plan.chosen {
+            color(0.1, 0.9, 0.2, 1.0)
+        } else {
+            color(0.9, 0.7, 0.1, 0.6)
+        };
+        let points = vec![point_msg(&tail), point_msg(&tip)];
+        markers.push(marker(
+            h,
+            "grasps",
+            i as i32,
+            Marker::ARROW,
+            points,
+            [0.008, 0.016, 0.02],
+            rgba,
+        ));
+    }
+    let g = &a.plan.grasps[a.plan.chosen];
+    let contacts = g
+        .contacts
+        .iter()
+        .map(|c| point_msg(&(base_from_world * c)))
+        .collect();
+    markers.push(marker(
+        h,
+        "contacts",
+        0,
+        Marker::SPHERE_LIST,
+        contacts,
+        [0.012; 3],
+        color(0.9, 0.1, 0.1, 1.0),
+    ));
+    let path = a
+        .plan
+        .motion
+        .points
+        .iter()
+        .map(|p| {
+            point_msg(&Point3::from(
+                panda::fk(&p.positions, EndFrame::Tcp).translation.vector,
+            ))
+        })
+        .collect();
+    markers.push(marker(
+        h,
+        "tcp_path",
+        0,
+        Marker::LINE_STRIP,
+        path,
+        [0.004, 0.0, 0.0],
+        color(0.2, 0.4, 1.0, 1.0),
+    ));
+    visualization_msgs::MarkerArray { markers }
+}
+
+pub(crate) fn serve(args: &RosOptions, node: &Node) -> Result<usize, RosError> {
+    connect(args)?;
+    let ros = |e: rosrust::error::Error| RosError::Ros(e.to_string());
+    let mut pose_pub =
+        rosrust::publish::<geometry_msgs::PoseStamped>("/clipgrasp/grasp_pose", 10).map_err(ros)?;
+    let mut traj_pub =
+        rosrust::publish::<trajectory_msgs::JointTrajectory>("/clipgrasp/trajectory", 10)
+            .map_err(ros)?;
+    let mut marker_pub =
+        rosrust::publish::<visualization_msgs::MarkerArray>("/clipgrasp/markers", 10)
+            .map_err(ros)?;
+    let mut status_pub =
+        rosrust::publish::<std_msgs::String>("/clipgrasp/status", 10).map_err(ros)?;
+    pose_pub.set_latching(true);
+    traj_pub.set_latching(true);
+    status_pub.set_latching(true);
+    marker_pub.set_latching(true);
+    let (tx, rx) = mpsc::channel::<String>();
+    let _sub = rosrust::subscribe("/clipgrasp/query", 10, move |m: std_msgs::String| {
+        // The receiver only goes away when the node shuts down.
+        let _ = tx.send(m.data);
+    })
+    .map_err(ros)?;
+    let send_status = |text: String| {
+        if let Err(e) = status_pub.send(std_msgs::String { data: text }) {
+            tracing::warn!("cannot publish /clipgrasp/status: {e}");
+        }
+    };
+    send_status("ok: ready".into());
+    tracing::info!(
+        "serving /clipgrasp/query (grounding: {}, geometry: {})",
+        node.grounder.describe(),
+        node.geometry.source()
+    );
+    let mut answered = 0usize;
+    let mut seq = 0u32;
+    while rosrust::is_ok() {
+        let data = match rx.recv_timeout(Duration::from_millis(200)) {
+            Ok(d) => d,
+            Err(mpsc::RecvTimeoutError::Timeout) => continue,
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        };
+        tracing::info!("query {data:?}");
+        match node.answer(&data, &Log) {
+            Ok(a) => {
+                seq = seq.wrapping_add(1);
+                let h = header(rosrust::now(), seq);
+                let g = &a.plan.grasps[a.plan.chosen];
+                let sent = pose_pub
+                    .send(geometry_msgs::PoseStamped {
+                        header: h.clone(),
+                        pose: pose_msg(&g.base_from_tcp),
+                    })
+                    .and_then(|()| traj_pub.send(trajectory_msg(&a, h.clone())))
+                    .and_then(|()| marker_pub.send(markers_msg(&a, &node.calib, &h)));
+                match sent {
+                    Ok(()) => {
+                        tracing::info!("{}: {}", a.target, a.summary);
+                        send_status(a.summary);
+                    }
+                    Err(e) => send_status(format!("error: publishing failed: {e}")),
+                }
+            }
+            Err(e) => {
+                tracing::warn!("query {data:?}: {e}");
+                send_status(format!("error: {e}"));
+            }
+        }
+        answered += 1;
+        if args.max_queries > 0 && answered >= args.max_queries {
+            // Give latched subscribers a moment to receive the last messages.
+            std::thread::sleep(Duration::from_millis(500));
+            break;
+        }
+    }
+    tracing::info!("shutting down after {answered} queries");
+    Ok(answered)
+}
+
+/// Progress of the node's stages, as log lines.
+struct Log;
+
+impl clipgrasp_pipeline::Progress for Log {
+    fn log(&self, line: &str) {
+        tracing::info!("{line}");
+    }
+}
