@@ -291,9 +291,13 @@ impl<'a> Stages<'a> {
 /// Runs the demo (see the module header).
 pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome> {
     let t_all = Instant::now();
-    if a.rgb_seconds <= 0.0 || a.feature_steps == 0 {
+    if a.rgb_seconds.is_nan()
+        || a.rgb_seconds <= 0.0
+        || a.feature_steps == 0
+        || a.rgb_steps == Some(0)
+    {
         return Err(invalid!(
-            "--rgb-seconds and --feature-steps must be positive"
+            "--rgb-seconds, --rgb-steps and --feature-steps must be positive"
         ));
     }
     let mut extra = Vec::new();

@@ -16,6 +16,9 @@ use clipgrasp_encoder::Clip;
 use crate::error::{create_dir, invalid, PipelineError, Result};
 use crate::jsonl::JsonLog;
 
+/// Steps between status lines (every step is in `train_log.jsonl`).
+const STATUS_EVERY: usize = 25;
+
 /// Scene seeds at and above this one are the training range.
 pub const TRAINING_SEEDS_START: u64 = 1000;
 
@@ -162,10 +165,12 @@ pub fn train_clip(o: &TrainClipOptions, progress: &dyn Progress) -> Result<Train
         over = schedule(trainer.step, trainer.train_seconds) >= 1.0 && trainer.step < cfg.steps;
         let wps = ((trainer.step - first) * cfg.batch) as f64 / secs.max(1e-9);
         progress.set_position(trainer.step as u64);
-        progress.status(&format!(
-            "loss {:.3} (avg {e:.3}) acc {:.2} scale {:.1} {wps:.0} win/s",
-            st.loss, st.acc, st.temperature_inv
-        ));
+        if trainer.step % STATUS_EVERY == 0 || trainer.step == cfg.steps || over {
+            progress.status(&format!(
+                "step {}: loss {:.3} (avg {e:.3}) acc {:.2} scale {:.1} {wps:.0} win/s",
+                trainer.step, st.loss, st.acc, st.temperature_inv
+            ));
+        }
         log.append(&LogLine {
             stats: &st,
             elapsed_s: secs,
