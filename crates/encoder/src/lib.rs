@@ -13,6 +13,8 @@
 //!   folder's `index.json` ([`FeatureIndex`]).
 //! - `vocab`: the training vocabulary of models trained here, and unknown query words.
 //! - `heatmap`: the turbo colour map and 2D relevancy overlays.
+//! - `regions`: region proposals behind one interface ([`RegionProposer`], levels fine to
+//!   coarse), the weight-free graph segmentation ([`Felzenszwalb`]), painting and crops.
 
 mod cache;
 mod config;
@@ -22,6 +24,7 @@ mod heatmap;
 mod load;
 mod model;
 pub mod preprocess;
+mod regions;
 mod tokenizer;
 mod vocab;
 
@@ -35,5 +38,9 @@ pub use features::{crop_clamped, window_crop, DenseParams, FeatureMap, WindowPar
 pub use heatmap::{heatmap_overlay, side_by_side, turbo};
 pub use load::Clip;
 pub use model::{l2_normalize, ClipModel, TensorStore};
+pub use regions::{
+    paint_level, region_crop, regions_of_labels, Felzenszwalb, FelzenszwalbParams, LevelInfo,
+    Region, RegionLevel, RegionProposer, UNCOVERED,
+};
 pub use tokenizer::ClipTokenizer;
 pub use vocab::{text_words, unknown_words_in, TRAINING_WORDS_FILE};
