@@ -7,7 +7,10 @@
 //! forward: N images of 224x224 through the image tower in batches of 32 (images/s);
 //! window: the sliding-window encoder (window 40, stride 8) on a square image with N crops
 //! (crops/s, crop + resize + forward); dense: N MaskCLIP passes on an 800x800 image at input
-//! size 448 (images/s). Prints one JSON line.
+//! size 448 (images/s); regions: region mode (graph segmentation, three levels, stride 4) on
+//! the image file given as the fourth argument (default: a synthetic 800x800 pattern), N
+//! times (images/s; the JSON also gives the regions encoded and the proposal time). Prints one
+//! JSON line.
 
 use std::time::Instant;
 
@@ -86,6 +89,34 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let t = Instant::now();
             let fm = clip.window_features(&im, &p, &clipgrasp_core::Silent)?;
             (fm.h * fm.w, t.elapsed().as_secs_f64(), "crops/s")
+        }
+        "regions" => {
+            use clipgrasp_encoder::{Felzenszwalb, RegionParams, RegionProposer};
+            let im = match args.get(4) {
+                Some(path) => clipgrasp_encoder::preprocess::load_rgb(std::path::Path::new(path))?,
+                None => img(800, 800),
+            };
+            let fh = Felzenszwalb::default();
+            let p = RegionParams::default();
+            let t = Instant::now();
+            let (mut rows, mut propose_s) = (0, 0.0);
+            for _ in 0..n {
+                let t0 = Instant::now();
+                let levels = fh.propose(&im)?;
+                propose_s += t0.elapsed().as_secs_f64();
+                rows += clip
+                    .region_features(&im, &levels, &p, &clipgrasp_core::Silent)?
+                    .rows();
+            }
+            let secs = t.elapsed().as_secs_f64();
+            println!(
+                "{}",
+                serde_json::json!({"arch": arch, "what": "regions", "images": n,
+                    "size": [im.width(), im.height()], "seconds_per_image": secs / n as f64,
+                    "propose_seconds_per_image": propose_s / n as f64,
+                    "regions_per_image": rows as f64 / n as f64, "threads": threads})
+            );
+            return Ok(());
         }
         _ => {
             let im = img(800, 800);

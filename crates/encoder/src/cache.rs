@@ -7,6 +7,13 @@
 //! File name: `<first 16 hex of sha256(image bytes)>-<first 12 hex of sha256(model | mode |
 //! settings)>.safetensors`, so the same image with the same encoder is found again and skipped.
 //!
+//! **Levels** (multi-scale windows, region proposals): a window file with levels holds
+//! `features` of shape `[L, h, w, D]`; a region file holds the feature table `table` `[R, D]`
+//! (one row per encoded region, f16) and the index maps `index` `[L, h, w]` (u32: the table row
+//! of each cell at each level), with `levels` = L in the metadata: a region's embedding is
+//! stored once, not once per cell. [`load_feature_levels`] reads all three layouts as one
+//! [`FeatureMap`] per level.
+//!
 //! `index.json` ([`FeatureIndex`]) lists a folder's files: the encoder identity, the feature
 //! dimension, and per frame the image, its sha256 and its feature file. `clipgrasp train
 //! feature` matches frames to feature maps by the sha256.
@@ -56,6 +63,9 @@ pub struct FeatureIndex {
     /// Oracle mode: distinct descriptions embedded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub descriptions: Option<usize>,
+    /// The feature levels every file holds, finest first (empty: one level).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub levels: Vec<crate::regions::LevelInfo>,
     pub frames: Vec<IndexFrame>,
 }
 
@@ -108,6 +118,11 @@ impl FeatureIndex {
         Ok(path)
     }
 
+    /// Number of feature levels of the folder's files (at least 1).
+    pub fn level_count(&self) -> usize {
+        self.levels.len().max(1)
+    }
+
     /// The feature file of each image, by the image's sha256.
     pub fn by_sha(&self) -> HashMap<&str, PathBuf> {
         self.frames
@@ -127,19 +142,13 @@ pub fn cache_file_name(image_sha: &str, model: &str, mode: &str, settings: &str)
     )
 }
 
-/// Save a feature map (f16) with metadata; `meta` adds to the geometry fields.
-pub fn save_feature_map(
-    path: &Path,
-    fm: &FeatureMap,
-    meta: &HashMap<String, String>,
-) -> Result<()> {
-    let bytes: Vec<u8> = fm
-        .data
-        .iter()
-        .flat_map(|&v| f16::from_f32(v).to_le_bytes())
-        .collect();
-    let view = TensorView::new(Dtype::F16, vec![fm.h, fm.w, fm.dim], &bytes)
-        .map_err(|e| EncoderError::Invalid(format!("feature tensor: {e}")))?;
+fn f16_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter()
+        .flat_map(|&x| f16::from_f32(x).to_le_bytes())
+        .collect()
+}
+
+fn geometry_meta(fm: &FeatureMap, meta: &HashMap<String, String>) -> HashMap<String, String> {
     let mut m = meta.clone();
     m.insert("format".into(), FORMAT.into());
     m.insert("image_width".into(), fm.image_width.to_string());
@@ -150,9 +159,138 @@ pub fn save_feature_map(
         "grid".into(),
         "centre(i,j) = ((j+0.5)*cell_w, (i+0.5)*cell_h) px, row i, column j".into(),
     );
-    let out = safetensors::serialize([("features", view)], Some(m))
+    m
+}
+
+fn write_tensors(
+    path: &Path,
+    tensors: Vec<(&str, TensorView<'_>)>,
+    meta: HashMap<String, String>,
+) -> Result<()> {
+    let out = safetensors::serialize(tensors, Some(meta))
         .map_err(|e| EncoderError::Invalid(format!("serialise {}: {e}", path.display())))?;
     Ok(clipgrasp_core::write_atomic(path, &out)?)
+}
+
+/// Save a feature map (f16) with metadata; `meta` adds to the geometry fields.
+pub fn save_feature_map(
+    path: &Path,
+    fm: &FeatureMap,
+    meta: &HashMap<String, String>,
+) -> Result<()> {
+    let bytes = f16_bytes(&fm.data);
+    let view = TensorView::new(Dtype::F16, vec![fm.h, fm.w, fm.dim], &bytes)
+        .map_err(|e| EncoderError::Invalid(format!("feature tensor: {e}")))?;
+    write_tensors(path, vec![("features", view)], geometry_meta(fm, meta))
+}
+
+/// Save one feature map per level (same grid and dimension), `features` `[L, h, w, D]`.
+pub fn save_feature_levels(
+    path: &Path,
+    levels: &[FeatureMap],
+    meta: &HashMap<String, String>,
+) -> Result<()> {
+    let Some(first) = levels.first() else {
+        return Err(EncoderError::Invalid("no feature level to save".into()));
+    };
+    if let Some(l) = levels
+        .iter()
+        .find(|l| (l.h, l.w, l.dim) != (first.h, first.w, first.dim))
+    {
+        return Err(EncoderError::Invalid(format!(
+            "feature levels of different shapes: {:?} and {:?}",
+            (first.h, first.w, first.dim),
+            (l.h, l.w, l.dim)
+        )));
+    }
+    let data: Vec<f32> = levels.iter().flat_map(|l| l.data.iter().copied()).collect();
+    let bytes = f16_bytes(&data);
+    let view = TensorView::new(
+        Dtype::F16,
+        vec![levels.len(), first.h, first.w, first.dim],
+        &bytes,
+    )
+    .map_err(|e| EncoderError::Invalid(format!("feature tensor: {e}")))?;
+    let mut m = geometry_meta(first, meta);
+    m.insert("levels".into(), levels.len().to_string());
+    write_tensors(path, vec![("features", view)], m)
+}
+
+/// Region features of one image: a table of embeddings and, per level, the table row of
+/// every grid cell (see the module header).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegionFeatures {
+    /// `rows x dim` L2-normalised embeddings.
+    pub table: Vec<f32>,
+    pub dim: usize,
+    /// `levels x h x w` table rows.
+    pub index: Vec<u32>,
+    pub levels: usize,
+    /// The grid geometry (its `data` is empty).
+    pub grid: FeatureMap,
+}
+
+impl RegionFeatures {
+    /// Table rows.
+    pub fn rows(&self) -> usize {
+        self.table.len() / self.dim.max(1)
+    }
+
+    /// The dense map of one level.
+    pub fn level(&self, k: usize) -> Result<FeatureMap> {
+        let cells = self.grid.h * self.grid.w;
+        if k >= self.levels {
+            return Err(EncoderError::Invalid(format!(
+                "level {k} requested of a file with {} levels",
+                self.levels
+            )));
+        }
+        let rows = self.rows();
+        let mut data = Vec::with_capacity(cells * self.dim);
+        for &r in &self.index[k * cells..(k + 1) * cells] {
+            let r = r as usize;
+            if r >= rows {
+                return Err(EncoderError::Invalid(format!(
+                    "index row {r} outside the table of {rows} rows"
+                )));
+            }
+            data.extend_from_slice(&self.table[r * self.dim..(r + 1) * self.dim]);
+        }
+        Ok(FeatureMap {
+            data,
+            dim: self.dim,
+            ..self.grid.clone()
+        })
+    }
+}
+
+/// Save region features: `table` `[R, D]` f16 and `index` `[L, h, w]` u32.
+pub fn save_region_features(
+    path: &Path,
+    rf: &RegionFeatures,
+    meta: &HashMap<String, String>,
+) -> Result<()> {
+    let cells = rf.grid.h * rf.grid.w;
+    if rf.index.len() != rf.levels * cells || !rf.table.len().is_multiple_of(rf.dim.max(1)) {
+        return Err(EncoderError::Invalid(format!(
+            "region features: index of {} values for {} levels of {}x{} cells, table of {} values of dimension {}",
+            rf.index.len(),
+            rf.levels,
+            rf.grid.h,
+            rf.grid.w,
+            rf.table.len(),
+            rf.dim
+        )));
+    }
+    let tb = f16_bytes(&rf.table);
+    let ib: Vec<u8> = rf.index.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let table = TensorView::new(Dtype::F16, vec![rf.rows(), rf.dim], &tb)
+        .map_err(|e| EncoderError::Invalid(format!("table tensor: {e}")))?;
+    let index = TensorView::new(Dtype::U32, vec![rf.levels, rf.grid.h, rf.grid.w], &ib)
+        .map_err(|e| EncoderError::Invalid(format!("index tensor: {e}")))?;
+    let mut m = geometry_meta(&rf.grid, meta);
+    m.insert("levels".into(), rf.levels.to_string());
+    write_tensors(path, vec![("table", table), ("index", index)], m)
 }
 
 /// A feature map read back, with its metadata.
@@ -164,8 +302,39 @@ pub struct LoadedFeatureMap {
     pub meta: HashMap<String, String>,
 }
 
-/// Read a feature-map file written by [`save_feature_map`].
+/// Feature levels read back: one map per level, and the metadata.
+#[derive(Debug, Clone)]
+pub struct LoadedLevels {
+    pub levels: Vec<FeatureMap>,
+    pub meta: HashMap<String, String>,
+}
+
+/// Read the first (or only) level of a feature file (see [`load_feature_levels`]).
 pub fn load_feature_map(path: &Path) -> Result<LoadedFeatureMap> {
+    let mut l = load_feature_levels(path)?;
+    let map = l.levels.swap_remove(0);
+    Ok(LoadedFeatureMap { map, meta: l.meta })
+}
+
+fn floats(t: &TensorView<'_>, what: &str) -> std::result::Result<Vec<f32>, String> {
+    match t.dtype() {
+        Dtype::F16 => Ok(t
+            .data()
+            .chunks_exact(2)
+            .map(|c| f16::from_le_bytes([c[0], c[1]]).to_f32())
+            .collect()),
+        Dtype::F32 => Ok(t
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect()),
+        d => Err(format!("`{what}` has dtype {d:?}, expected F16 or F32")),
+    }
+}
+
+/// Read a feature file in any of its layouts (a map, levels of maps, or a region table with
+/// index maps): one [`FeatureMap`] per level.
+pub fn load_feature_levels(path: &Path) -> Result<LoadedLevels> {
     let bytes = std::fs::read(path).map_err(io_err(path))?;
     let bad = |m: String| EncoderError::Json {
         path: path.to_path_buf(),
@@ -175,48 +344,73 @@ pub fn load_feature_map(path: &Path) -> Result<LoadedFeatureMap> {
         safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
     let meta = md.metadata().clone().unwrap_or_default();
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
-    let t = st
-        .tensor("features")
-        .map_err(|_| bad("no tensor `features`".into()))?;
-    let shape = t.shape().to_vec();
-    if shape.len() != 3 {
-        return Err(bad(format!(
-            "`features` has shape {shape:?}, expected [h, w, D]"
-        )));
-    }
-    let data: Vec<f32> = match t.dtype() {
-        Dtype::F16 => t
-            .data()
-            .chunks_exact(2)
-            .map(|c| f16::from_le_bytes([c[0], c[1]]).to_f32())
-            .collect(),
-        Dtype::F32 => t
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect(),
-        d => {
-            return Err(bad(format!(
-                "`features` has dtype {d:?}, expected F16 or F32"
-            )))
-        }
-    };
     let num = |k: &str| -> Result<f32> {
         meta.get(k)
             .and_then(|v| v.parse::<f32>().ok())
             .ok_or_else(|| bad(format!("metadata `{k}` missing or not a number")))
     };
-    let map = FeatureMap {
-        h: shape[0],
-        w: shape[1],
-        dim: shape[2],
-        data,
-        image_width: num("image_width")? as usize,
-        image_height: num("image_height")? as usize,
-        cell_w: num("cell_w")?,
-        cell_h: num("cell_h")?,
+    let grid = |h: usize, w: usize, dim: usize, data: Vec<f32>| -> Result<FeatureMap> {
+        Ok(FeatureMap {
+            h,
+            w,
+            dim,
+            data,
+            image_width: num("image_width")? as usize,
+            image_height: num("image_height")? as usize,
+            cell_w: num("cell_w")?,
+            cell_h: num("cell_h")?,
+        })
     };
-    Ok(LoadedFeatureMap { map, meta })
+    if let Ok(t) = st.tensor("table") {
+        let ix = st
+            .tensor("index")
+            .map_err(|_| bad("a `table` but no `index` tensor".into()))?;
+        let (ts, is) = (t.shape().to_vec(), ix.shape().to_vec());
+        if ts.len() != 2 || is.len() != 3 || ix.dtype() != Dtype::U32 {
+            return Err(bad(format!(
+                "`table` {ts:?} and `index` {is:?} ({:?}): expected [R, D] and [L, h, w] u32",
+                ix.dtype()
+            )));
+        }
+        let rf = RegionFeatures {
+            table: floats(&t, "table").map_err(bad)?,
+            dim: ts[1],
+            index: ix
+                .data()
+                .chunks_exact(4)
+                .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+            levels: is[0],
+            grid: grid(is[1], is[2], ts[1], Vec::new())?,
+        };
+        if rf.levels == 0 {
+            return Err(bad("`index` has no level".into()));
+        }
+        let levels = (0..rf.levels)
+            .map(|k| rf.level(k).map_err(|e| bad(e.to_string())))
+            .collect::<Result<Vec<_>>>()?;
+        return Ok(LoadedLevels { levels, meta });
+    }
+    let t = st
+        .tensor("features")
+        .map_err(|_| bad("no tensor `features` (nor `table` + `index`)".into()))?;
+    let shape = t.shape().to_vec();
+    let data = floats(&t, "features").map_err(bad)?;
+    let levels = match shape.len() {
+        3 => vec![grid(shape[0], shape[1], shape[2], data)?],
+        4 if shape[0] > 0 => {
+            let per = shape[1] * shape[2] * shape[3];
+            data.chunks_exact(per.max(1))
+                .map(|c| grid(shape[1], shape[2], shape[3], c.to_vec()))
+                .collect::<Result<Vec<_>>>()?
+        }
+        _ => {
+            return Err(bad(format!(
+                "`features` has shape {shape:?}, expected [h, w, D] or [L, h, w, D]"
+            )))
+        }
+    };
+    Ok(LoadedLevels { levels, meta })
 }
 
 #[cfg(test)]
@@ -236,6 +430,7 @@ mod tests {
             grid: GRID_DOC.into(),
             data: dir.path().join("transforms.json"),
             descriptions: None,
+            levels: vec![],
             frames: vec![IndexFrame {
                 file_path: "r_0".into(),
                 image: dir.path().join("r_0.png"),
@@ -282,6 +477,57 @@ mod tests {
         for (a, b) in l.map.data.iter().zip(&fm.data) {
             assert!((a - b).abs() < 1e-3);
         }
+    }
+
+    fn grid(dim: usize, data: Vec<f32>) -> FeatureMap {
+        FeatureMap {
+            h: 1,
+            w: 2,
+            dim,
+            data,
+            image_width: 16,
+            image_height: 8,
+            cell_w: 8.0,
+            cell_h: 8.0,
+        }
+    }
+
+    #[test]
+    fn levels_and_region_tables_roundtrip() {
+        let dir = tempfile::tempdir().unwrap();
+        let meta = HashMap::new();
+        // Two window levels.
+        let a = grid(2, vec![1.0, 0.0, 0.0, 1.0]);
+        let b = grid(2, vec![0.5, 0.5, -0.5, 0.25]);
+        let p = dir.path().join("w.safetensors");
+        save_feature_levels(&p, &[a.clone(), b.clone()], &meta).unwrap();
+        let l = load_feature_levels(&p).unwrap();
+        assert_eq!(l.levels, vec![a.clone(), b.clone()]);
+        assert_eq!(l.meta["levels"], "2");
+        assert_eq!(load_feature_map(&p).unwrap().map, a);
+        // A table of 3 rows; level 0 uses rows 2 and 0, level 1 row 1 twice.
+        let rf = RegionFeatures {
+            table: vec![1.0, 0.0, 0.0, 1.0, 0.5, -0.5],
+            dim: 2,
+            index: vec![2, 0, 1, 1],
+            levels: 2,
+            grid: grid(2, vec![]),
+        };
+        let p = dir.path().join("r.safetensors");
+        save_region_features(&p, &rf, &meta).unwrap();
+        let l = load_feature_levels(&p).unwrap();
+        assert_eq!(l.levels.len(), 2);
+        assert_eq!(l.levels[0].data, vec![0.5, -0.5, 1.0, 0.0]);
+        assert_eq!(l.levels[1].data, vec![0.0, 1.0, 0.0, 1.0]);
+        assert!(rf.level(2).is_err());
+        // An index past the table is refused with the file's name.
+        let bad = RegionFeatures {
+            index: vec![3, 0, 0, 0],
+            ..rf
+        };
+        save_region_features(&p, &bad, &meta).unwrap();
+        let e = load_feature_levels(&p).unwrap_err().to_string();
+        assert!(e.contains("r.safetensors") && e.contains("row 3"), "{e}");
     }
 
     #[test]

@@ -8,8 +8,14 @@
 //! `(c, r)` covers `[c, c+1) x [r, r+1)`. The window covers pixels
 //! `x0 = round(cx - w/2) .. x0 + w` (same for y). **Borders:** pixels outside the image are
 //! replicated from the nearest edge pixel (clamp-to-edge padding), so every window is full size.
-//! **Multi-scale** (LERF-style): one window size per scale, the normalised per-scale features
-//! averaged and normalised again.
+//! **Multi-scale**: one window size per scale, each scale a feature level of its own
+//! ([`Clip::window_levels`]; LERF keeps every scale and picks the best per query), or, with
+//! `average_scales`, the normalised per-scale features averaged and normalised again.
+//!
+//! **Regions** ([`Clip::region_features`]): each region of a proposer's level (see
+//! `regions.rs`) is cropped once (outside pixels blanked, padded to a square), encoded once,
+//! and every cell of the stride grid takes the embedding of the region painted on its centre
+//! pixel; the result is a table of embeddings and index maps ([`RegionFeatures`]).
 //!
 //! **Dense** (MaskCLIP, Zhou et al. 2022): the image is resized so that its shortest side is
 //! `size` and both sides are multiples of the patch size, one forward per image with the
@@ -22,10 +28,12 @@ use image::RgbImage;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::cache::RegionFeatures;
 use crate::error::{EncoderError, Result};
 use crate::load::Clip;
 use crate::model::l2_normalize;
 use crate::preprocess::{normalize_into, normalize_to_slice, resize_bicubic_pil};
+use crate::regions::{paint_level, region_crop, RegionLevel, UNCOVERED};
 
 fn d_window() -> usize {
     40
@@ -49,9 +57,12 @@ pub struct WindowParams {
     /// Grid stride in pixels (default 8).
     #[serde(default = "d_stride")]
     pub stride: usize,
-    /// Several window sides (multi-scale, LERF-style); empty = just `window`.
+    /// Several window sides, one feature level each; empty = just `window`.
     #[serde(default)]
     pub scales: Vec<usize>,
+    /// Average the scales into one level instead (the earlier multi-scale mode).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub average_scales: bool,
     /// Crops per forward pass.
     #[serde(default = "d_batch")]
     pub batch: usize,
@@ -67,6 +78,7 @@ impl Default for WindowParams {
             window: d_window(),
             stride: d_stride(),
             scales: Vec::new(),
+            average_scales: false,
             batch: d_batch(),
             input_size: None,
         }
@@ -83,6 +95,15 @@ impl WindowParams {
         }
     }
 
+    /// Levels the encoder writes: one per scale, or one when averaged.
+    pub fn level_count(&self) -> usize {
+        if self.average_scales {
+            1
+        } else {
+            self.windows().len()
+        }
+    }
+
     fn validate(&self) -> Result<()> {
         if self.stride == 0 || self.batch == 0 || self.windows().contains(&0) {
             return Err(EncoderError::Invalid(format!(
@@ -93,6 +114,55 @@ impl WindowParams {
             )));
         }
         Ok(())
+    }
+}
+
+fn d_region_stride() -> usize {
+    4
+}
+fn d_context() -> f32 {
+    0.1
+}
+fn d_min_side() -> u32 {
+    16
+}
+fn d_fill() -> [u8; 3] {
+    [255, 255, 255]
+}
+
+/// Settings of region encoding (serde defaults).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RegionParams {
+    /// Stride of the cell grid that samples the painted regions (pixels; default 4).
+    #[serde(default = "d_region_stride")]
+    pub stride: usize,
+    /// Margin around a region's box, as a fraction of the box side on each side (default 0.1).
+    #[serde(default = "d_context")]
+    pub context: f32,
+    /// Smallest crop side in pixels (default 16): tiny regions keep some context.
+    #[serde(default = "d_min_side")]
+    pub min_side: u32,
+    /// Colour of the blanked pixels outside the region (default white, the scenes' background).
+    #[serde(default = "d_fill")]
+    pub fill: [u8; 3],
+    /// Crops per forward pass.
+    #[serde(default = "d_batch")]
+    pub batch: usize,
+    /// Model input side for each crop; `None` = the model's `image_size`.
+    #[serde(default)]
+    pub input_size: Option<usize>,
+}
+
+impl Default for RegionParams {
+    fn default() -> Self {
+        Self {
+            stride: d_region_stride(),
+            context: d_context(),
+            min_side: d_min_side(),
+            fill: d_fill(),
+            batch: d_batch(),
+            input_size: None,
+        }
     }
 }
 
@@ -183,13 +253,40 @@ pub fn window_crop(img: &RgbImage, i: usize, j: usize, s: usize, win: usize) -> 
 }
 
 impl Clip {
-    /// Sliding-window feature map of `img` (see the module docs).
+    /// Sliding-window feature map of `img` (see the module docs): one window side, or the
+    /// average of `p.scales`.
     pub fn window_features(
         &self,
         img: &RgbImage,
         p: &WindowParams,
         progress: &dyn Progress,
     ) -> Result<FeatureMap> {
+        let mut maps = self.window_levels(img, p, progress)?;
+        if maps.len() == 1 {
+            return Ok(maps.swap_remove(0));
+        }
+        let mut acc = maps.swap_remove(0);
+        for m in &maps {
+            for (a, v) in acc.data.iter_mut().zip(&m.data) {
+                *a += v;
+            }
+        }
+        let dim = acc.dim;
+        for c in acc.data.chunks_exact_mut(dim) {
+            let nrm = c.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+            c.iter_mut().for_each(|v| *v /= nrm);
+        }
+        Ok(acc)
+    }
+
+    /// One sliding-window feature map per window side of `p.windows()` (the levels of
+    /// multi-scale windows; `average_scales` is ignored here).
+    pub fn window_levels(
+        &self,
+        img: &RgbImage,
+        p: &WindowParams,
+        progress: &dyn Progress,
+    ) -> Result<Vec<FeatureMap>> {
         p.validate()?;
         let (iw, ih) = (img.width() as usize, img.height() as usize);
         let (gh, gw) = (ih / p.stride, iw / p.stride);
@@ -199,63 +296,157 @@ impl Clip {
                 p.stride
             )));
         }
+        let input = self.crop_input(p.input_size)?;
+        let n = gh * gw;
+        let mut maps = Vec::new();
+        for &win in &p.windows() {
+            let data = self.encode_crops(n, p.batch, input, progress, |cell| {
+                window_crop(img, cell / gw, cell % gw, p.stride, win)
+            })?;
+            maps.push(FeatureMap {
+                h: gh,
+                w: gw,
+                dim: self.model.dim(),
+                data,
+                image_width: iw,
+                image_height: ih,
+                cell_w: p.stride as f32,
+                cell_h: p.stride as f32,
+            });
+        }
+        Ok(maps)
+    }
+
+    /// The crop input side: `input` or the model's, a positive multiple of the patch.
+    fn crop_input(&self, input: Option<usize>) -> Result<usize> {
         let vis = &self.model.vision;
-        let input = p.input_size.unwrap_or(vis.image_size);
+        let input = input.unwrap_or(vis.image_size);
         if input == 0 || !input.is_multiple_of(vis.patch) {
             return Err(EncoderError::Invalid(format!(
                 "crop input size {input} must be a positive multiple of the patch size {}",
                 vis.patch
             )));
         }
+        Ok(input)
+    }
+
+    /// Encodes `n` crops made by `crop(k)` in batches: `n x dim` L2-normalised embeddings.
+    fn encode_crops(
+        &self,
+        n: usize,
+        batch: usize,
+        input: usize,
+        progress: &dyn Progress,
+        crop: impl Fn(usize) -> RgbImage + Sync,
+    ) -> Result<Vec<f32>> {
         let dim = self.model.dim();
-        let n = gh * gw;
-        let scales = p.windows();
-        let mut acc = vec![0f32; n * dim];
         let per = 3 * input * input;
         let mean = self.preprocess.mean;
         let std = self.preprocess.std;
-        let mut buf = vec![0f32; p.batch * per];
-        for &win in &scales {
-            let mut start = 0;
-            while start < n {
-                let b = p.batch.min(n - start);
-                buf[..b * per]
-                    .par_chunks_mut(per)
-                    .enumerate()
-                    .for_each(|(k, dst)| {
-                        let cell = start + k;
-                        let crop = window_crop(img, cell / gw, cell % gw, p.stride, win);
-                        let r = if win == input {
-                            crop
-                        } else {
-                            resize_bicubic_pil(&crop, input, input)
-                        };
-                        normalize_to_slice(&r, 0, 0, input, input, &mean, &std, dst);
+        let batch = batch.max(1);
+        let mut out = Vec::with_capacity(n * dim);
+        let mut buf = vec![0f32; batch.min(n.max(1)) * per];
+        let mut start = 0;
+        while start < n {
+            let b = batch.min(n - start);
+            buf[..b * per]
+                .par_chunks_mut(per)
+                .enumerate()
+                .for_each(|(k, dst)| {
+                    let c = crop(start + k);
+                    let r = if c.width() as usize == input && c.height() as usize == input {
+                        c
+                    } else {
+                        resize_bicubic_pil(&c, input, input)
+                    };
+                    normalize_to_slice(&r, 0, 0, input, input, &mean, &std, dst);
+                });
+            let x = Tensor::from_slice(&buf[..b * per], (b, 3, input, input), &Device::Cpu)?;
+            let e: Vec<f32> = l2_normalize(&self.model.vision.forward(&x)?)?
+                .flatten_all()?
+                .to_vec1()?;
+            out.extend_from_slice(&e);
+            progress.advance(b as u64);
+            start += b;
+        }
+        Ok(out)
+    }
+
+    /// Region features of `img` (see the module docs): the regions of every level that the
+    /// centre pixel of some cell of the stride-`p.stride` grid shows are encoded once each.
+    pub fn region_features(
+        &self,
+        img: &RgbImage,
+        levels: &[RegionLevel],
+        p: &RegionParams,
+        progress: &dyn Progress,
+    ) -> Result<RegionFeatures> {
+        let (iw, ih) = (img.width() as usize, img.height() as usize);
+        if p.stride == 0 || p.batch == 0 {
+            return Err(EncoderError::Invalid(format!(
+                "region stride {} and batch {} must be > 0",
+                p.stride, p.batch
+            )));
+        }
+        let (gh, gw) = (ih / p.stride, iw / p.stride);
+        if gh == 0 || gw == 0 || levels.is_empty() {
+            return Err(EncoderError::Invalid(format!(
+                "image {iw}x{ih} with stride {} and {} region levels: nothing to encode",
+                p.stride,
+                levels.len()
+            )));
+        }
+        let input = self.crop_input(p.input_size)?;
+        let cells = gh * gw;
+        let mut index = vec![0u32; levels.len() * cells];
+        // (level, region) of every table row.
+        let mut rows: Vec<(usize, usize)> = Vec::new();
+        for (k, level) in levels.iter().enumerate() {
+            if (level.width as usize, level.height as usize) != (iw, ih) {
+                return Err(EncoderError::Invalid(format!(
+                    "region level {k} is {}x{} for a {iw}x{ih} image",
+                    level.width, level.height
+                )));
+            }
+            let labels = paint_level(level)?;
+            let mut row_of: std::collections::HashMap<u32, u32> = Default::default();
+            for i in 0..gh {
+                for j in 0..gw {
+                    let x = (j * p.stride + p.stride / 2).min(iw - 1);
+                    let y = (i * p.stride + p.stride / 2).min(ih - 1);
+                    let l = labels[y * iw + x];
+                    if l == UNCOVERED {
+                        return Err(EncoderError::Invalid(format!(
+                            "region level {k} of a {iw}x{ih} image has no region"
+                        )));
+                    }
+                    let r = *row_of.entry(l).or_insert_with(|| {
+                        rows.push((k, l as usize));
+                        (rows.len() - 1) as u32
                     });
-                let x = Tensor::from_slice(&buf[..b * per], (b, 3, input, input), &Device::Cpu)?;
-                let e: Vec<f32> = l2_normalize(&vis.forward(&x)?)?.flatten_all()?.to_vec1()?;
-                for (a, v) in acc[start * dim..(start + b) * dim].iter_mut().zip(&e) {
-                    *a += v;
+                    index[k * cells + i * gw + j] = r;
                 }
-                progress.advance(b as u64);
-                start += b;
             }
         }
-        if scales.len() > 1 {
-            for c in acc.chunks_exact_mut(dim) {
-                let nrm = c.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
-                c.iter_mut().for_each(|v| *v /= nrm);
-            }
-        }
-        Ok(FeatureMap {
-            h: gh,
-            w: gw,
-            dim,
-            data: acc,
-            image_width: iw,
-            image_height: ih,
-            cell_w: p.stride as f32,
-            cell_h: p.stride as f32,
+        let table = self.encode_crops(rows.len(), p.batch, input, progress, |r| {
+            let (k, l) = rows[r];
+            region_crop(img, &levels[k].regions[l], p.context, p.min_side, p.fill)
+        })?;
+        Ok(RegionFeatures {
+            table,
+            dim: self.model.dim(),
+            index,
+            levels: levels.len(),
+            grid: FeatureMap {
+                h: gh,
+                w: gw,
+                dim: self.model.dim(),
+                data: Vec::new(),
+                image_width: iw,
+                image_height: ih,
+                cell_w: p.stride as f32,
+                cell_h: p.stride as f32,
+            },
         })
     }
 

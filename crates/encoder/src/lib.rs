@@ -29,12 +29,15 @@ mod tokenizer;
 mod vocab;
 
 pub use cache::{
-    cache_file_name, load_feature_map, save_feature_map, sha256_hex, FeatureIndex, IndexFrame,
-    LoadedFeatureMap, FORMAT as FEATURE_FORMAT, GRID_DOC, INDEX_FILE,
+    cache_file_name, load_feature_levels, load_feature_map, save_feature_levels, save_feature_map,
+    save_region_features, sha256_hex, FeatureIndex, IndexFrame, LoadedFeatureMap, LoadedLevels,
+    RegionFeatures, FORMAT as FEATURE_FORMAT, GRID_DOC, INDEX_FILE,
 };
 pub use config::{Activation, ClipConfig, TextConfig, VisionConfig};
 pub use error::{EncoderError, Result};
-pub use features::{crop_clamped, window_crop, DenseParams, FeatureMap, WindowParams};
+pub use features::{
+    crop_clamped, window_crop, DenseParams, FeatureMap, RegionParams, WindowParams,
+};
 pub use heatmap::{heatmap_overlay, side_by_side, turbo};
 pub use load::Clip;
 pub use model::{l2_normalize, ClipModel, TensorStore};

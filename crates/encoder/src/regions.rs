@@ -178,6 +178,10 @@ pub struct FelzenszwalbParams {
     pub sigma: f32,
     /// Regions smaller than this fraction of the image are merged into a neighbour.
     pub min_fraction: f32,
+    /// Regions covering less than this fraction of their bounding box (the thin rings that
+    /// anti-aliased object outlines become) are dropped; painting gives their pixels to the
+    /// nearest region.
+    pub min_solidity: f32,
 }
 
 impl Default for FelzenszwalbParams {
@@ -186,6 +190,7 @@ impl Default for FelzenszwalbParams {
             scales: vec![100.0, 400.0, 1600.0],
             sigma: 0.8,
             min_fraction: 0.0008,
+            min_solidity: 0.1,
         }
     }
 }
@@ -401,7 +406,17 @@ impl RegionProposer for Felzenszwalb {
             .params
             .scales
             .par_iter()
-            .map(|&k| regions_of_labels(&self.segment(img, k * area_scale.sqrt()), w, h))
+            .map(|&k| {
+                let mut l = regions_of_labels(&self.segment(img, k * area_scale.sqrt()), w, h);
+                let solid = |r: &Region| {
+                    let [x0, y0, x1, y1] = r.bbox;
+                    r.area() as f32 >= self.params.min_solidity * ((x1 - x0) * (y1 - y0)) as f32
+                };
+                if l.regions.iter().any(solid) {
+                    l.regions.retain(solid);
+                }
+                l
+            })
             .collect())
     }
 }
@@ -501,6 +516,35 @@ mod tests {
     }
 
     #[test]
+    fn thin_rings_are_dropped_and_painted_over() {
+        // A grey square with a one-pixel dark outline on white: the outline is a ring whose
+        // area is a small share of its box, dropped; its pixels go to the nearest region.
+        let mut img = RgbImage::from_pixel(64, 64, image::Rgb([255, 255, 255]));
+        for y in 10..50 {
+            for x in 10..50 {
+                let edge = x == 10 || x == 49 || y == 10 || y == 49;
+                img.put_pixel(
+                    x,
+                    y,
+                    image::Rgb(if edge { [0, 0, 0] } else { [128, 128, 128] }),
+                );
+            }
+        }
+        let fh = Felzenszwalb {
+            params: FelzenszwalbParams {
+                scales: vec![100.0],
+                sigma: 0.0,
+                min_fraction: 0.0,
+                min_solidity: 0.1,
+            },
+        };
+        let l = &fh.propose(&img).unwrap()[0];
+        assert_eq!(l.regions.len(), 2, "the ring is gone");
+        let labels = paint_level(l).unwrap();
+        assert!(labels.iter().all(|&x| x != UNCOVERED));
+    }
+
+    #[test]
     fn coarser_levels_merge_a_faint_edge() {
         // Two halves differing by 6 grey levels: the finest k keeps them apart, a huge k merges.
         let img = RgbImage::from_fn(64, 64, |x, _| {
@@ -515,6 +559,7 @@ mod tests {
                 scales: vec![1.0, 100000.0],
                 sigma: 0.0,
                 min_fraction: 0.0,
+                min_solidity: 0.0,
             },
         };
         let levels = fh.propose(&img).unwrap();

@@ -44,6 +44,9 @@ pub struct FeatureRunConfig {
     pub image_sha256: Vec<String>,
     /// The training frames' cameras are re-read from `data`; their count, for checks.
     pub frames: usize,
+    /// Names of the feature levels, finest first (empty: one level).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub levels: Vec<String>,
     pub feature: FeatureConfig,
 }
 
@@ -52,7 +55,8 @@ pub struct LoadedFeature {
     pub config: FeatureRunConfig,
     pub rgb: LoadedRgb,
     pub field: FeatureField,
-    pub pca: Pca,
+    /// One PCA per feature level ([`LoadedFeature::level_channels`]).
+    pub pcas: Vec<Pca>,
     pub occupancy: Occupancy,
     pub feat_step: f32,
 }
@@ -108,13 +112,23 @@ pub fn open_feature(dir: &Path) -> Result<LoadedFeature, FeatureRunError> {
             dir: dir.to_path_buf(),
         });
     }
-    let (field, pca, _) = load_feature_field(&path)?;
-    if pca.dim != config.clip_dim {
+    let (field, pcas, _) = load_feature_field(&path)?;
+    if let Some(pca) = pcas.iter().find(|p| p.dim != config.clip_dim) {
         return Err(FeatureRunError::BadConfig {
             path: path.clone(),
             message: format!(
                 "PCA of {}-dim features but {FEATURE_CONFIG} says {}",
                 pca.dim, config.clip_dim
+            ),
+        });
+    }
+    if !config.levels.is_empty() && config.levels.len() != pcas.len() {
+        return Err(FeatureRunError::BadConfig {
+            path: path.clone(),
+            message: format!(
+                "{} feature levels but {FEATURE_CONFIG} names {}",
+                pcas.len(),
+                config.levels.len()
             ),
         });
     }
@@ -124,10 +138,32 @@ pub fn open_feature(dir: &Path) -> Result<LoadedFeature, FeatureRunError> {
         config,
         rgb,
         field,
-        pca,
+        pcas,
         occupancy,
         feat_step,
     })
+}
+
+impl LoadedFeature {
+    /// Number of feature levels.
+    pub fn level_count(&self) -> usize {
+        self.pcas.len()
+    }
+
+    /// The channel range of level `k` in the field's features.
+    pub fn level_channels(&self, k: usize) -> std::ops::Range<usize> {
+        let start: usize = self.pcas[..k].iter().map(|p| p.components).sum();
+        start..start + self.pcas[k].components
+    }
+
+    /// Name of level `k` (`level-<k>` when the run has no names).
+    pub fn level_name(&self, k: usize) -> String {
+        self.config
+            .levels
+            .get(k)
+            .cloned()
+            .unwrap_or_else(|| format!("level-{k}"))
+    }
 }
 
 /// A rendered feature view: `D` compressed coordinates per pixel (normalised by nothing:

@@ -156,46 +156,70 @@ pub struct FrozenRgb<'a> {
     pub step: f32,
 }
 
-/// Saves the feature field, its PCA and training state.
+fn pca_prefix(level: usize) -> String {
+    if level == 0 {
+        "pca".into()
+    } else {
+        format!("pca{level}")
+    }
+}
+
+/// Saves the feature field, its PCA per feature level (the field's channels are the levels'
+/// compressed coordinates one after the other) and training state.
 pub fn save_feature_field(
     path: &Path,
     f: &FeatureField,
-    pca: &Pca,
+    pcas: &[Pca],
     state: TrainState,
 ) -> Result<(), clipgrasp_core::WriteError> {
     let r = f.geom.res;
     let m = f.geom.aabb.min;
-    let meta: HashMap<String, String> = [
+    let clip_dim = pcas.first().map_or(0, |p| p.dim);
+    let mut meta: HashMap<String, String> = [
         ("format", FEATURE_FORMAT.to_string()),
         ("aabb_min", format!("{} {} {}", m.x, m.y, m.z)),
         ("voxel", f.geom.voxel.to_string()),
         ("dim", f.dim.to_string()),
-        ("clip_dim", pca.dim.to_string()),
+        ("clip_dim", clip_dim.to_string()),
         ("density_shift", f.density_shift.to_string()),
         ("ref_len", f.ref_len.to_string()),
-        ("pca_explained", pca.explained.to_string()),
-        ("pca_scale", pca.scale.to_string()),
+        ("levels", pcas.len().to_string()),
         ("step", state.step.to_string()),
         ("train_seconds", state.train_seconds.to_string()),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
-    checkpoint::write_tensors(
-        path,
-        &[
-            ("params", vec![r[0], r[1], r[2], f.stride()], &f.params),
-            ("background", vec![f.dim], &f.background),
-            ("pca_mean", vec![pca.dim], &pca.mean),
-            ("pca_basis", vec![pca.components, pca.dim], &pca.basis),
-            ("pca_variance", vec![pca.components], &pca.variance),
-        ],
-        meta,
-    )
+    let names: Vec<[String; 3]> = (0..pcas.len())
+        .map(|k| {
+            let p = pca_prefix(k);
+            [
+                format!("{p}_mean"),
+                format!("{p}_basis"),
+                format!("{p}_variance"),
+            ]
+        })
+        .collect();
+    let mut tensors: Vec<(&str, Vec<usize>, &[f32])> = vec![
+        ("params", vec![r[0], r[1], r[2], f.stride()], &f.params),
+        ("background", vec![f.dim], &f.background),
+    ];
+    for (k, (pca, n)) in pcas.iter().zip(&names).enumerate() {
+        let p = pca_prefix(k);
+        meta.insert(format!("{p}_explained"), pca.explained.to_string());
+        meta.insert(format!("{p}_scale"), pca.scale.to_string());
+        meta.insert(format!("{p}_components"), pca.components.to_string());
+        tensors.push((&n[0], vec![pca.dim], &pca.mean));
+        tensors.push((&n[1], vec![pca.components, pca.dim], &pca.basis));
+        tensors.push((&n[2], vec![pca.components], &pca.variance));
+    }
+    checkpoint::write_tensors(path, &tensors, meta)
 }
 
-/// Loads what [`save_feature_field`] wrote.
-pub fn load_feature_field(path: &Path) -> Result<(FeatureField, Pca, TrainState), CheckpointError> {
+/// Loads what [`save_feature_field`] wrote: the field, one PCA per level, the state.
+pub fn load_feature_field(
+    path: &Path,
+) -> Result<(FeatureField, Vec<Pca>, TrainState), CheckpointError> {
     let m = Mapped::open(path)?;
     let (st, meta) = m.parse()?;
     let bad = |msg: String| CheckpointError::Invalid {
@@ -214,6 +238,15 @@ pub fn load_feature_field(path: &Path) -> Result<(FeatureField, Pca, TrainState)
             .ok_or_else(|| bad(format!("metadata `{k}` missing or malformed")))
     };
     let (dim, clip_dim) = (get("dim")? as usize, get("clip_dim")? as usize);
+    let levels = match meta.get("levels") {
+        None => 1,
+        Some(_) => get("levels")? as usize,
+    };
+    if levels == 0 || levels > dim {
+        return Err(bad(format!(
+            "{levels} feature levels for a {dim}-dim field"
+        )));
+    }
     let shape = st
         .tensor("params")
         .map_err(|_| bad("missing tensor `params`".into()))?
@@ -234,21 +267,36 @@ pub fn load_feature_field(path: &Path) -> Result<(FeatureField, Pca, TrainState)
     );
     f.params = m.tensor(&st, "params", &shape)?;
     f.background = m.tensor(&st, "background", &[dim])?;
-    let pca = Pca {
-        dim: clip_dim,
-        components: dim,
-        mean: m.tensor(&st, "pca_mean", &[clip_dim])?,
-        basis: m.tensor(&st, "pca_basis", &[dim, clip_dim])?,
-        variance: m.tensor(&st, "pca_variance", &[dim])?,
-        explained: get("pca_explained")? as f32,
-        scale: get("pca_scale")? as f32,
-    };
+    let mut pcas = Vec::with_capacity(levels);
+    for k in 0..levels {
+        let p = pca_prefix(k);
+        let comps = if levels == 1 {
+            dim
+        } else {
+            get(&format!("{p}_components"))? as usize
+        };
+        pcas.push(Pca {
+            dim: clip_dim,
+            components: comps,
+            mean: m.tensor(&st, &format!("{p}_mean"), &[clip_dim])?,
+            basis: m.tensor(&st, &format!("{p}_basis"), &[comps, clip_dim])?,
+            variance: m.tensor(&st, &format!("{p}_variance"), &[comps])?,
+            explained: get(&format!("{p}_explained"))? as f32,
+            scale: get(&format!("{p}_scale"))? as f32,
+        });
+    }
+    let total: usize = pcas.iter().map(|p| p.components).sum();
+    if total != dim {
+        return Err(bad(format!(
+            "the levels' PCAs keep {total} components but the field has {dim} channels"
+        )));
+    }
     let state = TrainState {
         step: get("step")? as u64,
         train_seconds: get("train_seconds")?,
         stage: 0,
     };
-    Ok((f, pca, state))
+    Ok((f, pcas, state))
 }
 
 /// What one step did.
@@ -264,7 +312,8 @@ pub struct FeatureStepStats {
 pub struct FeatureTrainer<'a> {
     pub cfg: FeatureConfig,
     pub field: FeatureField,
-    pub pca: Pca,
+    /// One PCA per feature level; the field's channels are their coordinates in order.
+    pub pcas: Vec<Pca>,
     pub state: TrainState,
     rgb: FrozenRgb<'a>,
     targets: FeatureTargets,
@@ -282,19 +331,21 @@ impl<'a> FeatureTrainer<'a> {
         cfg: FeatureConfig,
         rgb: FrozenRgb<'a>,
         targets: FeatureTargets,
-        pca: Pca,
+        pcas: Vec<Pca>,
     ) -> Result<Self, FeatureTrainError> {
         cfg.validate()?;
-        if targets.dim != pca.components {
+        let comps: usize = pcas.iter().map(|p| p.components).sum();
+        if pcas.is_empty() || targets.dim != comps {
             return Err(FeatureTrainError::Config(format!(
-                "targets have {} dims but the PCA keeps {}",
-                targets.dim, pca.components
+                "targets have {} dims but the {} level PCAs keep {comps}",
+                targets.dim,
+                pcas.len()
             )));
         }
         let geom = GridGeom::with_points(rgb.field.geom.aabb, cfg.grid_points);
         let shift = shift_for_alpha(cfg.alpha_init, cfg.step_ratio);
-        let field = FeatureField::new(geom, pca.components, shift, geom.voxel);
-        Self::with_field(cfg, rgb, targets, field, pca, TrainState::default())
+        let field = FeatureField::new(geom, comps, shift, geom.voxel);
+        Self::with_field(cfg, rgb, targets, field, pcas, TrainState::default())
     }
 
     /// Continues from `feature.safetensors` (+ `feature_optim.safetensors`) in `run_dir`.
@@ -305,14 +356,14 @@ impl<'a> FeatureTrainer<'a> {
         run_dir: &Path,
     ) -> Result<Self, FeatureTrainError> {
         cfg.validate()?;
-        let (field, pca, state) = load_feature_field(&run_dir.join("feature.safetensors"))?;
+        let (field, pcas, state) = load_feature_field(&run_dir.join("feature.safetensors"))?;
         if targets.dim != field.dim {
             return Err(FeatureTrainError::Config(format!(
                 "targets have {} dims but the saved field {}",
                 targets.dim, field.dim
             )));
         }
-        let mut t = Self::with_field(cfg, rgb, targets, field, pca, state)?;
+        let mut t = Self::with_field(cfg, rgb, targets, field, pcas, state)?;
         let optim = run_dir.join("feature_optim.safetensors");
         if optim.exists() {
             let m = Mapped::open(&optim)?;
@@ -340,7 +391,7 @@ impl<'a> FeatureTrainer<'a> {
         rgb: FrozenRgb<'a>,
         targets: FeatureTargets,
         field: FeatureField,
-        pca: Pca,
+        pcas: Vec<Pca>,
         state: TrainState,
     ) -> Result<Self, FeatureTrainError> {
         let threads = rayon::current_num_threads();
@@ -369,7 +420,7 @@ impl<'a> FeatureTrainer<'a> {
             pool,
             cfg,
             field,
-            pca,
+            pcas,
             state,
             rgb,
             targets,
@@ -495,7 +546,7 @@ impl<'a> FeatureTrainer<'a> {
     /// Writes `feature.safetensors` and `feature_optim.safetensors` atomically.
     pub fn save(&self, run_dir: &Path) -> Result<(), FeatureTrainError> {
         let p = run_dir.join("feature.safetensors");
-        save_feature_field(&p, &self.field, &self.pca, self.state)?;
+        save_feature_field(&p, &self.field, &self.pcas, self.state)?;
         let o = run_dir.join("feature_optim.safetensors");
         let meta = [
             ("step", self.state.step.to_string()),

@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use clipgrasp_core::glam::Vec3;
 use clipgrasp_core::{write_atomic, write_json_atomic, Camera, Progress};
-use clipgrasp_encoder::{DenseParams, WindowParams};
+use clipgrasp_encoder::{DenseParams, RegionParams, WindowParams};
 use clipgrasp_field::{Opacity, RenderedView};
 use clipgrasp_grasp::nalgebra::Point3;
 use clipgrasp_grasp::{score_plan, Calibration, GraspCheck, PickConfig, PickPlanFile};
@@ -23,7 +23,7 @@ use clipgrasp_query::{
 use clipgrasp_synth::{read_scene, view_camera, SceneGt, SynthConfig};
 use serde::{Deserialize, Serialize};
 
-use crate::encode::{EncodeMode, EncodeOptions};
+use crate::encode::{EncodeMode, EncodeOptions, Proposer};
 use crate::error::{create_dir, invalid, Result};
 use crate::train::{Budget, FeatureOptions, RgbOptions};
 
@@ -47,8 +47,13 @@ pub struct DemoOptions {
     pub feature_steps: u64,
     /// A JSON file of `RgbConfig` fields for the radiance field (defaults otherwise).
     pub rgb_config: Option<PathBuf>,
-    /// Encoder mode (window: the paper's sliding window; dense: MaskCLIP).
+    /// Encoder mode (window: the paper's sliding window; dense: MaskCLIP; regions).
     pub mode: EncodeMode,
+    /// Window mode: sides (one level per side), stride, batch.
+    pub window: WindowParams,
+    /// Regions mode: crops and sampling grid, and the proposer.
+    pub regions: RegionParams,
+    pub proposer: Proposer,
 }
 
 impl Default for DemoOptions {
@@ -63,6 +68,17 @@ impl Default for DemoOptions {
             feature_steps: 500,
             rgb_config: None,
             mode: EncodeMode::Window,
+            window: WindowParams {
+                window: 40,
+                stride: 8,
+                batch: 64,
+                ..WindowParams::default()
+            },
+            regions: RegionParams {
+                batch: 64,
+                ..RegionParams::default()
+            },
+            proposer: Proposer::default(),
         }
     }
 }
@@ -89,6 +105,9 @@ pub struct DemoQuery {
     pub kind: String,
     pub text: String,
     pub minus: Option<String>,
+    /// Object-conditioned part query: scored only inside this object.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub within: Option<String>,
     /// Instance ids the query should find (from the scene's ground truth).
     pub targets: Vec<u16>,
     /// The part it should find, for a part query.
@@ -103,8 +122,18 @@ pub fn split_minus(q: &str) -> (String, Option<String>) {
     }
 }
 
+/// "X within Y" as `(X, Some(Y))` (an object-conditioned part query).
+pub fn split_within(q: &str) -> (String, Option<String>) {
+    match q.split_once(" within ") {
+        Some((a, b)) => (a.trim().to_string(), Some(b.trim().to_string())),
+        None => (q.trim().to_string(), None),
+    }
+}
+
 /// The demo's queries of a scene: the first object by colour and class, the second object's
-/// colour alone, and the first part that is not an object's main part.
+/// colour alone, and the first part that is not an object's main part, asked as a user would
+/// ("the handle of a mug") and scored within the object ("a mug", LERF-TOGO's
+/// object-conditioned query).
 pub fn default_queries(gt: &SceneGt) -> Vec<DemoQuery> {
     let article = clipgrasp_synth::with_article;
     let mut v = Vec::new();
@@ -113,6 +142,7 @@ pub fn default_queries(gt: &SceneGt) -> Vec<DemoQuery> {
             kind: "object".into(),
             text: article(&format!("{} {}", o.colour, o.noun)),
             minus: None,
+            within: None,
             targets: gt
                 .objects
                 .iter()
@@ -127,6 +157,7 @@ pub fn default_queries(gt: &SceneGt) -> Vec<DemoQuery> {
             kind: "attribute".into(),
             text: article(&format!("{} object", o.colour)),
             minus: None,
+            within: None,
             targets: gt
                 .objects
                 .iter()
@@ -144,7 +175,8 @@ pub fn default_queries(gt: &SceneGt) -> Vec<DemoQuery> {
         v.push(DemoQuery {
             kind: "part".into(),
             text: format!("the {} of {}", p.name, article(&o.noun)),
-            minus: Some(article(&o.noun)),
+            minus: None,
+            within: Some(article(&o.noun)),
             targets: gt
                 .objects
                 .iter()
@@ -302,14 +334,16 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
     }
     let mut extra = Vec::new();
     for q in &a.queries {
-        let (text, minus) = split_minus(q);
-        if text.is_empty() {
+        let (text, within) = split_within(q);
+        let (text, minus) = split_minus(&text);
+        if text.is_empty() || within.as_deref() == Some("") || minus.as_deref() == Some("") {
             return Err(invalid!("--query {q:?}: empty text"));
         }
         extra.push(DemoQuery {
             kind: "user".into(),
             text,
             minus,
+            within,
             targets: vec![],
             part: None,
         });
@@ -363,14 +397,10 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
             scene: None,
             model: model.clone(),
             mode: a.mode,
-            window: WindowParams {
-                window: 40,
-                stride: 8,
-                scales: vec![],
-                batch: 64,
-                input_size: None,
-            },
+            window: a.window.clone(),
             dense: DenseParams { size: 448 },
+            regions: a.regions.clone(),
+            proposer: a.proposer.clone(),
             out: features.clone(),
         },
         progress,
@@ -449,13 +479,20 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
     create_dir(&qdir)?;
     let mut answered: Vec<(QueryAnswer, Grounding)> = Vec::new();
     for q in &queries {
-        let g = crate::query::ground(&engine, &q.text, q.minus.as_deref(), progress)?;
+        let tq = crate::query::TextQuery {
+            text: q.text.clone(),
+            minus: q.minus.clone(),
+            within: q.within.clone(),
+            level: None,
+        };
+        let g = crate::query::ground(&engine, &tq, progress)?;
         let dir = qdir.join(slug(&q.text));
         create_dir(&dir)?;
         write_json_atomic(&dir.join("grounding.json"), &g)?;
         write_ply(&dir.join("points.ply"), &g.points)?;
         let emb = engine.embed(&q.text, q.minus.as_deref(), &[])?;
-        let scorer = engine.scorer(&emb, Score::Lerf)?;
+        let scorer =
+            engine.scorer_at(&emb, Score::Lerf, g.level.as_ref().map_or(0, |l| l.index))?;
         let mut images = Vec::new();
         for (k, (cam, rgb)) in cams.iter().zip(&renders).enumerate() {
             let scores = engine.heatmap(cam, &scorer, Opacity::Product);
@@ -480,7 +517,9 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
             q.text,
             q.minus
                 .as_ref()
-                .map_or(String::new(), |m| format!(" minus {m:?}")),
+                .map(|m| format!(" minus {m:?}"))
+                .or(q.within.as_ref().map(|w| format!(" within {w:?}")))
+                .unwrap_or_default(),
             g.best.as_ref().map(|b| b.point),
             match hit {
                 Some(true) if !q.targets.is_empty() => " (on the target)",
@@ -698,10 +737,16 @@ fn report_html(
             "<h3>{} &ldquo;{}&rdquo;{}</h3><p>{verdict}; {} clusters, grounding {:.1} ms",
             q.query.kind,
             esc(&q.query.text),
-            q.query.minus.as_ref().map_or(String::new(), |m| format!(
-                " minus &ldquo;{}&rdquo;",
-                esc(m)
-            )),
+            q.query
+                .minus
+                .as_ref()
+                .map(|m| format!(" minus &ldquo;{}&rdquo;", esc(m)))
+                .or(q
+                    .query
+                    .within
+                    .as_ref()
+                    .map(|w| format!(" within &ldquo;{}&rdquo;", esc(w))))
+                .unwrap_or_default(),
             q.clusters,
             q.ground_ms
         );

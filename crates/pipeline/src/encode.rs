@@ -17,9 +17,10 @@ use std::path::{Path, PathBuf};
 
 use clipgrasp_core::Progress;
 use clipgrasp_encoder::{
-    cache_file_name, heatmap_overlay, load_feature_map, save_feature_map, sha256_hex, side_by_side,
-    Clip, DenseParams, FeatureIndex, FeatureMap, IndexFrame, WindowParams, FEATURE_FORMAT,
-    GRID_DOC,
+    cache_file_name, heatmap_overlay, load_feature_map, save_feature_levels, save_feature_map,
+    save_region_features, sha256_hex, side_by_side, Clip, DenseParams, FeatureIndex, FeatureMap,
+    Felzenszwalb, FelzenszwalbParams, IndexFrame, LevelInfo, RegionParams, RegionProposer,
+    WindowParams, FEATURE_FORMAT, GRID_DOC,
 };
 use clipgrasp_synth::{describe_pixel, read_scene, read_view};
 use image::RgbImage;
@@ -37,6 +38,8 @@ pub enum EncodeMode {
     Dense,
     /// Ground truth of a generated scene: the text embeddings of each cell's description.
     Oracle,
+    /// Region proposals (several levels): each region encoded once, painted on its pixels.
+    Regions,
 }
 
 impl EncodeMode {
@@ -46,6 +49,7 @@ impl EncodeMode {
             EncodeMode::Window => "window",
             EncodeMode::Dense => "dense",
             EncodeMode::Oracle => "oracle",
+            EncodeMode::Regions => "regions",
         }
     }
 }
@@ -64,8 +68,34 @@ pub struct EncodeOptions {
     pub window: WindowParams,
     /// Dense mode.
     pub dense: DenseParams,
+    /// Regions mode: crops and the sampling grid.
+    pub regions: RegionParams,
+    /// Regions mode: who proposes the regions.
+    pub proposer: Proposer,
     /// Output folder (feature files + `index.json`).
     pub out: PathBuf,
+}
+
+/// The region proposer of regions mode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum Proposer {
+    /// Graph segmentation at several scales (weight-free, the default).
+    Felzenszwalb(FelzenszwalbParams),
+}
+
+impl Default for Proposer {
+    fn default() -> Self {
+        Proposer::Felzenszwalb(FelzenszwalbParams::default())
+    }
+}
+
+impl Proposer {
+    fn build(&self) -> Result<Box<dyn RegionProposer>> {
+        Ok(match self {
+            Proposer::Felzenszwalb(p) => Box::new(Felzenszwalb { params: p.clone() }),
+        })
+    }
 }
 
 /// What [`encode`] did.
@@ -145,13 +175,36 @@ pub fn encode(o: &EncodeOptions, progress: &dyn Progress) -> Result<EncodeOutcom
         EncodeMode::Dense if o.dense.size == 0 => {
             return Err(invalid!("--dense-size must be > 0"));
         }
+        EncodeMode::Regions if o.regions.stride == 0 || o.regions.batch == 0 => {
+            return Err(invalid!("--stride and --batch must be > 0"));
+        }
         _ => {}
     }
+    let proposer = match o.mode {
+        EncodeMode::Regions => Some(o.proposer.build()?),
+        _ => None,
+    };
     let settings = match o.mode {
         EncodeMode::Window => serde_json::to_value(wp),
+        EncodeMode::Regions => serde_json::to_value(serde_json::json!({
+            "regions": &o.regions,
+            "proposer": &o.proposer,
+        })),
         _ => serde_json::to_value(&o.dense),
     }
     .map_err(|e| invalid!("settings: {e}"))?;
+    let levels: Vec<LevelInfo> = match (o.mode, &proposer) {
+        (EncodeMode::Regions, Some(p)) => p.levels(),
+        (EncodeMode::Window, _) if wp.level_count() > 1 => wp
+            .windows()
+            .iter()
+            .map(|w| LevelInfo {
+                name: format!("window-{w}"),
+                description: format!("{w} px windows"),
+            })
+            .collect(),
+        _ => Vec::new(),
+    };
     let settings_s = settings.to_string();
     let clip = Clip::load(&o.model)?;
     create_dir(&o.out)?;
@@ -185,6 +238,7 @@ pub fn encode(o: &EncodeOptions, progress: &dyn Progress) -> Result<EncodeOutcom
         o.mode.name()
     ));
     let (total, unit) = match o.mode {
+        EncodeMode::Regions => (todo.len() as u64, "images"),
         EncodeMode::Window => {
             let mut n = 0u64;
             for (p, _, _) in &todo {
@@ -200,20 +254,49 @@ pub fn encode(o: &EncodeOptions, progress: &dyn Progress) -> Result<EncodeOutcom
         _ => (todo.len() as u64, "images"),
     };
     progress.begin("encoding", total, unit);
-    for (p, sha, dst) in &todo {
+    let mut regions_total = 0usize;
+    for (done, (p, sha, dst)) in todo.iter().enumerate() {
         let img = load_on_white(p)?;
-        let fm = match o.mode {
-            EncodeMode::Window => clip.window_features(&img, wp, progress)?,
+        let meta = file_meta(&clip.model_id, o.mode, &settings_s, sha, p);
+        match (o.mode, &proposer) {
+            (EncodeMode::Regions, Some(prop)) => {
+                let levels = prop.propose(&img)?;
+                let rf =
+                    clip.region_features(&img, &levels, &o.regions, &clipgrasp_core::Silent)?;
+                progress.advance(1);
+                regions_total += rf.rows();
+                progress.status(&format!(
+                    "{}/{} images, {:.0} regions encoded per image",
+                    done + 1,
+                    todo.len(),
+                    regions_total as f64 / (done + 1) as f64
+                ));
+                save_region_features(dst, &rf, &meta)?;
+            }
+            (EncodeMode::Window, _) if wp.level_count() > 1 => {
+                let maps = clip.window_levels(&img, wp, progress)?;
+                save_feature_levels(dst, &maps, &meta)?;
+            }
+            (EncodeMode::Window, _) => {
+                let fm = clip.window_features(&img, wp, progress)?;
+                save_feature_map(dst, &fm, &meta)?;
+            }
             _ => {
                 let f = clip.dense_features(&img, &o.dense)?;
                 progress.advance(1);
-                f
+                save_feature_map(dst, &f, &meta)?;
             }
-        };
-        let meta = file_meta(&clip.model_id, o.mode, &settings_s, sha, p);
-        save_feature_map(dst, &fm, &meta)?;
+        }
     }
     progress.end();
+    if o.mode == EncodeMode::Regions && !todo.is_empty() {
+        progress.log(&format!(
+            "{regions_total} regions encoded in {} images ({:.0} per image, {} levels)",
+            todo.len(),
+            regions_total as f64 / todo.len() as f64,
+            levels.len()
+        ));
+    }
     let index = FeatureIndex {
         format: FEATURE_FORMAT.into(),
         model: clip.model_id.clone(),
@@ -223,6 +306,7 @@ pub fn encode(o: &EncodeOptions, progress: &dyn Progress) -> Result<EncodeOutcom
         grid: GRID_DOC.into(),
         data: data.to_path_buf(),
         descriptions: None,
+        levels,
         frames: index_frames,
     };
     Ok(EncodeOutcome {
@@ -334,6 +418,7 @@ fn encode_oracle(o: &EncodeOptions, progress: &dyn Progress) -> Result<EncodeOut
         grid: GRID_DOC.into(),
         data: scene_dir.join("transforms.json"),
         descriptions: Some(texts.len()),
+        levels: Vec::new(),
         frames: index_frames,
     };
     Ok(EncodeOutcome {

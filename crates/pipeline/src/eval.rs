@@ -115,6 +115,8 @@ pub struct GroundingEvalOptions {
     pub opacity: Vec<Opacity>,
     /// Text encoder (default: the run's).
     pub model: Option<String>,
+    /// Score every query at this feature level (default: each query chooses).
+    pub level: Option<usize>,
     /// Output JSON (default `<run>/eval_grounding.json`; the markdown goes beside it).
     pub out: Option<PathBuf>,
 }
@@ -129,10 +131,22 @@ pub fn eval_grounding(
         return Err(invalid!("--opacity: give at least one mode"));
     }
     let engine = QueryEngine::open(&o.run, o.model.as_deref())?;
+    if let Some(level) = o.level {
+        let levels = engine.run.level_count();
+        if level >= levels {
+            return Err(clipgrasp_query::QueryError::Level {
+                level,
+                levels,
+                run: o.run.clone(),
+            }
+            .into());
+        }
+    }
     let queries = o.queries.as_deref().map(read_queries).transpose()?;
     let params = EvalParams {
         score: o.score,
         modes: o.opacity.clone(),
+        level: o.level,
         ..EvalParams::default()
     };
     let report = evaluate(&engine, &o.scene, queries, &params, progress)?;

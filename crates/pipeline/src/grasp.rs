@@ -19,6 +19,7 @@ use clipgrasp_grasp::{
 use clipgrasp_query::{Grounding, QueryEngine};
 
 use crate::error::{invalid, read_config, PipelineError, Result};
+use crate::query::TextQuery;
 
 /// Margin (world units) of the best cluster's box when its points become target points.
 pub const TARGET_MARGIN: f64 = 0.01;
@@ -172,28 +173,22 @@ pub fn pick_config(path: Option<&Path>) -> Result<PickConfig> {
     path.map_or(Ok(PickConfig::default()), |p| read_config(p, "PickConfig"))
 }
 
-/// Grounds `text` in the feature field of `run`, for the planner.
-pub fn ground_text(
-    run: &Path,
-    text: &str,
-    minus: Option<&str>,
-    progress: &dyn Progress,
-) -> Result<Grounding> {
+/// Grounds `q` in the feature field of `run`, for the planner.
+pub fn ground_text(run: &Path, q: &TextQuery, progress: &dyn Progress) -> Result<Grounding> {
     let engine = QueryEngine::open(run, None)?;
-    ground_for_grasp(&engine, text, minus, progress)
+    ground_for_grasp(&engine, q, progress)
 }
 
-/// Grounds `text` with an opened run; an error when nothing relevant is found.
+/// Grounds `q` with an opened run; an error when nothing relevant is found.
 pub fn ground_for_grasp(
     engine: &QueryEngine,
-    text: &str,
-    minus: Option<&str>,
+    q: &TextQuery,
     progress: &dyn Progress,
 ) -> Result<Grounding> {
-    let g = crate::query::ground(engine, text, minus, progress)?;
+    let g = crate::query::ground(engine, q, progress)?;
     if g.clusters.is_empty() {
         return Err(PipelineError::NothingFound {
-            query: text.into(),
+            query: q.text.clone(),
             run: engine.dir.clone(),
         });
     }
@@ -226,8 +221,8 @@ pub fn plan(
 pub enum GroundingSource {
     /// A `grounding.json`.
     File(PathBuf),
-    /// A text (minus a text) grounded by the run's feature field.
-    Text { text: String, minus: Option<String> },
+    /// A text query grounded by the run's feature field.
+    Text(TextQuery),
 }
 
 /// `clipgrasp grasp`.
@@ -261,10 +256,8 @@ pub fn grasp(o: &GraspOptions, progress: &dyn Progress) -> Result<PickPlanFile> 
     }
     let grounding = match (&o.grounding, &o.run) {
         (GroundingSource::File(g), _) => Grounding::load(g)?,
-        (GroundingSource::Text { text, minus }, Some(run)) => {
-            ground_text(run, text, minus.as_deref(), progress)?
-        }
-        (GroundingSource::Text { .. }, None) => {
+        (GroundingSource::Text(q), Some(run)) => ground_text(run, q, progress)?,
+        (GroundingSource::Text(_), None) => {
             return Err(invalid!(
                 "a text query needs --run <RUN> with a feature field (or pass --grounding)"
             ))

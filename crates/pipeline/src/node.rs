@@ -28,11 +28,29 @@ pub struct QueryMessage {
     /// A part query's subtracted text ("a mug").
     #[serde(default)]
     pub minus: Option<String>,
+    /// An object-conditioned part query's object ("a mug").
+    #[serde(default)]
+    pub within: Option<String>,
+    /// A forced feature level.
+    #[serde(default)]
+    pub level: Option<usize>,
 }
 
 impl QueryMessage {
-    /// Plain text, or JSON with `query` and optional `minus`; blank texts are refused and a
-    /// blank `minus` is dropped.
+    /// The query to ground.
+    pub fn text_query(&self) -> crate::query::TextQuery {
+        crate::query::TextQuery {
+            text: self.query.clone(),
+            minus: self.minus.clone(),
+            within: self.within.clone(),
+            level: self.level,
+        }
+    }
+}
+
+impl QueryMessage {
+    /// Plain text, or JSON with `query` and optional `minus`, `within`, `level`; blank texts
+    /// are refused and a blank `minus` or `within` is dropped.
     pub fn parse(data: &str) -> Result<Self, String> {
         let t = data.trim();
         if t.starts_with('{') {
@@ -44,6 +62,8 @@ impl QueryMessage {
             return Ok(QueryMessage {
                 query: m.query,
                 minus: m.minus.filter(|s| !s.trim().is_empty()),
+                within: m.within.filter(|s| !s.trim().is_empty()),
+                level: m.level,
             });
         }
         if t.is_empty() {
@@ -52,6 +72,8 @@ impl QueryMessage {
         Ok(QueryMessage {
             query: t.to_string(),
             minus: None,
+            within: None,
+            level: None,
         })
     }
 }
@@ -156,8 +178,11 @@ impl Node {
         let text = &m.query;
         let (name, target) = match &self.grounder {
             Grounder::Names(names) => {
-                if m.minus.is_some() {
-                    return Err("part queries (minus) need --run with a feature field".into());
+                if m.minus.is_some() || m.within.is_some() || m.level.is_some() {
+                    return Err(
+                        "part queries (minus, within) and levels need --run with a feature field"
+                            .into(),
+                    );
                 }
                 let (object, target) = names.ground_truth_target(text, 0.008)?;
                 let name = names
@@ -168,7 +193,7 @@ impl Node {
                 (name, target)
             }
             Grounder::Field(engine) => {
-                let g = crate::grasp::ground_for_grasp(engine, text, m.minus.as_deref(), progress)
+                let g = crate::grasp::ground_for_grasp(engine, &m.text_query(), progress)
                     .map_err(|e| e.to_string())?;
                 let target = target_points(&g, &self.calib, TARGET_MARGIN);
                 if target.is_empty() {
@@ -211,6 +236,8 @@ mod tests {
         let plain = |q: &str| QueryMessage {
             query: q.into(),
             minus: None,
+            within: None,
+            level: None,
         };
         assert_eq!(
             QueryMessage::parse("  the red mug \n"),
@@ -220,9 +247,17 @@ mod tests {
             QueryMessage::parse(r#"{"query": "the handle of a mug", "minus": "a mug"}"#),
             Ok(QueryMessage {
                 query: "the handle of a mug".into(),
-                minus: Some("a mug".into())
+                minus: Some("a mug".into()),
+                within: None,
+                level: None,
             })
         );
+        let within = QueryMessage::parse(
+            r#"{"query": "the handle of a mug", "within": "a mug", "level": 1}"#,
+        )
+        .unwrap();
+        assert_eq!(within.within.as_deref(), Some("a mug"));
+        assert_eq!(within.text_query().level, Some(1));
         assert_eq!(
             QueryMessage::parse(r#"{"query": "a mug", "minus": " "}"#),
             Ok(plain("a mug"))

@@ -17,17 +17,44 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{create_dir, invalid, PipelineError, Result};
 
-/// Grounds `text` (minus `minus`, a part query) in the opened run with the defaults (LERF
-/// score, product opacity) and logs the words the text model never saw in training.
-pub fn ground(
-    engine: &QueryEngine,
-    text: &str,
-    minus: Option<&str>,
-    progress: &dyn Progress,
-) -> Result<Grounding> {
-    warn_unknown_words(engine, std::iter::once(text).chain(minus), progress);
-    let mut req = GroundRequest::new(text);
-    req.minus = minus.map(str::to_string);
+/// A text query as the front ends take it: the text, and optionally the paper's part
+/// difference (`minus`), an object to score within (`within`, LERF-TOGO), a forced level.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TextQuery {
+    pub text: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub minus: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub within: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<usize>,
+}
+
+impl TextQuery {
+    /// Just a text.
+    pub fn new(text: &str) -> Self {
+        Self {
+            text: text.to_string(),
+            ..Self::default()
+        }
+    }
+
+    /// The texts to embed (for the unknown-word warning).
+    pub fn texts(&self) -> impl Iterator<Item = &str> {
+        std::iter::once(self.text.as_str())
+            .chain(self.minus.as_deref())
+            .chain(self.within.as_deref())
+    }
+}
+
+/// Grounds `q` in the opened run with the defaults (LERF score, product opacity) and logs the
+/// words the text model never saw in training.
+pub fn ground(engine: &QueryEngine, q: &TextQuery, progress: &dyn Progress) -> Result<Grounding> {
+    warn_unknown_words(engine, q.texts(), progress);
+    let mut req = GroundRequest::new(&q.text);
+    req.minus = q.minus.clone();
+    req.within = q.within.clone();
+    req.level = q.level;
     Ok(engine.ground(&req)?)
 }
 
@@ -88,6 +115,10 @@ pub struct QueryOptions {
     pub text: String,
     /// Subtract the relevancy of this text (part queries).
     pub minus: Option<String>,
+    /// Object-conditioned: score only inside the grounding of this text.
+    pub within: Option<String>,
+    /// Force a feature level (default: the level of highest relevancy).
+    pub level: Option<usize>,
     /// Negatives of the LERF score (empty: LERF's canonical ones).
     pub negatives: Vec<String>,
     pub opacity: Opacity,
@@ -128,6 +159,11 @@ pub struct QueryTiming {
 pub struct QuerySummary {
     pub query: String,
     pub minus: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub within: Option<String>,
+    /// The feature level scored (runs with several).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<clipgrasp_query::LevelChoice>,
     pub opacity: Opacity,
     pub score: Score,
     pub timing_ms: QueryTiming,
@@ -195,6 +231,9 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
     if o.minus.as_deref().is_some_and(|m| m.trim().is_empty()) {
         return Err(invalid!("empty --minus text"));
     }
+    if o.within.as_deref().is_some_and(|m| m.trim().is_empty()) {
+        return Err(invalid!("empty --within text"));
+    }
     if o.downscale == 0 {
         return Err(invalid!("--downscale must be >= 1"));
     }
@@ -208,11 +247,25 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
     let t_load = Instant::now();
     let engine = QueryEngine::open(&o.run, o.model.as_deref())?;
     let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
+    // Checked before anything is written: a level the run does not have.
+    if let Some(level) = o.level {
+        let levels = engine.run.level_count();
+        if level >= levels {
+            return Err(clipgrasp_query::QueryError::Level {
+                level,
+                levels,
+                run: o.run.clone(),
+            }
+            .into());
+        }
+    }
     let views = select_views(&engine, &o.views, o.transforms.as_deref())?;
     create_dir(&o.out)?;
     warn_unknown_words(
         &engine,
-        std::iter::once(o.text.as_str()).chain(o.minus.as_deref()),
+        std::iter::once(o.text.as_str())
+            .chain(o.minus.as_deref())
+            .chain(o.within.as_deref()),
         progress,
     );
     let req = GroundRequest {
@@ -222,6 +275,8 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
         score: o.score,
         opacity: o.opacity,
         params,
+        level: o.level,
+        within: o.within.clone(),
     };
     // The first grounding of a mode computes the surface cloud (cached in the run folder).
     let t_cloud = Instant::now();
@@ -233,7 +288,7 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
     write_ply(&o.out.join("points.ply"), &g.points)?;
 
     let q = engine.embed(&o.text, o.minus.as_deref(), &o.negatives)?;
-    let scorer = engine.scorer(&q, o.score)?;
+    let scorer = engine.scorer_at(&q, o.score, g.level.as_ref().map_or(0, |l| l.index))?;
     let neutral = match (&o.minus, o.score) {
         (_, Score::Lerf) => Some(0.5),
         (Some(_), Score::Raw) => Some(0.0),
@@ -262,6 +317,8 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
     let summary = QuerySummary {
         query: o.text.clone(),
         minus: o.minus.clone(),
+        within: o.within.clone(),
+        level: g.level.clone(),
         opacity: o.opacity,
         score: o.score,
         timing_ms: QueryTiming {

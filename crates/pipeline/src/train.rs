@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clipgrasp_core::{write_json_atomic, Progress};
-use clipgrasp_encoder::{load_feature_map, sha256_hex, FeatureIndex};
+use clipgrasp_encoder::{load_feature_levels, sha256_hex, FeatureIndex};
 use clipgrasp_field::{
     load_feature_field, open_rgb, read_feature_config, read_run_config, FeatureConfig,
     FeatureRunConfig, FeatureTargets, FeatureTrainer, FrozenRgb, Opacity, Pca, RgbConfig,
@@ -439,10 +439,22 @@ pub fn train_feature(o: &FeatureOptions, progress: &dyn Progress) -> Result<Trai
         }
     }
 
-    // Targets: every cell of every frame's feature map.
+    // Targets: every cell of every frame's feature map, at every level (the levels share
+    // the grid; their raw features are kept apart until each level's PCA is fitted).
     let t_load = Instant::now();
     let by_sha = index.by_sha();
-    let mut raw: Vec<f32> = Vec::new();
+    let levels = index.level_count();
+    if let Some(p) = &prior {
+        if !p.levels.is_empty() && p.levels.len() != levels {
+            return Err(invalid!(
+                "{}: {levels} feature levels but the feature field in {} was trained on {}",
+                o.features.display(),
+                o.out.display(),
+                p.levels.len()
+            ));
+        }
+    }
+    let mut raw: Vec<Vec<f32>> = vec![Vec::new(); levels];
     let mut rays: Vec<TargetRay> = Vec::new();
     let mut cameras = Vec::new();
     for (f, sha) in ds.frames.iter().zip(&shas) {
@@ -455,16 +467,24 @@ pub fn train_feature(o: &FeatureOptions, progress: &dyn Progress) -> Result<Trai
             ));
         };
         let path = o.features.join(file);
-        let fm = load_feature_map(&path)?;
-        if fm.map.dim != index.dim {
+        let fl = load_feature_levels(&path)?;
+        if fl.levels.len() != levels {
+            return Err(invalid!(
+                "{}: {} feature levels, but index.json says {levels}",
+                path.display(),
+                fl.levels.len()
+            ));
+        }
+        let fm = &fl.levels[0];
+        if fl.levels.iter().any(|m| m.dim != index.dim) {
             return Err(invalid!(
                 "{}: features of dimension {}, but index.json says {}",
                 path.display(),
-                fm.map.dim,
+                fm.dim,
                 index.dim
             ));
         }
-        if fm.meta.get("image_sha256") != Some(sha) {
+        if fl.meta.get("image_sha256") != Some(sha) {
             return Err(invalid!(
                 "{}: computed from another image than {}",
                 path.display(),
@@ -472,19 +492,21 @@ pub fn train_feature(o: &FeatureOptions, progress: &dyn Progress) -> Result<Trai
             ));
         }
         let cam = f.camera;
-        let sx = cam.width as f32 / fm.map.image_width.max(1) as f32;
-        let sy = cam.height as f32 / fm.map.image_height.max(1) as f32;
+        let sx = cam.width as f32 / fm.image_width.max(1) as f32;
+        let sy = cam.height as f32 / fm.image_height.max(1) as f32;
         let ci = cameras.len() as u32;
-        for i in 0..fm.map.h {
-            for j in 0..fm.map.w {
-                let (x, y) = fm.map.centre(i, j);
+        for i in 0..fm.h {
+            for j in 0..fm.w {
+                let (x, y) = fm.centre(i, j);
                 rays.push(TargetRay {
                     camera: ci,
                     u: x * sx,
                     v: y * sy,
                 });
-                raw.extend_from_slice(fm.map.cell(i, j));
             }
+        }
+        for (r, m) in raw.iter_mut().zip(&fl.levels) {
+            r.extend_from_slice(&m.data);
         }
         cameras.push(cam);
     }
@@ -507,29 +529,46 @@ pub fn train_feature(o: &FeatureOptions, progress: &dyn Progress) -> Result<Trai
     let field_path = o.out.join("feature.safetensors");
     let has_field = field_path.exists();
     let resuming = prior.is_some() && has_field;
-    let pca = if resuming {
-        load_feature_field(&field_path)?.1
+    let pcas = if resuming {
+        let pcas = load_feature_field(&field_path)?.1;
+        if pcas.len() != levels {
+            return Err(invalid!(
+                "{}: {} feature levels, but the features have {levels}",
+                field_path.display(),
+                pcas.len()
+            ));
+        }
+        pcas
     } else {
         let mut rng = rand::rngs::SmallRng::seed_from_u64(cfg.seed);
         let take = cfg.pca_samples.min(n);
-        let mut sample = Vec::with_capacity(take * dim);
-        for _ in 0..take {
-            let r = rng.random_range(0..n);
-            sample.extend_from_slice(&raw[r * dim..(r + 1) * dim]);
-        }
-        Pca::fit(&sample, dim, cfg.components)?
+        let picks: Vec<usize> = (0..take).map(|_| rng.random_range(0..n)).collect();
+        raw.iter()
+            .map(|r| {
+                let mut sample = Vec::with_capacity(take * dim);
+                for &p in &picks {
+                    sample.extend_from_slice(&r[p * dim..(p + 1) * dim]);
+                }
+                Pca::fit(&sample, dim, cfg.components)
+            })
+            .collect::<std::result::Result<Vec<_>, _>>()?
     };
     let frozen = FrozenRgb {
         field: &rgb.field,
         occupancy: &rgb.occupancy,
         step: rgb.march.step,
     };
-    let d = pca.components;
+    let d: usize = pcas.iter().map(|p| p.components).sum();
     let mut values = vec![0.0f32; n * d];
-    values
-        .par_chunks_mut(d)
-        .zip(raw.par_chunks(dim))
-        .for_each(|(out, x)| pca.encode_into(x, out));
+    let mut offset = 0;
+    for (pca, r) in pcas.iter().zip(&raw) {
+        let c = pca.components;
+        values
+            .par_chunks_mut(d)
+            .zip(r.par_chunks(dim))
+            .for_each(|(out, x)| pca.encode_into(x, &mut out[offset..offset + c]));
+        offset += c;
+    }
     drop(raw);
     let targets = FeatureTargets {
         cameras,
@@ -547,6 +586,7 @@ pub fn train_feature(o: &FeatureOptions, progress: &dyn Progress) -> Result<Trai
         clip_dim: dim,
         image_sha256: shas,
         frames: ds.frames.len(),
+        levels: index.levels.iter().map(|l| l.name.clone()).collect(),
         feature: cfg.clone(),
     };
     create_dir(&o.out)?;
@@ -560,16 +600,17 @@ pub fn train_feature(o: &FeatureOptions, progress: &dyn Progress) -> Result<Trai
         (t, Some(step))
     } else {
         (
-            FeatureTrainer::new(cfg.clone(), frozen, targets, pca)?,
+            FeatureTrainer::new(cfg.clone(), frozen, targets, pcas)?,
             None,
         )
     };
     write_json_atomic(&o.out.join(FEATURE_CONFIG), &run_cfg)?;
     progress.log(&format!(
-        "{} frames, {n} feature rays of {dim} dims -> {} PCA components ({:.1}% of the variance) in {:.1}s; grid {:?}, trained under {} opacity",
+        "{} frames, {n} feature rays of {dim} dims at {} level(s) -> {} PCA components per level ({:.1}% of the variance) in {:.1}s; grid {:?}, trained under {} opacity",
         ds.frames.len(),
-        t.pca.components,
-        100.0 * t.pca.explained,
+        t.pcas.len(),
+        t.pcas[0].components,
+        100.0 * t.pcas.iter().map(|p| p.explained).sum::<f32>() / t.pcas.len() as f32,
         t_load.elapsed().as_secs_f64(),
         t.field.geom.res,
         cfg.train_opacity

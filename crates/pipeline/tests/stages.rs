@@ -98,6 +98,8 @@ fn fixture() -> &'static Fixture {
                 ..WindowParams::default()
             },
             dense: DenseParams::default(),
+            regions: Default::default(),
+            proposer: Default::default(),
             out: root.join("features"),
         };
         let e = encode(&enc, &Silent).expect("encode");
@@ -214,8 +216,12 @@ fn grounding_then_grasp_inside_the_target() {
             .expect("a can");
     let text = format!("a {} can", can.colour);
     let engine = QueryEngine::open(&f.p("run"), None).expect("engine");
-    let g =
-        clipgrasp_pipeline::grasp::ground_for_grasp(&engine, &text, None, &Silent).expect("ground");
+    let g = clipgrasp_pipeline::grasp::ground_for_grasp(
+        &engine,
+        &clipgrasp_pipeline::query::TextQuery::new(&text),
+        &Silent,
+    )
+    .expect("ground");
     let best = g.best.as_ref().expect("best point").point;
     assert!(
         can.obb
@@ -312,4 +318,144 @@ fn ground_truth_grounding_is_typed_and_named() {
     .expect_err("no spout");
     assert!(parts.to_string().contains("parts:"), "{parts}");
     assert!(!Path::new(&f.p("x.json")).exists());
+}
+
+/// Feature levels end to end: multi-scale windows and graph-segmentation regions are written
+/// as levels (regions as a table plus index maps), a feature field is trained on the window
+/// levels, queries choose a level or are forced to one, a level the run lacks is refused
+/// before anything is written, and an object-conditioned query scores only inside its object.
+#[test]
+fn feature_levels_and_object_conditioned_queries() {
+    let f = fixture();
+    let enc = |mode, window: WindowParams, out: &str| EncodeOptions {
+        data: Some(f.p("scene/transforms.json")),
+        scene: None,
+        model: f.p("bow").display().to_string(),
+        mode,
+        window,
+        dense: DenseParams::default(),
+        regions: clipgrasp_encoder::RegionParams {
+            stride: 8,
+            ..Default::default()
+        },
+        proposer: Default::default(),
+        out: f.p(out),
+    };
+    let windows = WindowParams {
+        scales: vec![16, 32],
+        stride: 8,
+        ..WindowParams::default()
+    };
+    encode(&enc(EncodeMode::Window, windows, "feat_levels"), &Silent).expect("window levels");
+    let index = FeatureIndex::read(&f.p("feat_levels")).expect("index");
+    let names: Vec<&str> = index.levels.iter().map(|l| l.name.as_str()).collect();
+    assert_eq!(names, ["window-16", "window-32"]);
+    let file = f.p("feat_levels").join(&index.frames[0].features);
+    let levels = clipgrasp_encoder::load_feature_levels(&file).expect("levels");
+    assert_eq!(levels.levels.len(), 2);
+    assert_eq!((levels.levels[0].h, levels.levels[0].w), (12, 12));
+
+    encode(
+        &enc(EncodeMode::Regions, WindowParams::default(), "feat_regions"),
+        &Silent,
+    )
+    .expect("regions");
+    let index = FeatureIndex::read(&f.p("feat_regions")).expect("index");
+    assert_eq!(index.level_count(), 3);
+    let file = f.p("feat_regions").join(&index.frames[0].features);
+    let st = std::fs::read(&file).expect("file");
+    let st = safetensors::SafeTensors::deserialize(&st).expect("safetensors");
+    let rows = st.tensor("table").expect("a feature table").shape()[0];
+    assert_eq!(st.tensor("index").expect("index maps").shape(), [3, 12, 12]);
+    assert!(rows < 3 * 144, "each region is encoded once: {rows} rows");
+
+    train_feature(
+        &FeatureOptions {
+            features: f.p("feat_levels"),
+            rgb: Some(f.p("run")),
+            out: f.p("run_levels"),
+            budget: Budget {
+                max_steps: Some(40),
+                ..Budget::default()
+            },
+            ..FeatureOptions::default()
+        },
+        &Silent,
+    )
+    .expect("feature field with levels");
+    let engine = QueryEngine::open(&f.p("run_levels"), None).expect("engine");
+    assert_eq!(engine.run.level_count(), 2);
+    assert_eq!(engine.run.level_name(1), "window-32");
+    let ground = |level, within: Option<&str>| {
+        let mut req = clipgrasp_query::GroundRequest::new("a mug");
+        req.level = level;
+        req.within = within.map(str::to_string);
+        engine.ground(&req)
+    };
+    let chosen = ground(None, None).expect("ground").level.expect("a level");
+    assert!(!chosen.forced && chosen.max_relevancy.iter().all(Option::is_some));
+    let best = chosen
+        .max_relevancy
+        .iter()
+        .map(|m| m.unwrap_or(f32::NAN))
+        .collect::<Vec<_>>();
+    assert_eq!(Some(chosen.index), clipgrasp_query::choose_level(&best));
+    let forced = ground(Some(1), None)
+        .expect("ground")
+        .level
+        .expect("a level");
+    assert!(forced.forced && forced.index == 1 && forced.max_relevancy[0].is_none());
+    let e = ground(Some(5), None).expect_err("no level 5");
+    assert!(
+        e.to_string().contains("level 5") && e.to_string().contains("2 level"),
+        "{e}"
+    );
+    // The CLI's query stage refuses it before creating its output folder.
+    let e = clipgrasp_pipeline::query::query(
+        &clipgrasp_pipeline::query::QueryOptions {
+            run: f.p("run_levels"),
+            text: "a mug".into(),
+            minus: None,
+            within: None,
+            level: Some(5),
+            negatives: vec![],
+            opacity: clipgrasp_field::Opacity::Product,
+            score: clipgrasp_query::Score::Lerf,
+            views: clipgrasp_pipeline::query::Views::None,
+            transforms: None,
+            downscale: 1,
+            keep: None,
+            model: None,
+            out: f.p("query_level5"),
+        },
+        &Silent,
+    )
+    .expect_err("no level 5");
+    assert!(e.to_string().contains("level 5"), "{e}");
+    assert!(!f.p("query_level5").exists());
+
+    // Object-conditioned (oracle features, one level): every kept point lies in the box of
+    // the object's grounding, and the best point on the mug.
+    let engine = QueryEngine::open(&f.p("run"), None).expect("engine");
+    let mug =
+        f.gt.objects
+            .iter()
+            .find(|o| o.class == "mug")
+            .expect("a mug");
+    let mut req = clipgrasp_query::GroundRequest::new("the handle of a mug");
+    req.within = Some(format!("a {} mug", mug.colour));
+    let g = engine.ground(&req).expect("ground within");
+    let w = g.within.as_ref().expect("within");
+    let obb = w.obb.as_ref().expect("the object's box");
+    assert!(g
+        .points
+        .iter()
+        .all(|p| obb.contains([p[0], p[1], p[2]], clipgrasp_query::WITHIN_MARGIN)));
+    let best = g.best.as_ref().expect("best").point;
+    assert!(
+        mug.obb
+            .contains(clipgrasp_core::glam::Vec3::from_array(best), 0.01),
+        "best {best:?} off the mug"
+    );
+    assert!(g.level.is_none(), "a one-level run names no level");
 }

@@ -14,7 +14,7 @@ use clipgrasp_field::{
 };
 use serde::{Deserialize, Serialize};
 
-use crate::ground::{ground_points, GroundParams, Grounding, Timing};
+use crate::ground::{ground_points, GroundParams, Grounding, LevelChoice, Timing, WithinOut};
 use crate::relevancy::{QueryEmbeddings, Score, Scorer, CANONICAL_NEGATIVES};
 
 #[derive(Debug, thiserror::Error)]
@@ -36,6 +36,14 @@ pub enum QueryError {
     },
     #[error(transparent)]
     Pca(#[from] PcaError),
+    #[error("level {level} requested, but the feature field of {run} has {levels} level(s) (0..{levels})")]
+    Level {
+        level: usize,
+        levels: usize,
+        run: PathBuf,
+    },
+    #[error("--within {text:?} grounds nothing in {run}: no surface point is relevant to it")]
+    WithinNothing { text: String, run: PathBuf },
 }
 
 /// How surface clouds are extracted (serde defaults).
@@ -70,10 +78,15 @@ pub struct GroundRequest {
     pub score: Score,
     pub opacity: Opacity,
     pub params: GroundParams,
+    /// The feature level to score; `None`: the level where the text is most relevant.
+    pub level: Option<usize>,
+    /// Object-conditioned query (LERF-TOGO): ground this text first and score only the
+    /// surface points inside its best cluster's box.
+    pub within: Option<String>,
 }
 
 impl GroundRequest {
-    /// Defaults: LERF score, product opacity, canonical negatives.
+    /// Defaults: LERF score, product opacity, canonical negatives, level chosen per query.
     pub fn new(text: &str) -> Self {
         Self {
             text: text.to_string(),
@@ -82,8 +95,75 @@ impl GroundRequest {
             score: Score::Lerf,
             opacity: Opacity::Product,
             params: GroundParams::default(),
+            level: None,
+            within: None,
         }
     }
+}
+
+/// Margin (world units) around the box of a `within` object that still counts as inside.
+pub const WITHIN_MARGIN: f64 = 0.01;
+
+/// A query scored on a surface cloud: the chosen level and every point's relevancy (NaN
+/// outside the `within` object).
+#[derive(Clone, Debug)]
+pub struct Scored {
+    pub level: usize,
+    pub scores: Vec<f32>,
+    /// Highest relevancy at each level scored (NaN for levels not scored).
+    pub level_max: Vec<f32>,
+    /// The grounding of the `within` text.
+    pub within: Option<Box<Grounding>>,
+}
+
+/// Masks each level's scores (NaN outside `mask`) and keeps the level of [`choose_level`]:
+/// `(level, its scores, the highest score of every level)` (NaN for levels not given).
+pub fn pick_level(
+    levels: usize,
+    per_level: Vec<(usize, Vec<f32>)>,
+    mask: Option<&[bool]>,
+) -> (usize, Vec<f32>, Vec<f32>) {
+    let mut level_max = vec![f32::NAN; levels];
+    let mut kept: Vec<(usize, Vec<f32>)> = Vec::with_capacity(per_level.len());
+    for (k, mut scores) in per_level {
+        if let Some(m) = mask {
+            for (s, &inside) in scores.iter_mut().zip(m) {
+                if !inside {
+                    *s = f32::NAN;
+                }
+            }
+        }
+        if let Some(slot) = level_max.get_mut(k) {
+            *slot = scores
+                .iter()
+                .copied()
+                .filter(|s| s.is_finite())
+                .fold(f32::NAN, f32::max);
+        }
+        kept.push((k, scores));
+    }
+    let chosen = choose_level(&level_max);
+    let i = kept
+        .iter()
+        .position(|(k, _)| Some(*k) == chosen)
+        .unwrap_or(0);
+    if kept.is_empty() {
+        return (0, Vec::new(), level_max);
+    }
+    let (level, scores) = kept.swap_remove(i);
+    (level, scores, level_max)
+}
+
+/// The level with the highest maximum relevancy (LangSplat's choice); ties and NaNs go to the
+/// finest level. `None` when no level has a finite score.
+pub fn choose_level(level_max: &[f32]) -> Option<usize> {
+    let mut best: Option<usize> = None;
+    for (k, &m) in level_max.iter().enumerate() {
+        if m.is_finite() && best.is_none_or(|b| m > level_max[b]) {
+            best = Some(k);
+        }
+    }
+    best
 }
 
 pub struct QueryEngine {
@@ -186,8 +266,93 @@ impl QueryEngine {
         })
     }
 
+    /// A scorer of the first level (the only one of a one-level run).
     pub fn scorer(&self, q: &QueryEmbeddings, score: Score) -> Result<Scorer, QueryError> {
-        Ok(Scorer::new(&self.run.pca, q, score)?)
+        self.scorer_at(q, score, 0)
+    }
+
+    /// A scorer of feature level `level`.
+    pub fn scorer_at(
+        &self,
+        q: &QueryEmbeddings,
+        score: Score,
+        level: usize,
+    ) -> Result<Scorer, QueryError> {
+        let levels = self.run.level_count();
+        if level >= levels {
+            return Err(QueryError::Level {
+                level,
+                levels,
+                run: self.dir.clone(),
+            });
+        }
+        Ok(Scorer::at_level(
+            &self.run.pcas[level],
+            q,
+            score,
+            self.run.level_channels(level),
+        )?)
+    }
+
+    /// Scores `q` on `cloud` as `req` asks: inside the `within` object only, at the forced
+    /// level or at the level where the query is most relevant.
+    pub fn score_cloud(
+        &self,
+        req: &GroundRequest,
+        q: &QueryEmbeddings,
+        cloud: &SurfaceCloud,
+    ) -> Result<Scored, QueryError> {
+        let levels = self.run.level_count();
+        let candidates: Vec<usize> = match req.level {
+            Some(k) if k < levels => vec![k],
+            Some(level) => {
+                return Err(QueryError::Level {
+                    level,
+                    levels,
+                    run: self.dir.clone(),
+                })
+            }
+            None => (0..levels).collect(),
+        };
+        let (mask, within) = match &req.within {
+            Some(text) => {
+                let object = GroundRequest {
+                    text: text.clone(),
+                    minus: None,
+                    level: None,
+                    within: None,
+                    ..req.clone()
+                };
+                let g = self.ground(&object)?;
+                let nothing = || QueryError::WithinNothing {
+                    text: text.clone(),
+                    run: self.dir.clone(),
+                };
+                let c = g.clusters.first().ok_or_else(nothing)?;
+                let m: Vec<bool> = cloud
+                    .points
+                    .iter()
+                    .map(|p| c.obb.contains(*p, WITHIN_MARGIN))
+                    .collect();
+                if !m.iter().any(|&b| b) {
+                    return Err(nothing());
+                }
+                (Some(m), Some(Box::new(g)))
+            }
+            None => (None, None),
+        };
+        let mut per_level = Vec::with_capacity(candidates.len());
+        for k in candidates {
+            let sc = self.scorer_at(q, req.score, k)?;
+            per_level.push((k, sc.score_all(&cloud.features, cloud.dim)));
+        }
+        let (level, scores, level_max) = pick_level(levels, per_level, mask.as_deref());
+        Ok(Scored {
+            level,
+            scores,
+            level_max,
+            within,
+        })
     }
 
     fn merge_voxel(&self) -> f32 {
@@ -246,26 +411,21 @@ impl QueryEngine {
         let text_ms = t0.elapsed().as_secs_f64() * 1e3;
         let cloud = self.surface_cloud(req.opacity);
         let t1 = Instant::now();
-        let scorer = self.scorer(&q, req.score)?;
-        Ok(self.ground_with(req, &scorer, &cloud, text_ms, t1))
+        let scored = self.score_cloud(req, &q, &cloud)?;
+        Ok(self.ground_scored(req, scored, &cloud, text_ms, t1))
     }
 
-    /// Grounds with an already built scorer on a cloud (for evaluation loops).
-    pub fn ground_with(
+    /// Grounds already scored points (for evaluation loops).
+    pub fn ground_scored(
         &self,
         req: &GroundRequest,
-        scorer: &Scorer,
+        scored: Scored,
         cloud: &SurfaceCloud,
         text_ms: f64,
         t1: Instant,
     ) -> Grounding {
-        let scores = scorer.score_all(&cloud.features, cloud.dim);
-        let g = ground_points(
-            &cloud.points,
-            &scores,
-            &req.params,
-            3.0 * self.merge_voxel(),
-        );
+        let scores = &scored.scores;
+        let g = ground_points(&cloud.points, scores, &req.params, 3.0 * self.merge_voxel());
         let mut kept = g.kept.clone();
         kept.sort_by(|&a, &b| scores[b as usize].total_cmp(&scores[a as usize]));
         kept.truncate(req.params.max_points);
@@ -276,6 +436,7 @@ impl QueryEngine {
                 [p[0], p[1], p[2], scores[i as usize]]
             })
             .collect();
+        let multi = self.run.level_count() > 1;
         Grounding {
             query: req.text.clone(),
             minus: req.minus.clone(),
@@ -297,10 +458,25 @@ impl QueryEngine {
                 ground: t1.elapsed().as_secs_f64() * 1e3,
             },
             ground_truth: None,
+            level: multi.then(|| LevelChoice {
+                index: scored.level,
+                name: self.run.level_name(scored.level),
+                forced: req.level.is_some(),
+                max_relevancy: scored
+                    .level_max
+                    .iter()
+                    .map(|m| m.is_finite().then_some(*m))
+                    .collect(),
+            }),
+            within: scored.within.map(|w| WithinOut {
+                text: w.query.clone(),
+                obb: w.clusters.first().map(|c| c.obb.clone()),
+                best: w.best.clone(),
+            }),
         }
     }
 
-    /// Relevancy of every pixel of `camera` under `mode`.
+    /// Relevancy of every pixel of `camera` under `mode` (the scorer picks the level).
     pub fn heatmap(&self, camera: &Camera, scorer: &Scorer, mode: Opacity) -> Vec<f32> {
         let v = self.run.render_features(camera, mode);
         scorer.score_all(&v.features, v.dim)
@@ -309,5 +485,40 @@ impl QueryEngine {
     /// The RGB render of `camera` (for overlays).
     pub fn render_rgb(&self, camera: &Camera) -> RenderedView {
         self.run.rgb.render(camera)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_level_of_highest_relevancy_wins() {
+        assert_eq!(choose_level(&[0.6, 0.8, 0.7]), Some(1));
+        assert_eq!(choose_level(&[0.8, 0.8]), Some(0), "ties go to the finest");
+        assert_eq!(choose_level(&[f32::NAN, 0.1]), Some(1));
+        assert_eq!(choose_level(&[f32::NAN]), None);
+        assert_eq!(choose_level(&[]), None);
+    }
+
+    #[test]
+    fn within_masks_before_the_level_is_chosen() {
+        // Three points; the object covers points 1 and 2. Level 0 is most relevant at point 0
+        // (outside the object, 0.9), level 1 inside it (0.7 at point 2).
+        let per_level = vec![(0, vec![0.9, 0.5, 0.4]), (1, vec![0.2, 0.6, 0.7])];
+        let (level, scores, max) = pick_level(2, per_level.clone(), None);
+        assert_eq!((level, max), (0, vec![0.9, 0.7]));
+        assert_eq!(scores, vec![0.9, 0.5, 0.4]);
+        let mask = [false, true, true];
+        let (level, scores, max) = pick_level(2, per_level, Some(&mask));
+        assert_eq!(level, 1);
+        assert_eq!(max, vec![0.5, 0.7]);
+        assert!(scores[0].is_nan());
+        assert_eq!(&scores[1..], &[0.6, 0.7]);
+        // A forced level: only it is scored, the others stay NaN.
+        let (level, _, max) = pick_level(3, vec![(2, vec![0.1, 0.3, 0.2])], Some(&mask));
+        assert_eq!(level, 2);
+        assert!(max[0].is_nan() && max[1].is_nan());
+        assert_eq!(max[2], 0.3);
     }
 }

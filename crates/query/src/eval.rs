@@ -6,8 +6,13 @@
 //! - colour + class: "a {colour} {noun}";
 //! - attribute: "a {colour} object", targets the objects of that main colour (objects whose
 //!   accent colour it is are neither positives nor negatives);
-//! - part: "the {part} of a {noun}" minus "a {noun}", targets that part of every object of the
-//!   class.
+//! - part: "the {part} of a {noun}" minus "a {noun}" (the paper's difference), targets that
+//!   part of every object of the class;
+//! - part within: "the {part} of a {noun}" within "a {noun}" (LERF-TOGO's object-conditioned
+//!   query: the part relevancy only inside the grounded object), the same targets.
+//!
+//! Each query is scored at the feature level it chooses (the run's only level, or the level
+//! of highest relevancy); the report names the level per query.
 //!
 //! Metrics:
 //! - 3D localisation: the highest-relevancy surface point lies in a target's oriented box grown
@@ -176,6 +181,8 @@ pub fn ground_truth_grounding(
             views: k,
             pixels_seen: seen,
         }),
+        level: None,
+        within: None,
     })
 }
 
@@ -187,6 +194,7 @@ pub enum QueryKind {
     ColourClass,
     Attribute,
     Part,
+    PartWithin,
 }
 
 /// A target: an object, or one of its parts (global part id).
@@ -203,6 +211,9 @@ pub struct EvalQuery {
     pub text: String,
     #[serde(default)]
     pub minus: Option<String>,
+    /// Object-conditioned: scored only inside the grounding of this text.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub within: Option<String>,
     pub kind: QueryKind,
     pub targets: Vec<TargetRef>,
     /// Objects that count neither as positives nor negatives (attribute queries).
@@ -225,6 +236,9 @@ pub struct EvalParams {
     /// Share of an object's surface points that must be kept for it to be retrieved.
     pub attribute_fraction: f32,
     pub modes: Vec<Opacity>,
+    /// Score every query at this feature level (default: each query chooses its level).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub level: Option<usize>,
 }
 
 impl Default for EvalParams {
@@ -237,21 +251,29 @@ impl Default for EvalParams {
             boundary_px: 2,
             attribute_fraction: 0.25,
             modes: Opacity::ALL.to_vec(),
+            level: None,
         }
     }
 }
 
 /// Prompts derived from a scene's ground truth (deduplicated, in a stable order).
 pub fn derive_queries(gt: &SceneGt) -> Vec<EvalQuery> {
-    let mut by_text: BTreeMap<String, EvalQuery> = BTreeMap::new();
+    let mut by_text: BTreeMap<(QueryKind, String), EvalQuery> = BTreeMap::new();
     let mut add = |text: String, minus: Option<String>, kind, t: TargetRef, ignore: Vec<u16>| {
-        let e = by_text.entry(text.clone()).or_insert_with(|| EvalQuery {
-            text,
-            minus,
-            kind,
-            targets: vec![],
-            ignore,
-        });
+        let within = (kind == QueryKind::PartWithin)
+            .then(|| minus.clone())
+            .flatten();
+        let minus = if within.is_some() { None } else { minus };
+        let e = by_text
+            .entry((kind, text.clone()))
+            .or_insert_with(|| EvalQuery {
+                text,
+                minus,
+                within,
+                kind,
+                targets: vec![],
+                ignore,
+            });
         if !e.targets.contains(&t) {
             e.targets.push(t);
         }
@@ -284,16 +306,19 @@ pub fn derive_queries(gt: &SceneGt) -> Vec<EvalQuery> {
             ignore,
         );
         for p in o.parts.iter().filter(|p| !p.main) {
-            add(
-                format!("the {} of {}", p.name, article(&o.noun)),
-                Some(article(&o.noun)),
-                QueryKind::Part,
-                TargetRef {
-                    instance: o.id,
-                    part: Some(p.id),
-                },
-                vec![],
-            );
+            for kind in [QueryKind::Part, QueryKind::PartWithin] {
+                // PartWithin: the second text is the object to score within.
+                add(
+                    format!("the {} of {}", p.name, article(&o.noun)),
+                    Some(article(&o.noun)),
+                    kind,
+                    TargetRef {
+                        instance: o.id,
+                        part: Some(p.id),
+                    },
+                    vec![],
+                );
+            }
         }
     }
     let mut v: Vec<EvalQuery> = by_text.into_values().collect();
@@ -338,6 +363,12 @@ pub struct QueryResult {
     pub views_2d: usize,
     pub iou: Option<f32>,
     pub ground_ms: f64,
+    /// The `within` text of an object-conditioned query.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub within: Option<String>,
+    /// The feature level scored (runs with several levels).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<String>,
 }
 
 /// Accuracy per query kind (`None` when there was no query of the kind).
@@ -347,6 +378,9 @@ pub struct ByKind {
     pub colour_class: Option<f32>,
     pub attribute: Option<f32>,
     pub part: Option<f32>,
+    /// Object-conditioned part queries.
+    #[serde(default)]
+    pub part_within: Option<f32>,
     pub all: Option<f32>,
 }
 
@@ -400,6 +434,7 @@ fn by_kind(hits: &[(QueryKind, bool)]) -> ByKind {
         colour_class: frac(hits, Some(QueryKind::ColourClass)),
         attribute: frac(hits, Some(QueryKind::Attribute)),
         part: frac(hits, Some(QueryKind::Part)),
+        part_within: frac(hits, Some(QueryKind::PartWithin)),
         all: frac(hits, None),
     }
 }
@@ -504,10 +539,6 @@ pub fn evaluate(
         .iter()
         .map(|q| engine.embed(&q.text, q.minus.as_deref(), &[]))
         .collect::<Result<_, _>>()?;
-    let scorers: Vec<_> = embedded
-        .iter()
-        .map(|e| engine.scorer(e, params.score))
-        .collect::<Result<_, _>>()?;
     let mut modes = Vec::new();
     for &mode in &params.modes {
         let cloud = engine.surface_cloud(mode);
@@ -518,13 +549,31 @@ pub fn evaluate(
         // 3D grounding per query.
         let mut results: Vec<QueryResult> = Vec::new();
         let mut tp_fp_fn = (0usize, 0usize, 0usize);
-        for (q, sc) in queries.iter().zip(&scorers) {
+        // The scorer of each query at the level it chose under this mode (for the 2D maps).
+        let mut scorers = Vec::new();
+        for (q, e) in queries.iter().zip(&embedded) {
             let mut req = GroundRequest::new(&q.text);
             req.minus = q.minus.clone();
+            req.within = q.within.clone();
+            req.level = params.level;
             req.score = params.score;
             req.opacity = mode;
             req.params = params.ground.clone();
-            let g = engine.ground_with(&req, sc, &cloud, 0.0, Instant::now());
+            let t1 = Instant::now();
+            let scored = match engine.score_cloud(&req, e, &cloud) {
+                Ok(s) => s,
+                // A `within` text that grounds nothing is a miss of that query.
+                Err(crate::QueryError::WithinNothing { .. }) => crate::engine::Scored {
+                    level: 0,
+                    scores: vec![f32::NAN; cloud.points.len()],
+                    level_max: vec![],
+                    within: None,
+                },
+                Err(e) => return Err(e.into()),
+            };
+            let sc = engine.scorer_at(e, params.score, scored.level)?;
+            let level = (engine.run.level_count() > 1).then(|| engine.run.level_name(scored.level));
+            let g = engine.ground_scored(&req, scored, &cloud, 0.0, t1);
             let best = g.best.as_ref().map(|b| b.point);
             let hit_3d = best.is_some_and(|p| {
                 q.targets.iter().any(|t| {
@@ -566,7 +615,10 @@ pub fn evaluate(
                 views_2d: 0,
                 iou: None,
                 ground_ms: g.timing_ms.ground,
+                within: q.within.clone(),
+                level,
             });
+            scorers.push(sc);
         }
         // 2D metrics on the test views.
         let mut ious: Vec<Vec<f32>> = vec![vec![]; queries.len()];
@@ -634,11 +686,12 @@ pub fn evaluate(
             queries: results,
         };
         progress.log(&format!(
-            "{mode}: 3D localisation {:.0}% (class {}, colour+class {}, part {}), 2D {:.0}%",
+            "{mode}: 3D localisation {:.0}% (class {}, colour+class {}, part {}, part within {}), 2D {:.0}%",
             100.0 * report.loc_3d.all.unwrap_or(0.0),
             pct(report.loc_3d.class),
             pct(report.loc_3d.colour_class),
             pct(report.loc_3d.part),
+            pct(report.loc_3d.part_within),
             100.0 * report.loc_2d.all.unwrap_or(0.0)
         ));
         modes.push(report);
@@ -666,17 +719,18 @@ pub fn markdown(r: &EvalReport) -> String {
         "Grounding on scene seed {} ({} queries, {} test views), features: {} ({}), score: {}\n\n",
         r.seed, r.queries, r.test_views, r.model, r.encoder_mode, r.params.score
     );
-    s += "| opacity | 3D class | 3D colour+class | 3D attribute | 3D part | 2D loc | mIoU | boundary IoU | attr. P | attr. R | ground ms (mean/max) | heatmap ms |\n";
-    s += "|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+    s += "| opacity | 3D class | 3D colour+class | 3D attribute | 3D part | 3D part (within) | 2D loc | mIoU | boundary IoU | attr. P | attr. R | ground ms (mean/max) | heatmap ms |\n";
+    s += "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
     let f = |v: Option<f32>| v.map_or("-".into(), |v| format!("{v:.2}"));
     for m in &r.modes {
         s += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1}/{:.1} | {:.0} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1}/{:.1} | {:.0} |\n",
             m.opacity,
             pct(m.loc_3d.class),
             pct(m.loc_3d.colour_class),
             pct(m.loc_3d.attribute),
             pct(m.loc_3d.part),
+            pct(m.loc_3d.part_within),
             pct(m.loc_2d.all),
             f(m.miou),
             f(m.boundary_iou),

@@ -149,6 +149,32 @@ pub struct Grounding {
     /// Set for a ground-truth grounding.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ground_truth: Option<GroundTruthSource>,
+    /// The feature level scored, for a run with several.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<LevelChoice>,
+    /// The object an object-conditioned query was scored within.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub within: Option<WithinOut>,
+}
+
+/// Which feature level a grounding scored, and why.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LevelChoice {
+    pub index: usize,
+    pub name: String,
+    /// Forced by the request (`--level`) rather than chosen.
+    pub forced: bool,
+    /// Highest relevancy at each level (null: not scored).
+    pub max_relevancy: Vec<Option<f32>>,
+}
+
+/// The object of an object-conditioned query.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WithinOut {
+    pub text: String,
+    /// The box of its best cluster: points inside it (with a 1 cm margin) were scored.
+    pub obb: Option<ObbOut>,
+    pub best: Option<BestPoint>,
 }
 
 /// Why a `grounding.json` cannot be used, with the file at fault.

@@ -14,7 +14,9 @@ mod ply;
 mod relevancy;
 pub mod testing;
 
-pub use engine::{GroundRequest, QueryEngine, QueryError, SurfaceParams};
+pub use engine::{
+    choose_level, GroundRequest, QueryEngine, QueryError, Scored, SurfaceParams, WITHIN_MARGIN,
+};
 pub use eval::{
     derive_queries, evaluate, ground_truth_grounding, markdown, read_queries, ByKind, EvalError,
     EvalParams, EvalQuery, EvalReport, GtGroundingParams, ModeReport, QueryKind, QueryResult,
@@ -22,7 +24,7 @@ pub use eval::{
 };
 pub use ground::{
     ground_points, BestPoint, ClusterOut, GroundParams, GroundTruthSource, Grounding,
-    GroundingError, ObbOut, Timing,
+    GroundingError, LevelChoice, ObbOut, Timing, WithinOut,
 };
 pub use heatmap::{draw_box, draw_line, draw_text, overlay};
 pub use ply::{ply_bytes, write_ply};

@@ -77,6 +77,8 @@ pub struct Scorer {
     text: Term,
     minus: Option<Term>,
     terms: NormTerms,
+    /// The channels of the scored level in a feature (the whole feature for one level).
+    channels: std::ops::Range<usize>,
 }
 
 /// LERF relevancy from the query cosine and the negatives' cosines.
@@ -88,7 +90,25 @@ pub fn lerf_relevancy(s_query: f32, s_negatives: impl IntoIterator<Item = f32>) 
 }
 
 impl Scorer {
+    /// A scorer of features compressed by `pca` alone (one level).
     pub fn new(pca: &Pca, q: &QueryEmbeddings, score: Score) -> Result<Self, PcaError> {
+        Self::at_level(pca, q, score, 0..pca.components)
+    }
+
+    /// A scorer of the level whose PCA is `pca` and whose coordinates are `channels` of a
+    /// multi-level feature.
+    pub fn at_level(
+        pca: &Pca,
+        q: &QueryEmbeddings,
+        score: Score,
+        channels: std::ops::Range<usize>,
+    ) -> Result<Self, PcaError> {
+        if channels.len() != pca.components {
+            return Err(PcaError::Dim {
+                got: channels.len(),
+                want: pca.components,
+            });
+        }
         let negs = q
             .negatives
             .iter()
@@ -105,12 +125,14 @@ impl Scorer {
             text: term(&q.text)?,
             minus: q.minus.as_deref().map(term).transpose()?,
             terms: pca.norm_terms(),
+            channels,
         })
     }
 
     /// Relevancy of the compressed feature `c`.
     #[inline]
     pub fn score(&self, c: &[f32]) -> f32 {
+        let c = &c[self.channels.clone()];
         let s = self.text.pos.cosine(c, &self.terms);
         let minus = self.minus.as_ref().map(|m| m.pos.cosine(c, &self.terms));
         match self.score {

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Args;
+use clipgrasp_encoder::WindowParams;
 use clipgrasp_pipeline::demo::{demo_scene, run_demo, DemoOptions};
 
 use super::encode::ModeArg;
@@ -18,7 +19,8 @@ pub struct DemoArgs {
     /// CLIP model folder or hub id (default: the bundled compact model).
     #[arg(long)]
     pub model: Option<String>,
-    /// Extra queries; "X minus Y" is a part (difference) query.
+    /// Extra queries; "X minus Y" is a part (difference) query, "X within Y" an
+    /// object-conditioned part query ("the handle of a mug within a mug").
     #[arg(long = "query")]
     pub queries: Vec<String>,
     /// Scene seed.
@@ -33,9 +35,12 @@ pub struct DemoArgs {
     /// Training steps of the feature field.
     #[arg(long, default_value_t = 500)]
     pub feature_steps: u64,
-    /// Encoder: window (the paper's sliding window) or dense (MaskCLIP, faster).
+    /// Encoder: window (the paper's sliding window), dense (MaskCLIP, faster) or regions.
     #[arg(long, value_enum, default_value = "window")]
     pub mode: ModeArg,
+    /// Window mode: window sides, one feature level each, comma separated.
+    #[arg(long, value_delimiter = ',')]
+    pub scales: Vec<usize>,
 }
 
 pub fn run(a: DemoArgs) -> Result<()> {
@@ -49,6 +54,18 @@ pub fn run(a: DemoArgs) -> Result<()> {
         feature_steps: a.feature_steps,
         rgb_config: None,
         mode: a.mode.into(),
+        ..DemoOptions::default()
+    };
+    let o = DemoOptions {
+        window: WindowParams {
+            scales: if a.scales.is_empty() {
+                o.window.scales.clone()
+            } else {
+                a.scales
+            },
+            ..o.window.clone()
+        },
+        ..o
     };
     let done = run_demo(&o, &Bars::new())?;
     println!("{}", clipgrasp_query::markdown(&done.report));

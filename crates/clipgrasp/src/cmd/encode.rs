@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use clipgrasp_encoder::{DenseParams, WindowParams};
-use clipgrasp_pipeline::encode::{encode, heatmap2d, EncodeMode, EncodeOptions};
+use clipgrasp_encoder::{DenseParams, FelzenszwalbParams, RegionParams, WindowParams};
+use clipgrasp_pipeline::encode::{encode, heatmap2d, EncodeMode, EncodeOptions, Proposer};
 
 use crate::progress::Bars;
 
@@ -20,6 +20,17 @@ pub enum ModeArg {
     /// Ground truth of a generated scene (`--scene`): each cell gets the normalised mean of
     /// the text embeddings of its ground-truth description's phrasings.
     Oracle,
+    /// Region proposals at several levels (`--proposer`): each region cropped (outside
+    /// pixels blanked), encoded once and painted on its pixels; one feature level each.
+    Regions,
+}
+
+/// Region proposer of `--mode regions`.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum ProposerArg {
+    /// Felzenszwalb-Huttenlocher graph segmentation at several scales (`--fh-scales`);
+    /// needs no weights.
+    Graph,
 }
 
 impl From<ModeArg> for EncodeMode {
@@ -28,6 +39,7 @@ impl From<ModeArg> for EncodeMode {
             ModeArg::Window => EncodeMode::Window,
             ModeArg::Dense => EncodeMode::Dense,
             ModeArg::Oracle => EncodeMode::Oracle,
+            ModeArg::Regions => EncodeMode::Regions,
         }
     }
 }
@@ -44,18 +56,30 @@ pub struct EncodeArgs {
     /// Model folder (HF layout) or hub id.
     #[arg(long)]
     pub model: String,
-    /// window (paper), dense (MaskCLIP) or oracle (ground truth of a generated scene).
+    /// window (paper), dense (MaskCLIP), regions (region proposals as levels) or oracle
+    /// (ground truth of a generated scene).
     #[arg(long, value_enum, default_value = "window")]
     pub mode: ModeArg,
+    /// Regions mode: the region proposer.
+    #[arg(long, value_enum, default_value = "graph")]
+    pub proposer: ProposerArg,
+    /// Regions mode, graph proposer: the scale k of each level (finest first, for a 256 px
+    /// image), comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "100,400,1600")]
+    pub fh_scales: Vec<f32>,
     /// Window side in pixels.
     #[arg(long, default_value_t = 40)]
     pub window: usize,
-    /// Grid stride in pixels.
-    #[arg(long, default_value_t = 8)]
-    pub stride: usize,
-    /// Multi-scale window sides, comma separated (overrides --window).
+    /// Grid stride in pixels (default: 8 in window mode, 4 in regions mode).
+    #[arg(long)]
+    pub stride: Option<usize>,
+    /// Multi-scale window sides, comma separated (overrides --window): one feature level per
+    /// side, for queries to choose from.
     #[arg(long, value_delimiter = ',')]
     pub scales: Vec<usize>,
+    /// Average the --scales into one level (LERF-style multi-scale average) instead.
+    #[arg(long)]
+    pub average_scales: bool,
     /// Crops per forward pass.
     #[arg(long, default_value_t = 32)]
     pub batch: usize,
@@ -71,6 +95,18 @@ pub struct EncodeArgs {
 }
 
 pub fn run_encode(a: EncodeArgs) -> anyhow::Result<()> {
+    let regions = RegionParams {
+        stride: a.stride.unwrap_or(RegionParams::default().stride),
+        batch: a.batch,
+        input_size: a.input_size,
+        ..RegionParams::default()
+    };
+    let proposer = match a.proposer {
+        ProposerArg::Graph => Proposer::Felzenszwalb(FelzenszwalbParams {
+            scales: a.fh_scales.clone(),
+            ..FelzenszwalbParams::default()
+        }),
+    };
     let o = EncodeOptions {
         data: a.data,
         scene: a.scene,
@@ -78,12 +114,15 @@ pub fn run_encode(a: EncodeArgs) -> anyhow::Result<()> {
         mode: a.mode.into(),
         window: WindowParams {
             window: a.window,
-            stride: a.stride,
+            stride: a.stride.unwrap_or(8),
             scales: a.scales,
+            average_scales: a.average_scales,
             batch: a.batch,
             input_size: a.input_size,
         },
         dense: DenseParams { size: a.dense_size },
+        regions,
+        proposer,
         out: a.out,
     };
     let done = encode(&o, &Bars::new()).with_context(|| format!("encoding with {}", a.model))?;

@@ -39,6 +39,10 @@ pub struct EvalGroundingArgs {
     /// Text encoder (default: the run's).
     #[arg(long)]
     pub model: Option<String>,
+    /// Score every query at this feature level (default: each query chooses the level where
+    /// it is most relevant; the report names it).
+    #[arg(long)]
+    pub level: Option<usize>,
     /// Output JSON (default: `<RUN>/eval_grounding.json`, plus `.md` beside it).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -94,6 +98,7 @@ pub fn run(cmd: EvalCommand) -> Result<()> {
                 score: a.score,
                 opacity: a.opacity,
                 model: a.model,
+                level: a.level,
                 out: a.out,
             };
             let (_, path, md) = eval_grounding(&o, &Bars::new())?;

@@ -4,7 +4,7 @@
 //! ```text
 //! clipgrasp grasp --run <RUN> --grounding <grounding.json> [--calib <calib.json|scene.json>] --out <grasp.json>
 //! clipgrasp grasp --scene-geometry <geom.json> --grounding <grounding.json> --calib <calib.json> --out <grasp.json>
-//! clipgrasp grasp --run <RUN> "<text>" [--minus "<text>"] --out <grasp.json>
+//! clipgrasp grasp --run <RUN> "<text>" [--minus "<text>" | --within "<object>"] [--level K] --out <grasp.json>
 //! ```
 //!
 //! Scene geometry: with `--run`, the σ1 of the run's radiance field (occupancy by opacity per
@@ -17,6 +17,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 use clipgrasp_pipeline::grasp::{grasp, GraspOptions, GroundingSource};
+use clipgrasp_pipeline::query::TextQuery;
 
 use crate::progress::Bars;
 
@@ -29,6 +30,13 @@ pub struct GraspArgs {
     /// Part query: the text whose relevancy is subtracted (with TEXT).
     #[arg(long, requires = "text")]
     minus: Option<String>,
+    /// Object-conditioned part query: score TEXT only inside the grounding of this object
+    /// ("the handle of a mug" --within "a mug").
+    #[arg(long, requires = "text")]
+    within: Option<String>,
+    /// Feature level to score TEXT at (default: the level where it is most relevant).
+    #[arg(long, requires = "text")]
+    level: Option<usize>,
     /// The grounding result (`grounding.json` of `clipgrasp query`, or of `clipgrasp grasp-gt
     /// grounding`).
     #[arg(long)]
@@ -60,10 +68,12 @@ pub struct GraspArgs {
 pub fn run(a: GraspArgs) -> Result<()> {
     let grounding = match (a.grounding, a.text) {
         (Some(g), _) => GroundingSource::File(g),
-        (None, Some(text)) => GroundingSource::Text {
+        (None, Some(text)) => GroundingSource::Text(TextQuery {
             text,
             minus: a.minus,
-        },
+            within: a.within,
+            level: a.level,
+        }),
         (None, None) => anyhow::bail!("pass --grounding <grounding.json> (or a text query)"),
     };
     let o = GraspOptions {

@@ -22,6 +22,14 @@ pub struct QueryArgs {
     /// Subtract the relevancy of this text (part queries: "the handle of a mug" --minus "a mug").
     #[arg(long)]
     pub minus: Option<String>,
+    /// Object-conditioned part query (LERF-TOGO): score the text only inside the grounding of
+    /// this object ("the handle of a mug" --within "a mug").
+    #[arg(long)]
+    pub within: Option<String>,
+    /// Feature level to score at (default: the level where the text is most relevant, as
+    /// LangSplat; a run trained on one level has only level 0).
+    #[arg(long)]
+    pub level: Option<usize>,
     /// Negatives of the LERF score, comma separated (default: object,things,stuff,texture).
     #[arg(long, value_delimiter = ',')]
     pub negatives: Vec<String>,
@@ -59,6 +67,8 @@ pub fn run(a: QueryArgs) -> Result<()> {
         run: a.run,
         text: a.text,
         minus: a.minus,
+        within: a.within,
+        level: a.level,
         negatives: a.negatives,
         opacity: a.opacity,
         score: a.score,
