@@ -48,6 +48,26 @@ pub enum EncoderError {
         /// The shape in the checkpoint.
         found: Vec<usize>,
     },
+    /// A tensor of a weights file has a shape other than the architecture needs.
+    #[error("{path}: tensor {name}: expected shape {expected:?}, found {found:?}")]
+    WeightShape {
+        /// The weights file.
+        path: PathBuf,
+        /// The tensor name.
+        name: String,
+        /// The shape the architecture needs.
+        expected: Vec<usize>,
+        /// The shape in the file.
+        found: Vec<usize>,
+    },
+    /// A weights file that cannot be used (not safetensors, another model variant, ...).
+    #[error("{path}: {msg}")]
+    Weights {
+        /// The weights file.
+        path: PathBuf,
+        /// What is wrong with it.
+        msg: String,
+    },
     /// A config value is unusable.
     #[error("config: {0}")]
     Config(String),

@@ -15,6 +15,7 @@
 //! - `heatmap`: the turbo colour map and 2D relevancy overlays.
 //! - `regions`: region proposals behind one interface ([`RegionProposer`], levels fine to
 //!   coarse), the weight-free graph segmentation ([`Felzenszwalb`]), painting and crops.
+//! - `sam`: SAM's automatic masks as three region levels, subpart / part / whole ([`SamProposer`]).
 
 mod cache;
 mod config;
@@ -25,6 +26,7 @@ mod load;
 mod model;
 pub mod preprocess;
 mod regions;
+mod sam;
 mod tokenizer;
 mod vocab;
 
@@ -42,5 +44,6 @@ pub use regions::{
     paint_level, region_crop, regions_of_labels, Felzenszwalb, FelzenszwalbParams, LevelInfo,
     Region, RegionLevel, RegionProposer, UNCOVERED,
 };
+pub use sam::{SamParams, SamProposer, SamVariant};
 pub use tokenizer::ClipTokenizer;
 pub use vocab::{text_words, unknown_words_in, TRAINING_WORDS_FILE};
