@@ -389,7 +389,9 @@ impl RegionProposer for Felzenszwalb {
         if w == 0 || h == 0 {
             return Err(EncoderError::Invalid(format!("image is {w}x{h}")));
         }
-        if self.params.scales.is_empty() || self.params.scales.iter().any(|k| !(*k > 0.0)) {
+        if self.params.scales.is_empty()
+            || self.params.scales.iter().any(|k| k.is_nan() || *k <= 0.0)
+        {
             return Err(EncoderError::Invalid(format!(
                 "graph segmentation scales {:?} must be > 0 (and at least one)",
                 self.params.scales
@@ -407,6 +409,7 @@ impl RegionProposer for Felzenszwalb {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

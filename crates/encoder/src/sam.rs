@@ -36,12 +36,12 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use candle_core::{DType, Device, Shape, Tensor};
+use candle_core::{DType, Device, IndexOp, Module, Shape, Tensor};
 use candle_nn::var_builder::SimpleBackend;
 use candle_nn::{VarBuilder, VarMap};
-use candle_transformers::models::segment_anything::mask_decoder::MaskDecoder;
 use candle_transformers::models::segment_anything::prompt_encoder::PromptEncoder;
 use candle_transformers::models::segment_anything::sam::Sam;
+use candle_transformers::models::segment_anything::transformer::TwoWayTransformer;
 use image::RgbImage;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -143,7 +143,10 @@ impl SamVariant {
 }
 
 /// A `VarBuilder` backend that hands out zero-stride zeros and notes what was asked for.
-struct Recorder(Arc<Mutex<Vec<(String, Vec<usize>)>>>);
+/// Tensor names and shapes, in the order asked for.
+type Asked = Arc<Mutex<Vec<(String, Vec<usize>)>>>;
+
+struct Recorder(Asked);
 
 impl SimpleBackend for Recorder {
     fn get(
@@ -249,7 +252,7 @@ impl SamParams {
                 return bad(what, format!("{v} (must be finite)"));
             }
         }
-        if !(self.stability_score_offset >= 0.0 && self.stability_score_offset.is_finite()) {
+        if !self.stability_score_offset.is_finite() || self.stability_score_offset < 0.0 {
             return bad(
                 "stability_score_offset",
                 format!("{} (must be >= 0)", self.stability_score_offset),
@@ -265,12 +268,173 @@ impl SamParams {
     }
 }
 
+/// SAM's mask decoder, computed as the reference `MaskDecoder` does (candle's
+/// `TwoWayTransformer`; the same tensors as candle's `MaskDecoder`), with two differences from
+/// candle's: the stride-2 transposed convolutions of the output upscaling are matrix products
+/// (candle 0.11's CPU `conv_transpose2d` is a direct loop and made the decoder several times
+/// slower), and the upscaling's GELU is the exact (erf) one of the reference, where candle's
+/// `Tensor::gelu` is the tanh approximation.
+#[derive(Debug)]
+pub(crate) struct FastMaskDecoder {
+    /// iou token then the 4 mask tokens, (5, dim).
+    output_tokens: Tensor,
+    iou_head: Vec<candle_nn::Linear>,
+    /// (dim, 4 * dim/4): columns (i, j, out) of the first 2x2 stride-2 transposed conv.
+    up1: Tensor,
+    up1_bias: Tensor,
+    up_norm: candle_nn::LayerNorm,
+    /// (dim/4, 4 * dim/8), as `up1`.
+    up2: Tensor,
+    up2_bias: Tensor,
+    hypernetworks: Vec<Vec<candle_nn::Linear>>,
+    transformer: TwoWayTransformer,
+}
+
+fn mlp(
+    vb: VarBuilder,
+    input: usize,
+    hidden: usize,
+    out: usize,
+    depth: usize,
+) -> candle_core::Result<Vec<candle_nn::Linear>> {
+    (0..depth)
+        .map(|i| {
+            let a = if i == 0 { input } else { hidden };
+            let b = if i + 1 == depth { out } else { hidden };
+            candle_nn::linear(a, b, vb.pp("layers").pp(i))
+        })
+        .collect()
+}
+
+fn run_mlp(layers: &[candle_nn::Linear], x: &Tensor) -> candle_core::Result<Tensor> {
+    let mut x = x.clone();
+    for (i, l) in layers.iter().enumerate() {
+        x = l.forward(&x)?;
+        if i + 1 < layers.len() {
+            x = x.relu()?;
+        }
+    }
+    Ok(x)
+}
+
+/// A 2x2 stride-2 transposed-conv weight (in, out, 2, 2) as a matrix (in, 4 * out), columns
+/// ordered (i, j, out).
+fn up_matrix(w: Tensor) -> candle_core::Result<Tensor> {
+    let (cin, cout, _, _) = w.dims4()?;
+    w.permute((0, 2, 3, 1))?.reshape((cin, 4 * cout))
+}
+
+impl FastMaskDecoder {
+    /// `dim`: the transformer's width (256 in SAM); `iou_hidden`: the IoU head's width.
+    pub(crate) fn new(dim: usize, iou_hidden: usize, vb: VarBuilder) -> candle_core::Result<Self> {
+        let (d4, d8) = (dim / 4, dim / 8);
+        let iou_token = vb.get((1, dim), "iou_token.weight")?;
+        let mask_tokens = vb.get((LEVELS + 1, dim), "mask_tokens.weight")?;
+        let output_tokens = Tensor::cat(&[&iou_token, &mask_tokens], 0)?;
+        let iou_head = mlp(vb.pp("iou_prediction_head"), dim, iou_hidden, LEVELS + 1, 3)?;
+        let up1 = up_matrix(vb.get((dim, d4, 2, 2), "output_upscaling.0.weight")?)?;
+        let up1_bias = vb.get(d4, "output_upscaling.0.bias")?;
+        let up_norm = candle_nn::LayerNorm::new(
+            vb.get(d4, "output_upscaling.1.weight")?,
+            vb.get(d4, "output_upscaling.1.bias")?,
+            1e-6,
+        );
+        let up2 = up_matrix(vb.get((d4, d8, 2, 2), "output_upscaling.3.weight")?)?;
+        let up2_bias = vb.get(d8, "output_upscaling.3.bias")?;
+        let hypernetworks = (0..=LEVELS)
+            .map(|i| mlp(vb.pp("output_hypernetworks_mlps").pp(i), dim, dim, d8, 3))
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let transformer = TwoWayTransformer::new(2, dim, 8, 2048, vb.pp("transformer"))?;
+        Ok(Self {
+            output_tokens,
+            iou_head,
+            up1,
+            up1_bias,
+            up_norm,
+            up2,
+            up2_bias,
+            hypernetworks,
+            transformer,
+        })
+    }
+
+    /// The multimask outputs for a batch of prompts: mask logits `(b, 3, 4h, 4w)` row-major
+    /// and predicted IoUs `(b, 3)`, from the image embedding `(1, dim, h, w)`, its positional
+    /// encoding `(1, dim, h, w)`, sparse prompt embeddings `(b, n, dim)` and the dense one
+    /// `(1, dim, h, w)`.
+    pub(crate) fn forward_multimask(
+        &self,
+        image: &Tensor,
+        image_pe: &Tensor,
+        sparse: &Tensor,
+        dense: &Tensor,
+    ) -> candle_core::Result<(Vec<f32>, Vec<f32>)> {
+        let (b, _, _) = sparse.dims3()?;
+        let (_, dim, h, w) = image.dims4()?;
+        let (t, _) = self.output_tokens.dims2()?;
+        let tokens = self.output_tokens.unsqueeze(0)?.broadcast_as((b, t, dim))?;
+        let tokens = Tensor::cat(&[&tokens.contiguous()?, sparse], 1)?;
+        let src = image
+            .broadcast_as((b, dim, h, w))?
+            .broadcast_add(dense)?
+            .contiguous()?;
+        let pos = image_pe.broadcast_as((b, dim, h, w))?.contiguous()?;
+        let (hs, keys) = self.transformer.forward(&src, &pos, &tokens)?;
+        // keys: (b, h*w, dim), pixels row-major: the upscaling as two matrix products.
+        let (d4, d8) = (self.up1_bias.dim(0)?, self.up2_bias.dim(0)?);
+        let x = keys.reshape((b * h * w, dim))?.matmul(&self.up1)?;
+        let x = x
+            .reshape((b * h * w * 4, d4))?
+            .broadcast_add(&self.up1_bias)?;
+        let x = self.up_norm.forward(&x)?.gelu_erf()?;
+        let x = x.matmul(&self.up2)?;
+        let x = x
+            .reshape((b * h * w * 16, d8))?
+            .broadcast_add(&self.up2_bias)?
+            .gelu_erf()?
+            .reshape((b, h * w * 16, d8))?;
+        let hyper = (1..=LEVELS)
+            .map(|i| run_mlp(&self.hypernetworks[i], &hs.i((.., i + 1))?))
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let hyper = Tensor::stack(&hyper, 2)?; // (b, d8, 3)
+                                               // (b, h*w*16, 3); rows (y, x, i1, j1, i2, j2) for pixel (4y + 2 i1 + i2, 4x + 2 j1 + j2).
+        let m = x.matmul(&hyper)?.flatten_all()?.to_vec1::<f32>()?;
+        let (oh, ow) = (4 * h, 4 * w);
+        let mut masks = vec![0f32; b * LEVELS * oh * ow];
+        let mut r = 0;
+        for bi in 0..b {
+            for y in 0..h {
+                for x in 0..w {
+                    for i1 in 0..2 {
+                        for j1 in 0..2 {
+                            for i2 in 0..2 {
+                                for j2 in 0..2 {
+                                    let (py, px) = (4 * y + 2 * i1 + i2, 4 * x + 2 * j1 + j2);
+                                    for k in 0..LEVELS {
+                                        masks[((bi * LEVELS + k) * oh + py) * ow + px] = m[r + k];
+                                    }
+                                    r += LEVELS;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let iou = run_mlp(&self.iou_head, &hs.i((.., 0))?)?
+            .narrow(1, 1, LEVELS)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        Ok((masks, iou))
+    }
+}
+
 /// The loaded network.
 #[derive(Debug)]
 struct Model {
     sam: Sam,
     prompt: PromptEncoder,
-    decoder: MaskDecoder,
+    decoder: FastMaskDecoder,
     /// The prompt encoder's positional encoding of the embedding grid, (1, 256, 64, 64).
     dense_pe: Tensor,
 }
@@ -407,8 +571,7 @@ impl SamProposer {
             vb.pp("prompt_encoder"),
         )
         .map_err(wrap)?;
-        let decoder =
-            MaskDecoder::new(PROMPT_DIM, LEVELS, 3, 256, vb.pp("mask_decoder")).map_err(wrap)?;
+        let decoder = FastMaskDecoder::new(PROMPT_DIM, 256, vb.pp("mask_decoder")).map_err(wrap)?;
         let dense_pe = prompt.get_dense_pe().map_err(wrap)?;
         Ok(Self {
             params: params.clone(),
@@ -484,12 +647,12 @@ impl SamProposer {
     /// steps 3 and 4).
     fn candidate(&self, low: &[f32], iou: f32, g: &Geometry) -> Option<Candidate> {
         let p = &self.params;
-        if p.pred_iou_thresh > 0.0 && !(iou > p.pred_iou_thresh) {
+        if p.pred_iou_thresh > 0.0 && (iou.is_nan() || iou <= p.pred_iou_thresh) {
             return None;
         }
         let logits = g.upsample(low);
         let stability = stability_score(&logits, p.mask_threshold, p.stability_score_offset);
-        if p.stability_score_thresh > 0.0 && !(stability >= p.stability_score_thresh) {
+        if p.stability_score_thresh > 0.0 && stability < p.stability_score_thresh {
             return None;
         }
         let w = g.w;
@@ -651,6 +814,9 @@ fn resample(
     out
 }
 
+/// Per output index of one axis: two source indices and the second's weight.
+type Table = Vec<(usize, usize, f32)>;
+
 /// How low-resolution masks map to the image: 256 -> 1024 (cropped to the resized image),
 /// then resized image -> image.
 struct Geometry {
@@ -660,7 +826,7 @@ struct Geometry {
     x1: Vec<(usize, usize, f32)>,
     y1: Vec<(usize, usize, f32)>,
     /// None when the resized image is the image.
-    second: Option<(Vec<(usize, usize, f32)>, Vec<(usize, usize, f32)>)>,
+    second: Option<(Table, Table)>,
 }
 
 impl Geometry {
@@ -822,11 +988,9 @@ impl RegionProposer for SamProposer {
             let labels = Tensor::ones((b, 1), DType::F32, &dev)?;
             let m = &self.model;
             let (sparse, dense) = m.prompt.forward(Some((&coords, &labels)), None, None)?;
-            let (masks, iou) = m
-                .decoder
-                .forward(&embedding, &m.dense_pe, &sparse, &dense, true)?;
-            let masks = masks.flatten_all()?.to_vec1::<f32>()?;
-            let iou = iou.flatten_all()?.to_vec1::<f32>()?;
+            let (masks, iou) =
+                m.decoder
+                    .forward_multimask(&embedding, &m.dense_pe, &sparse, &dense)?;
             if masks.len() != b * LEVELS * plane || iou.len() != b * LEVELS {
                 return Err(EncoderError::Invalid(format!(
                     "SAM mask decoder gave {} mask values and {} IoUs for {b} points",
@@ -934,5 +1098,39 @@ mod tests {
             assert_eq!((r.width(), r.height()), (w as u32, h as u32));
             assert!(r.pixels().all(|p| p.0 == [200, 17, 90]));
         }
+    }
+
+    #[test]
+    fn fast_mask_decoder_matches_the_reference() {
+        // Fixture and sizes: fixtures/sam/make_decoder_fixture.py (dim 64, grid 16, input 256).
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("fixtures/sam/decoder_fixture.safetensors");
+        let fx = candle_core::safetensors::load(&path, &Device::Cpu).unwrap();
+        let vb = VarBuilder::from_tensors(fx.clone(), DType::F32, &Device::Cpu);
+        let prompt =
+            PromptEncoder::new(64, (16, 16), (256, 256), 16, vb.pp("prompt_encoder")).unwrap();
+        let decoder = FastMaskDecoder::new(64, 64, vb.pp("mask_decoder")).unwrap();
+        let (sparse, dense) = prompt
+            .forward(Some((&fx["in.points"], &fx["in.labels"])), None, None)
+            .unwrap();
+        let pe = prompt.get_dense_pe().unwrap();
+        let (masks, iou) = decoder
+            .forward_multimask(&fx["in.image_embeddings"], &pe, &sparse, &dense)
+            .unwrap();
+        let cmp = |ours: &[f32], key: &str| {
+            let theirs = fx[key].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            assert_eq!(ours.len(), theirs.len(), "{key}");
+            let d = ours
+                .iter()
+                .zip(&theirs)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0f32, f32::max);
+            let scale = theirs.iter().map(|v| v.abs()).fold(0f32, f32::max);
+            println!("fast decoder {key}: max |diff| {d:.3e} (max |ref| {scale:.3})");
+            d <= 1e-4 * scale.max(1.0)
+        };
+        // The reference as shipped (exact GELU): tight.
+        assert!(cmp(&masks, "out.masks_multi"));
+        assert!(cmp(&iou, "out.iou_multi"));
     }
 }
