@@ -7,8 +7,11 @@
 //! [`SamProposer`]: output 0 is level "subpart", 1 "part", 2 "whole" (finest first).
 //!
 //! The network is candle-transformers' `segment_anything` (ViT-B image encoder, or MobileSAM's
-//! TinyViT; prompt encoder; two-way-transformer mask decoder). The automatic mask generator is
-//! ours, following the reference `SamAutomaticMaskGenerator` of the `segment-anything` package
+//! TinyViT; prompt encoder; two-way transformer) with a mask decoder of ours on candle's
+//! `TwoWayTransformer` (`FastMaskDecoder`: the same tensors and the reference's arithmetic,
+//! several times faster on a CPU than candle's `MaskDecoder`; both are checked against the
+//! reference by the fixture of `fixtures/sam/make_decoder_fixture.py`). The automatic mask
+//! generator is ours, following the reference `SamAutomaticMaskGenerator` of the `segment-anything` package
 //! (candle's `generate_masks` is unfinished):
 //! 1. the image's longest side is resized to 1024 (Pillow's bilinear filter, as torchvision's
 //!    `resize` on a PIL image; sides `int(side * 1024 / longest + 0.5)`), normalised with SAM's
