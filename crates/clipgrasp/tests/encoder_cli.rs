@@ -166,3 +166,73 @@ fn encode_window_and_dense_with_cache_and_heatmap() {
     let im = image::open(&png).unwrap();
     assert_eq!(im.width(), 3 * 100 + 2 * 4);
 }
+
+/// `encode --mode regions`: the graph proposer writes a region table with index maps; a
+/// missing or broken SAM weights file is one clear line, exit 2, and nothing is created.
+#[test]
+fn encode_regions_and_bad_sam_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::create_dir_all(d.join("train")).unwrap();
+    std::fs::copy(
+        fixtures().join("images/blocks_100x75.png"),
+        d.join("train/r_0.png"),
+    )
+    .unwrap();
+    let tj = serde_json::json!({"camera_angle_x": 0.7, "frames": [
+        {"file_path": "./train/r_0", "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}]});
+    std::fs::write(d.join("transforms.json"), tj.to_string()).unwrap();
+    let data = d.join("transforms.json").display().to_string();
+    let out = d.join("feat");
+    let o = bin()
+        .args([
+            "encode",
+            "--model",
+            &model(),
+            "--mode",
+            "regions",
+            "--data",
+            &data,
+        ])
+        .args(["--fh-scales", "50,500", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("index.json")).unwrap()).unwrap();
+    assert_eq!(index["mode"], "regions");
+    assert_eq!(index["levels"].as_array().unwrap().len(), 2);
+    let file = out.join(index["frames"][0]["features"].as_str().unwrap());
+    let l = clipgrasp_encoder::load_feature_levels(&file).unwrap();
+    assert_eq!(l.levels.len(), 2);
+    assert_eq!((l.levels[0].h, l.levels[0].w), (75 / 4, 100 / 4));
+
+    let bad = d.join("feat_sam");
+    for weights in [d.join("no_such.safetensors"), d.join("transforms.json")] {
+        let o = bin()
+            .args([
+                "encode",
+                "--model",
+                &model(),
+                "--mode",
+                "regions",
+                "--data",
+                &data,
+            ])
+            .args(["--proposer", "sam", "--sam-weights"])
+            .arg(&weights)
+            .arg("--out")
+            .arg(&bad)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert!(
+            err.contains(weights.file_name().unwrap().to_str().unwrap()),
+            "{err}"
+        );
+        assert!(!bad.exists(), "nothing written for a bad weights file");
+    }
+}

@@ -109,11 +109,19 @@ impl SamVariant {
         Ok(list)
     }
 
-    /// Writes random weights of this variant to a safetensors file (for tests and timings):
-    /// candle's initialisers through a `VarMap`, then every tensor they leave all zero
-    /// (embeddings of positions, relative positions, ...) except biases and running means
-    /// drawn from N(0, 0.02^2) (N(0, 1) for the prompt encoder's Gaussian matrix).
+    /// Writes random weights of this variant to a safetensors file (for tests and timings),
+    /// the same for the same `seed`: candle's initialisers through a `VarMap` give each
+    /// tensor's shape and scale; every tensor is then redrawn from a seeded normal with the
+    /// standard deviation of its initialiser's draw, and the tensors they leave all zero
+    /// (embeddings of positions, relative positions, ...) except biases and running means from
+    /// N(0, 0.02^2) (N(0, 1) for the prompt encoder's Gaussian matrix); constant non-zero
+    /// tensors (norm weights, running variances) are kept.
     pub fn write_random_weights(self, path: &Path) -> Result<()> {
+        self.write_seeded_weights(path, 0)
+    }
+
+    /// [`SamVariant::write_random_weights`] with another seed.
+    pub fn write_seeded_weights(self, path: &Path, seed: u64) -> Result<()> {
         let dev = Device::Cpu;
         let varmap = VarMap::new();
         self.build(VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
@@ -122,20 +130,42 @@ impl SamVariant {
                 .data()
                 .lock()
                 .map_err(|_| EncoderError::Invalid("var map poisoned".into()))?;
-            for (name, var) in data.iter() {
-                if name.ends_with("bias") || name.ends_with("running_mean") {
-                    continue;
-                }
+            let mut names: Vec<&String> = data.keys().collect();
+            names.sort();
+            let mut state = seed ^ 0x5EED_5A11;
+            let mut normal = move || {
+                // SplitMix64 -> two uniforms -> Box-Muller.
+                let mut next = || {
+                    state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+                    let mut z = state;
+                    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+                    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+                    ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+                };
+                let (u, v) = (next().max(1e-300), next());
+                ((-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()) as f32
+            };
+            for name in names {
+                let var = &data[name];
                 let t = var.as_tensor();
-                let max = t.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
-                if max == 0.0 {
-                    let std = if name.ends_with("positional_encoding_gaussian_matrix") {
+                let vals: Vec<f32> = t.flatten_all()?.to_vec1()?;
+                let n = vals.len().max(1) as f64;
+                let mean = vals.iter().map(|&v| v as f64).sum::<f64>() / n;
+                let sd = (vals.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n).sqrt();
+                let zero = vals.iter().all(|&v| v == 0.0);
+                let std = if !zero && sd > 0.0 {
+                    sd as f32
+                } else if zero && !(name.ends_with("bias") || name.ends_with("running_mean")) {
+                    if name.ends_with("positional_encoding_gaussian_matrix") {
                         1.0
                     } else {
                         0.02
-                    };
-                    var.set(&Tensor::randn(0f32, std, t.shape(), &dev)?)?;
-                }
+                    }
+                } else {
+                    continue;
+                };
+                let drawn: Vec<f32> = (0..vals.len()).map(|_| std * normal()).collect();
+                var.set(&Tensor::from_vec(drawn, t.shape(), &dev)?)?;
             }
         }
         varmap.save(path).map_err(|e| EncoderError::Weights {

@@ -38,10 +38,11 @@ pub struct DemoOptions {
     pub queries: Vec<String>,
     /// The generated scene (its seed, objects, views, image size); the demo's scene by default.
     pub scene: SynthConfig,
-    /// Training time of the radiance field in seconds.
+    /// Training time of the radiance field in seconds, used when `rgb_steps` is `None`.
     pub rgb_seconds: f64,
-    /// Train the radiance field for this many steps instead of `rgb_seconds` (a budget that
-    /// does not depend on the machine's speed).
+    /// Train the radiance field for this many steps (default 1000: a budget that does not
+    /// depend on the machine's speed, so a seed gives the same table anywhere); `None`
+    /// trains for `rgb_seconds`.
     pub rgb_steps: Option<u64>,
     /// Training steps of the feature field.
     pub feature_steps: u64,
@@ -64,12 +65,15 @@ impl Default for DemoOptions {
             queries: vec![],
             scene: demo_scene(0),
             rgb_seconds: 120.0,
-            rgb_steps: None,
+            rgb_steps: Some(DEFAULT_RGB_STEPS),
             feature_steps: 500,
             rgb_config: None,
             mode: EncodeMode::Window,
+            // Two levels, chosen by measurement on scene seed 0 (docs/BENCHMARKS.md, "Feature
+            // levels"): 24 px windows (parts) and 40 px windows (objects).
             window: WindowParams {
                 window: 40,
+                scales: vec![24, 40],
                 stride: 8,
                 batch: 64,
                 ..WindowParams::default()
@@ -82,6 +86,9 @@ impl Default for DemoOptions {
         }
     }
 }
+
+/// Radiance-field steps of the demo by default.
+pub const DEFAULT_RGB_STEPS: u64 = 1000;
 
 /// The demo's scene of `seed`: five objects, 60 views of 256 x 256 px, 4 rays per pixel.
 pub fn demo_scene(seed: u64) -> SynthConfig {

@@ -20,7 +20,7 @@ use clipgrasp_encoder::{
     cache_file_name, heatmap_overlay, load_feature_map, save_feature_levels, save_feature_map,
     save_region_features, sha256_hex, side_by_side, Clip, DenseParams, FeatureIndex, FeatureMap,
     Felzenszwalb, FelzenszwalbParams, IndexFrame, LevelInfo, RegionParams, RegionProposer,
-    WindowParams, FEATURE_FORMAT, GRID_DOC,
+    SamParams, SamProposer, WindowParams, FEATURE_FORMAT, GRID_DOC,
 };
 use clipgrasp_synth::{describe_pixel, read_scene, read_view};
 use image::RgbImage;
@@ -82,6 +82,8 @@ pub struct EncodeOptions {
 pub enum Proposer {
     /// Graph segmentation at several scales (weight-free, the default).
     Felzenszwalb(FelzenszwalbParams),
+    /// Segment Anything from a weights file, its three multimask outputs as levels.
+    Sam(SamParams),
 }
 
 impl Default for Proposer {
@@ -94,6 +96,7 @@ impl Proposer {
     fn build(&self) -> Result<Box<dyn RegionProposer>> {
         Ok(match self {
             Proposer::Felzenszwalb(p) => Box::new(Felzenszwalb { params: p.clone() }),
+            Proposer::Sam(p) => Box::new(SamProposer::load(p)?),
         })
     }
 }

@@ -252,10 +252,11 @@ mod tests {
                 level: None,
             })
         );
-        let within = QueryMessage::parse(
+        let Ok(within) = QueryMessage::parse(
             r#"{"query": "the handle of a mug", "within": "a mug", "level": 1}"#,
-        )
-        .unwrap();
+        ) else {
+            panic!("a within query parses");
+        };
         assert_eq!(within.within.as_deref(), Some("a mug"));
         assert_eq!(within.text_query().level, Some(1));
         assert_eq!(

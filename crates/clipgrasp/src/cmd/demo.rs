@@ -26,10 +26,11 @@ pub struct DemoArgs {
     /// Scene seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Training time of the radiance field in seconds.
-    #[arg(long, default_value_t = 120.0)]
-    pub rgb_seconds: f64,
-    /// Train the radiance field for this many steps instead (reproducible on any machine).
+    /// Train the radiance field for this many seconds instead of a step budget (the result
+    /// then depends on the machine's speed).
+    #[arg(long)]
+    pub rgb_seconds: Option<f64>,
+    /// Radiance-field steps (default 1000; reproducible on any machine).
     #[arg(long, conflicts_with = "rgb_seconds")]
     pub rgb_steps: Option<u64>,
     /// Training steps of the feature field.
@@ -49,8 +50,12 @@ pub fn run(a: DemoArgs) -> Result<()> {
         model: a.model,
         queries: a.queries,
         scene: demo_scene(a.seed),
-        rgb_seconds: a.rgb_seconds,
-        rgb_steps: a.rgb_steps,
+        rgb_seconds: a.rgb_seconds.unwrap_or(120.0),
+        rgb_steps: match (a.rgb_steps, a.rgb_seconds) {
+            (Some(n), _) => Some(n),
+            (None, Some(_)) => None,
+            (None, None) => Some(clipgrasp_pipeline::demo::DEFAULT_RGB_STEPS),
+        },
         feature_steps: a.feature_steps,
         rgb_config: None,
         mode: a.mode.into(),

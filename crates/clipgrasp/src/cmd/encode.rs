@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use clipgrasp_encoder::{DenseParams, FelzenszwalbParams, RegionParams, WindowParams};
+use clipgrasp_encoder::{
+    DenseParams, FelzenszwalbParams, RegionParams, SamParams, SamVariant, WindowParams,
+};
 use clipgrasp_pipeline::encode::{encode, heatmap2d, EncodeMode, EncodeOptions, Proposer};
 
 use crate::progress::Bars;
@@ -31,6 +33,18 @@ pub enum ProposerArg {
     /// Felzenszwalb-Huttenlocher graph segmentation at several scales (`--fh-scales`);
     /// needs no weights.
     Graph,
+    /// Segment Anything (`--sam-weights`, `--sam-variant`), its three multimask outputs as
+    /// levels (subpart, part, whole).
+    Sam,
+}
+
+/// SAM image encoder of `--proposer sam`.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum SamVariantArg {
+    /// SAM ViT-B.
+    VitB,
+    /// MobileSAM's TinyViT (faster).
+    Tiny,
 }
 
 impl From<ModeArg> for EncodeMode {
@@ -67,6 +81,15 @@ pub struct EncodeArgs {
     /// image), comma separated.
     #[arg(long, value_delimiter = ',', default_value = "100,400,1600")]
     pub fh_scales: Vec<f32>,
+    /// Regions mode, SAM proposer: the weights (safetensors, PyTorch checkpoint names).
+    #[arg(long, required_if_eq("proposer", "sam"))]
+    pub sam_weights: Option<PathBuf>,
+    /// Regions mode, SAM proposer: which image encoder the weights are for.
+    #[arg(long, value_enum, default_value = "vit-b")]
+    pub sam_variant: SamVariantArg,
+    /// Regions mode, SAM proposer: point prompts per image side.
+    #[arg(long, default_value_t = 16)]
+    pub sam_points: usize,
     /// Window side in pixels.
     #[arg(long, default_value_t = 40)]
     pub window: usize,
@@ -105,6 +128,15 @@ pub fn run_encode(a: EncodeArgs) -> anyhow::Result<()> {
         ProposerArg::Graph => Proposer::Felzenszwalb(FelzenszwalbParams {
             scales: a.fh_scales.clone(),
             ..FelzenszwalbParams::default()
+        }),
+        ProposerArg::Sam => Proposer::Sam(SamParams {
+            weights: a.sam_weights.clone().unwrap_or_default(),
+            variant: match a.sam_variant {
+                SamVariantArg::VitB => SamVariant::VitB,
+                SamVariantArg::Tiny => SamVariant::Tiny,
+            },
+            points_per_side: a.sam_points,
+            ..SamParams::default()
         }),
     };
     let o = EncodeOptions {
