@@ -2,7 +2,8 @@
 //! [`clipgrasp_pipeline::node::Node`] (which does the grounding and planning).
 //!
 //! Subscribes `/clipgrasp/query` (std_msgs/String: plain text, or JSON
-//! `{"query": "...", "minus": "..."}`); publishes `/clipgrasp/grasp_pose`
+//! `{"query": "...", "minus": "...", "within": "...", "level": K}`: a part as the paper's
+//! difference or inside a grounded object, at a forced feature level); publishes `/clipgrasp/grasp_pose`
 //! (geometry_msgs/PoseStamped, frame `panda_link0`), `/clipgrasp/trajectory`
 //! (trajectory_msgs/JointTrajectory, joints `panda_joint1..7`), `/clipgrasp/markers`
 //! (visualization_msgs/MarkerArray for RViz) and `/clipgrasp/status` (std_msgs/String, `ok: ...`
