@@ -27,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::error::{io_err, EncoderError, Result};
-use crate::features::FeatureMap;
+use crate::features::{FeatureMap, RegionFeatures};
 
 /// Format tag written in the metadata.
 pub const FORMAT: &str = "clipgrasp-features-v1";
@@ -214,54 +214,6 @@ pub fn save_feature_levels(
     let mut m = geometry_meta(first, meta);
     m.insert("levels".into(), levels.len().to_string());
     write_tensors(path, vec![("features", view)], m)
-}
-
-/// Region features of one image: a table of embeddings and, per level, the table row of
-/// every grid cell (see the module header).
-#[derive(Debug, Clone, PartialEq)]
-pub struct RegionFeatures {
-    /// `rows x dim` L2-normalised embeddings.
-    pub table: Vec<f32>,
-    pub dim: usize,
-    /// `levels x h x w` table rows.
-    pub index: Vec<u32>,
-    pub levels: usize,
-    /// The grid geometry (its `data` is empty).
-    pub grid: FeatureMap,
-}
-
-impl RegionFeatures {
-    /// Table rows.
-    pub fn rows(&self) -> usize {
-        self.table.len() / self.dim.max(1)
-    }
-
-    /// The dense map of one level.
-    pub fn level(&self, k: usize) -> Result<FeatureMap> {
-        let cells = self.grid.h * self.grid.w;
-        if k >= self.levels {
-            return Err(EncoderError::Invalid(format!(
-                "level {k} requested of a file with {} levels",
-                self.levels
-            )));
-        }
-        let rows = self.rows();
-        let mut data = Vec::with_capacity(cells * self.dim);
-        for &r in &self.index[k * cells..(k + 1) * cells] {
-            let r = r as usize;
-            if r >= rows {
-                return Err(EncoderError::Invalid(format!(
-                    "index row {r} outside the table of {rows} rows"
-                )));
-            }
-            data.extend_from_slice(&self.table[r * self.dim..(r + 1) * self.dim]);
-        }
-        Ok(FeatureMap {
-            data,
-            dim: self.dim,
-            ..self.grid.clone()
-        })
-    }
 }
 
 /// Save region features: `table` `[R, D]` f16 and `index` `[L, h, w]` u32.

@@ -28,7 +28,6 @@ use image::RgbImage;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::cache::RegionFeatures;
 use crate::error::{EncoderError, Result};
 use crate::load::Clip;
 use crate::model::l2_normalize;
@@ -524,5 +523,53 @@ mod tests {
         let c = window_crop(&img, 1, 1, 8, 12);
         assert_eq!(c.get_pixel(0, 0).0, [6, 6, 0]);
         assert_eq!(c.get_pixel(11, 11).0, [15, 15, 0]);
+    }
+}
+
+/// Region features of one image: a table of embeddings and, per level, the table row of
+/// every grid cell (see the module header).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegionFeatures {
+    /// `rows x dim` L2-normalised embeddings.
+    pub table: Vec<f32>,
+    pub dim: usize,
+    /// `levels x h x w` table rows.
+    pub index: Vec<u32>,
+    pub levels: usize,
+    /// The grid geometry (its `data` is empty).
+    pub grid: FeatureMap,
+}
+
+impl RegionFeatures {
+    /// Table rows.
+    pub fn rows(&self) -> usize {
+        self.table.len() / self.dim.max(1)
+    }
+
+    /// The dense map of one level.
+    pub fn level(&self, k: usize) -> Result<FeatureMap> {
+        let cells = self.grid.h * self.grid.w;
+        if k >= self.levels {
+            return Err(EncoderError::Invalid(format!(
+                "level {k} requested of a file with {} levels",
+                self.levels
+            )));
+        }
+        let rows = self.rows();
+        let mut data = Vec::with_capacity(cells * self.dim);
+        for &r in &self.index[k * cells..(k + 1) * cells] {
+            let r = r as usize;
+            if r >= rows {
+                return Err(EncoderError::Invalid(format!(
+                    "index row {r} outside the table of {rows} rows"
+                )));
+            }
+            data.extend_from_slice(&self.table[r * self.dim..(r + 1) * self.dim]);
+        }
+        Ok(FeatureMap {
+            data,
+            dim: self.dim,
+            ..self.grid.clone()
+        })
     }
 }

@@ -33,12 +33,12 @@ mod vocab;
 pub use cache::{
     cache_file_name, load_feature_levels, load_feature_map, save_feature_levels, save_feature_map,
     save_region_features, sha256_hex, FeatureIndex, IndexFrame, LoadedFeatureMap, LoadedLevels,
-    RegionFeatures, FORMAT as FEATURE_FORMAT, GRID_DOC, INDEX_FILE,
+    FORMAT as FEATURE_FORMAT, GRID_DOC, INDEX_FILE,
 };
 pub use config::{Activation, ClipConfig, TextConfig, VisionConfig};
 pub use error::{EncoderError, Result};
 pub use features::{
-    crop_clamped, window_crop, DenseParams, FeatureMap, RegionParams, WindowParams,
+    crop_clamped, window_crop, DenseParams, FeatureMap, RegionFeatures, RegionParams, WindowParams,
 };
 pub use heatmap::{heatmap_overlay, side_by_side, turbo};
 pub use load::Clip;
