@@ -132,15 +132,7 @@ pub fn eval_grounding(
     }
     let engine = QueryEngine::open(&o.run, o.model.as_deref())?;
     if let Some(level) = o.level {
-        let levels = engine.run.level_count();
-        if level >= levels {
-            return Err(clipgrasp_query::QueryError::Level {
-                level,
-                levels,
-                run: o.run.clone(),
-            }
-            .into());
-        }
+        engine.check_level(level)?;
     }
     let queries = o.queries.as_deref().map(read_queries).transpose()?;
     let params = EvalParams {

@@ -249,15 +249,7 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
     let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
     // Checked before anything is written: a level the run does not have.
     if let Some(level) = o.level {
-        let levels = engine.run.level_count();
-        if level >= levels {
-            return Err(clipgrasp_query::QueryError::Level {
-                level,
-                levels,
-                run: o.run.clone(),
-            }
-            .into());
-        }
+        engine.check_level(level)?;
     }
     let views = select_views(&engine, &o.views, o.transforms.as_deref())?;
     create_dir(&o.out)?;

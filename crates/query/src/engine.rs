@@ -266,6 +266,19 @@ impl QueryEngine {
         })
     }
 
+    /// `Ok` when the run has feature level `level`.
+    pub fn check_level(&self, level: usize) -> Result<(), QueryError> {
+        let levels = self.run.level_count();
+        if level >= levels {
+            return Err(QueryError::Level {
+                level,
+                levels,
+                run: self.dir.clone(),
+            });
+        }
+        Ok(())
+    }
+
     /// A scorer of the first level (the only one of a one-level run).
     pub fn scorer(&self, q: &QueryEmbeddings, score: Score) -> Result<Scorer, QueryError> {
         self.scorer_at(q, score, 0)
@@ -278,14 +291,7 @@ impl QueryEngine {
         score: Score,
         level: usize,
     ) -> Result<Scorer, QueryError> {
-        let levels = self.run.level_count();
-        if level >= levels {
-            return Err(QueryError::Level {
-                level,
-                levels,
-                run: self.dir.clone(),
-            });
-        }
+        self.check_level(level)?;
         Ok(Scorer::at_level(
             &self.run.pcas[level],
             q,
