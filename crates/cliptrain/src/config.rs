@@ -167,6 +167,17 @@ pub struct TrainClipConfig {
     /// Windows whose dominant thing covers less than this share are re-drawn.
     #[serde(default = "d_min_fraction")]
     pub min_fraction: f32,
+    /// Share of samples that are region crops (a ground-truth object, part or table mask cut
+    /// as `encode --mode regions` cuts a proposal: outside pixels white; `data::Crop`). The
+    /// two shares above split the remaining windows. 0 trains on windows only (the model
+    /// bundled before issue 15).
+    #[serde(default = "d_p_region")]
+    pub p_region: f32,
+    /// Start from this exported model folder (`config.json` + `model.safetensors` of the same
+    /// shape, e.g. `models/clipgrasp-tiny`) instead of random weights: fine-tuning. The
+    /// AdamW moments start at zero. `None`: random initialisation from `seed`.
+    #[serde(default)]
+    pub init: Option<std::path::PathBuf>,
     /// Weight of the anchor cross-entropy (`train::anchor_cross_entropy`): every batch also
     /// holds the anchor texts (`eval::anchor_texts`: 10 classes, 8 parts, table,
     /// background), and each window is classified among them alone. Without it (0) the
@@ -242,6 +253,9 @@ fn d_p_part() -> f32 {
 }
 fn d_min_fraction() -> f32 {
     0.35
+}
+fn d_p_region() -> f32 {
+    0.3
 }
 fn d_anchor_weight() -> f32 {
     1.0
@@ -329,6 +343,9 @@ impl TrainClipConfig {
                 "p_object_centred {} + p_part_centred {} must be in [0, 1], min_fraction {} in [0, 1)",
                 self.p_object_centred, self.p_part_centred, self.min_fraction
             ));
+        }
+        if !(0.0..=1.0).contains(&self.p_region) {
+            return bad(format!("p_region {} must be in [0, 1]", self.p_region));
         }
         if self.batch < 2 || self.steps == 0 || self.checkpoint_every == 0 {
             return bad(format!(

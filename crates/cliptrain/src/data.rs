@@ -5,10 +5,20 @@
 //! `round(centre - side/2)`, pixels outside the view repeat the edge), resized to the model
 //! input with the Pillow-exact bicubic filter and normalised with CLIP's mean/std; its label
 //! is `describe_window` over the part of the window inside the view.
+//!
+//! A share of the samples are **region crops** instead (`Crop::Region`): the ground-truth mask
+//! of an object, of one of its parts, or a piece of the table, cut as the region encoder cuts
+//! a proposal (`clipgrasp_encoder::region_crop`: box plus 10 % context, square, at least
+//! 16 px, pixels outside the mask blanked white) and labelled `describe_ids` of what it is. The
+//! region encoder (`encode --mode regions`) shows the model exactly such crops; a part mask
+//! is also the only crop in which a small part (a banana's stem, a chair's legs) is the
+//! dominant thing.
 
-use clipgrasp_encoder::crop_clamped;
 use clipgrasp_encoder::preprocess::{normalize_to_slice, resize_bicubic_pil, CLIP_MEAN, CLIP_STD};
-use clipgrasp_synth::{cameras, describe_window, generate, render_view, Description, SceneGt};
+use clipgrasp_encoder::{crop_clamped, region_crop, Region, RegionParams};
+use clipgrasp_synth::{
+    cameras, describe_ids, describe_window, generate, render_view, Description, SceneGt,
+};
 use clipgrasp_synth::{scene_gt, Rng};
 use clipgrasp_synth::{SynthConfig, ViewGt};
 use image::RgbImage;
@@ -29,7 +39,14 @@ pub struct PoolView {
     pub part_pixels: Vec<u32>,
     /// Pixel indices of objects (instance >= 2).
     pub object_pixels: Vec<u32>,
+    /// The ground-truth regions a region crop may show: `(instance, part)` with `part` a
+    /// non-main part id, or `None` for the whole object. Only those with at least
+    /// [`MIN_REGION_PIXELS`] pixels in the view.
+    pub regions: Vec<(u16, Option<u16>)>,
 }
+
+/// Smallest mask (pixels of the view) that a region crop is cut from.
+pub const MIN_REGION_PIXELS: usize = 6;
 
 /// Rendered scenes, in memory.
 pub struct ScenePool {
@@ -100,12 +117,14 @@ impl ScenePool {
                         let object_pixels = (0..vgt.instance.len() as u32)
                             .filter(|&i| vgt.instance[i as usize] >= 2)
                             .collect();
+                        let regions = view_regions(&gt, &vgt);
                         PoolView {
                             scene: k,
                             rgb,
                             gt: vgt,
                             part_pixels,
                             object_pixels,
+                            regions,
                         }
                     })
                     .collect();
@@ -154,6 +173,61 @@ pub struct Window {
     pub side: u32,
 }
 
+/// What one training sample crops.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Crop {
+    /// A square window, as the sliding-window encoder cuts it.
+    Window(Window),
+    /// A ground-truth region of view `view`, as the region encoder cuts a proposal: the
+    /// mask of object `instance` (its part `part` alone when given), or, for the table
+    /// (`instance` 1), the table pixels inside `window`.
+    Region {
+        view: usize,
+        instance: u16,
+        part: Option<u16>,
+        /// Table pieces only: the square the table mask is cut to.
+        window: Option<Window>,
+    },
+}
+
+impl Crop {
+    /// The view the crop is cut from.
+    pub fn view(&self) -> usize {
+        match self {
+            Crop::Window(w) => w.view,
+            Crop::Region { view, .. } => *view,
+        }
+    }
+}
+
+/// The `(instance, part)` regions of one view (see [`PoolView::regions`]).
+fn view_regions(scene: &SceneGt, view: &ViewGt) -> Vec<(u16, Option<u16>)> {
+    let mut counts: std::collections::BTreeMap<(u16, u16), usize> = Default::default();
+    let mut per_instance: std::collections::BTreeMap<u16, usize> = Default::default();
+    for (&i, &p) in view.instance.iter().zip(&view.part) {
+        if i >= 2 {
+            *counts.entry((i, p)).or_default() += 1;
+            *per_instance.entry(i).or_default() += 1;
+        }
+    }
+    let mut out = Vec::new();
+    for (&i, &n) in &per_instance {
+        if n >= MIN_REGION_PIXELS {
+            out.push((i, None));
+        }
+    }
+    for (&(i, p), &n) in &counts {
+        let minor = scene
+            .object(i)
+            .and_then(|o| o.parts.iter().find(|q| q.id == p))
+            .is_some_and(|q| !q.main);
+        if minor && n >= MIN_REGION_PIXELS {
+            out.push((i, Some(p)));
+        }
+    }
+    out
+}
+
 /// Sampling of training windows (from `TrainClipConfig`).
 #[derive(Clone, Copy, Debug)]
 pub struct Sampling {
@@ -167,6 +241,8 @@ pub struct Sampling {
     pub p_part: f32,
     /// Re-draw windows whose description covers less than this share.
     pub min_fraction: f32,
+    /// Share of region crops (`Crop::Region`); the shares above split the rest.
+    pub p_region: f32,
 }
 
 /// A window at `centre` (continuous pixel coordinates) with side `side`, top-left rounded as
@@ -181,9 +257,100 @@ pub fn around(view: usize, cx: f64, cy: f64, side: u32) -> Window {
 }
 
 impl ScenePool {
+    /// Draw one crop and its description with `rng`: a region crop with probability
+    /// `p_region` (of an object, a part or a table piece), else a window
+    /// ([`ScenePool::sample_window`]).
+    pub fn sample(&self, s: &Sampling, rng: &mut Rng) -> Result<(Crop, Description)> {
+        if rng.f32() < s.p_region {
+            if let Some(r) = self.sample_region(s, rng) {
+                return Ok(r);
+            }
+        }
+        let (w, d) = self.sample_window(s, rng)?;
+        Ok((Crop::Window(w), d))
+    }
+
+    /// A region crop: a part (half of the draws, when the view shows one), a whole object
+    /// (most of the rest) or a piece of the table (one in six); `None` when the drawn mask has
+    /// fewer than [`MIN_REGION_PIXELS`] pixels (a square with hardly any table in it), and the
+    /// caller draws a window instead.
+    fn sample_region(&self, s: &Sampling, rng: &mut Rng) -> Option<(Crop, Description)> {
+        let view = rng.index(self.views.len());
+        let v = &self.views[view];
+        let scene = &self.scenes[v.scene];
+        let parts: Vec<_> = v.regions.iter().filter(|r| r.1.is_some()).collect();
+        let objects: Vec<_> = v.regions.iter().filter(|r| r.1.is_none()).collect();
+        let r = rng.f32();
+        let (instance, part, window) = if r < 0.5 && !parts.is_empty() {
+            let &(i, p) = parts[rng.index(parts.len())];
+            (i, p, None)
+        } else if r < 0.84 && !objects.is_empty() {
+            let &(i, p) = objects[rng.index(objects.len())];
+            (i, p, None)
+        } else {
+            let side = s.window_min + rng.index((s.window_max - s.window_min + 1) as usize) as u32;
+            let (w, h) = (v.gt.width() as f32, v.gt.height() as f32);
+            let win = around(
+                view,
+                rng.range(0.0, w) as f64,
+                rng.range(0.0, h) as f64,
+                side,
+            );
+            (1, None, Some(win))
+        };
+        let crop = Crop::Region {
+            view,
+            instance,
+            part,
+            window,
+        };
+        if self.region_pixels(&crop).len() < MIN_REGION_PIXELS {
+            return None;
+        }
+        let main = || {
+            scene
+                .object(instance)
+                .and_then(|o| o.parts.iter().find(|p| p.main))
+                .map_or(0, |p| p.id)
+        };
+        let d = describe_ids(scene, instance, part.unwrap_or_else(main));
+        Some((crop, d))
+    }
+
+    /// The pixels (`y * width + x`) of a region crop's mask.
+    pub fn region_pixels(&self, crop: &Crop) -> Vec<u32> {
+        let Crop::Region {
+            view,
+            instance,
+            part,
+            window,
+        } = *crop
+        else {
+            return Vec::new();
+        };
+        let gt = &self.views[view].gt;
+        let w = gt.width() as i64;
+        let inside = |k: usize| match window {
+            Some(win) => {
+                let (x, y) = ((k as i64) % w, (k as i64) / w);
+                x >= win.x0
+                    && y >= win.y0
+                    && x < win.x0 + win.side as i64
+                    && y < win.y0 + win.side as i64
+            }
+            None => true,
+        };
+        (0..gt.instance.len())
+            .filter(|&k| {
+                gt.instance[k] == instance && part.is_none_or(|p| gt.part[k] == p) && inside(k)
+            })
+            .map(|k| k as u32)
+            .collect()
+    }
+
     /// Draw one window and its description with `rng` (up to 50 tries for one whose
     /// description covers at least `min_fraction`; the last try is kept otherwise).
-    pub fn sample(&self, s: &Sampling, rng: &mut Rng) -> Result<(Window, Description)> {
+    pub fn sample_window(&self, s: &Sampling, rng: &mut Rng) -> Result<(Window, Description)> {
         let mut last = None;
         for _ in 0..50 {
             let view = rng.index(self.views.len());
@@ -218,16 +385,37 @@ impl ScenePool {
         last.ok_or_else(|| crate::error::TrainError::Config("empty scene pool".into()))
     }
 
-    /// Crop, resize to `input` and normalise `win` into `dst` (`3 * input * input` values).
-    pub fn prepare(&self, win: &Window, input: usize, dst: &mut [f32]) {
-        prepare_crop(
-            &self.views[win.view].rgb,
-            win,
-            input,
-            &CLIP_MEAN,
-            &CLIP_STD,
-            dst,
-        );
+    /// Crop, resize to `input` and normalise `crop` into `dst` (`3 * input * input` values)
+    /// with CLIP's mean and std.
+    pub fn prepare(&self, crop: &Crop, input: usize, dst: &mut [f32]) {
+        self.prepare_with(crop, input, &CLIP_MEAN, &CLIP_STD, dst);
+    }
+
+    /// [`ScenePool::prepare`] with a model's own normalisation.
+    pub fn prepare_with(
+        &self,
+        crop: &Crop,
+        input: usize,
+        mean: &[f32; 3],
+        std: &[f32; 3],
+        dst: &mut [f32],
+    ) {
+        let img = &self.views[crop.view()].rgb;
+        match crop {
+            Crop::Window(win) => prepare_crop(img, win, input, mean, std, dst),
+            Crop::Region { .. } => {
+                // context, smallest side and fill as the region encoder's defaults
+                let p = RegionParams::default();
+                let region = Region::from_pixels(self.region_pixels(crop), img.width(), 1.0);
+                let c = region_crop(img, &region, p.context, p.min_side, p.fill);
+                let r = if c.width() as usize == input && c.height() as usize == input {
+                    c
+                } else {
+                    resize_bicubic_pil(&c, input, input)
+                };
+                normalize_to_slice(&r, 0, 0, input, input, mean, std, dst);
+            }
+        }
     }
 }
 
@@ -254,6 +442,17 @@ pub fn prepare_crop(
 mod tests {
     use super::*;
 
+    fn sampling(p_region: f32) -> Sampling {
+        Sampling {
+            window_min: 24,
+            window_max: 48,
+            p_object: 0.5,
+            p_part: 0.3,
+            min_fraction: 0.35,
+            p_region,
+        }
+    }
+
     #[test]
     fn labels_match_describe_window_and_windows_match_the_encoder() {
         let pool = ScenePool::render(&[1000], (3, 3), 2, 96, 1).unwrap();
@@ -270,18 +469,83 @@ mod tests {
         let a = clipgrasp_encoder::window_crop(&v.rgb, i, j, s, side as usize);
         let b = crop_clamped(&v.rgb, win.x0, win.y0, side as usize);
         assert_eq!(a, b);
-        let s = Sampling {
-            window_min: 24,
-            window_max: 48,
-            p_object: 0.5,
-            p_part: 0.3,
-            min_fraction: 0.35,
-        };
+        let s = sampling(0.0);
         let mut rng = Rng::new(1);
         for _ in 0..20 {
-            let (w, d) = pool.sample(&s, &mut rng).unwrap();
+            let (w, d) = pool.sample_window(&s, &mut rng).unwrap();
             assert!((16..=48).contains(&w.side));
             assert_eq!(d, pool.label(w.view, w.x0, w.y0, w.side).unwrap());
         }
+    }
+
+    #[test]
+    fn region_crops_cut_ground_truth_masks_as_the_region_encoder_does() {
+        let pool = ScenePool::render(&[1000, 1001], (4, 4), 2, 128, 1).unwrap();
+        let s = sampling(1.0);
+        let mut rng = Rng::new(3);
+        let (mut parts, mut objects, mut table) = (0, 0, 0);
+        let (mut corners, mut white_corners, mut fallbacks) = (0usize, 0usize, 0usize);
+        for _ in 0..200 {
+            let (crop, d) = pool.sample(&s, &mut rng).unwrap();
+            let Crop::Region {
+                view,
+                instance,
+                part,
+                window,
+            } = crop
+            else {
+                // a table piece with too few table pixels falls back to a window
+                fallbacks += 1;
+                continue;
+            };
+            let v = &pool.views[view];
+            let px = pool.region_pixels(&crop);
+            assert!(px.len() >= MIN_REGION_PIXELS);
+            // every mask pixel is what the label says
+            for &k in &px {
+                assert_eq!(v.gt.instance[k as usize], instance);
+                if let Some(p) = part {
+                    assert_eq!(v.gt.part[k as usize], p);
+                }
+            }
+            match (instance, part) {
+                (1, None) => {
+                    table += 1;
+                    assert!(window.is_some());
+                    assert_eq!(d.text, "the table");
+                }
+                (_, Some(_)) => {
+                    parts += 1;
+                    assert_eq!(d.target, clipgrasp_synth::Target::Part, "{}", d.text);
+                    assert_eq!(d.instance, instance);
+                }
+                (_, None) => {
+                    objects += 1;
+                    assert_eq!(d.target, clipgrasp_synth::Target::Object, "{}", d.text);
+                }
+            }
+            // outside the mask the crop is white, as region_crop blanks it (the corner lies
+            // outside the box of an object or part; resizing may blend in a mask pixel)
+            let mut dst = vec![0f32; 3 * 32 * 32];
+            pool.prepare(&crop, 32, &mut dst);
+            let white = (1.0 - CLIP_MEAN[0]) / CLIP_STD[0];
+            if instance >= 2 {
+                corners += 1;
+                white_corners += usize::from((dst[0] - white).abs() < 0.15);
+            }
+        }
+        assert!(
+            white_corners * 10 >= corners * 9,
+            "{white_corners} of {corners}"
+        );
+        assert!(
+            fallbacks <= 20,
+            "{fallbacks} of 200 draws fell back to windows"
+        );
+        // parts about half, the table about one draw in six
+        assert!(
+            parts > 60 && objects > 40 && table > 10,
+            "{parts} {objects} {table}"
+        );
     }
 }

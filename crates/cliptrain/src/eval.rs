@@ -16,6 +16,11 @@
 //!   texts, table, background].
 //! - `table/background`: windows of either [the `class` candidates].
 //! - `all (scene)`: every window [the scene's vocabulary: its objects, parts, table, background].
+//! - `class (region crops)`, `part (scene, region crops)`, `part (world, region crops)`: the
+//!   same candidates for every ground-truth object and part mask of each view (at least
+//!   `data::MIN_REGION_PIXELS` pixels), cut as `encode --mode regions` cuts a proposal
+//!   (`data::Crop::Region`: box plus context, square, outside white). What the region encoder
+//!   would see with perfect proposals.
 
 use std::collections::HashMap;
 
@@ -26,7 +31,7 @@ use clipgrasp_synth::{hash_words, with_article, Rng};
 use clipgrasp_synth::{ClassKind, Description, SceneGt, Target};
 use serde::{Deserialize, Serialize};
 
-use crate::data::{around, prepare_crop, ScenePool, Window};
+use crate::data::{around, Crop, ScenePool};
 use crate::error::{Result, TrainError};
 
 /// What to evaluate on.
@@ -241,6 +246,9 @@ pub fn eval_windows(clip: &Clip, cfg: &EvalConfig) -> Result<EvalReport> {
         "part (world)",
         "table/background",
         "all (scene)",
+        "class (region crops)",
+        "part (scene, region crops)",
+        "part (world, region crops)",
     ];
     let mut scores: Vec<Scored> = order
         .iter()
@@ -269,7 +277,7 @@ pub fn eval_windows(clip: &Clip, cfg: &EvalConfig) -> Result<EvalReport> {
         let mut scene_obj = objs.clone();
         scene_obj.push(TABLE.into());
         scene_obj.push(BACKGROUND.into());
-        let mut windows: Vec<(Window, Description)> = Vec::new();
+        let mut windows: Vec<(Crop, Description)> = Vec::new();
         let s = cfg.stride as usize;
         for (vi, v) in pool.views.iter().enumerate() {
             let (w, h) = (v.gt.width() as usize, v.gt.height() as usize);
@@ -299,32 +307,58 @@ pub fn eval_windows(clip: &Clip, cfg: &EvalConfig) -> Result<EvalReport> {
                 let win = around(vi, c.0, c.1, cfg.window);
                 let d = pool.label(vi, win.x0, win.y0, win.side)?;
                 if d.fraction >= cfg.min_fraction {
-                    windows.push((win, d));
+                    windows.push((Crop::Window(win), d));
                 }
             }
+            for &(instance, part) in &v.regions {
+                let main = || {
+                    scene
+                        .object(instance)
+                        .and_then(|o| o.parts.iter().find(|p| p.main))
+                        .map_or(0, |p| p.id)
+                };
+                let d = clipgrasp_synth::describe_ids(scene, instance, part.unwrap_or_else(main));
+                let crop = Crop::Region {
+                    view: vi,
+                    instance,
+                    part,
+                    window: None,
+                };
+                windows.push((crop, d));
+            }
         }
-        total += windows.len();
+        total += windows
+            .iter()
+            .filter(|(c, _)| matches!(c, Crop::Window(_)))
+            .count();
         // image embeddings, in batches of 64
         let mut img_emb: Vec<Vec<f32>> = Vec::with_capacity(windows.len());
         for chunk in windows.chunks(64) {
             let mut buf = vec![0f32; chunk.len() * per];
-            for (k, (w, _)) in chunk.iter().enumerate() {
-                prepare_crop(
-                    &pool.views[w.view].rgb,
-                    w,
-                    input,
-                    &mean,
-                    &std,
-                    &mut buf[k * per..(k + 1) * per],
-                );
+            for (k, (c, _)) in chunk.iter().enumerate() {
+                pool.prepare_with(c, input, &mean, &std, &mut buf[k * per..(k + 1) * per]);
             }
             let x = Tensor::from_vec(buf, (chunk.len(), 3, input, input), &Device::Cpu)?;
             let e = l2_normalize(&clip.model.vision.forward(&x)?)?.to_vec2::<f32>()?;
             img_emb.extend(e);
         }
-        for ((_, d), e) in windows.iter().zip(&img_emb) {
+        for ((c, d), e) in windows.iter().zip(&img_emb) {
             let mut tasks: Vec<(usize, Vec<String>, String)> = Vec::new();
+            if let Crop::Region { instance, .. } = c {
+                if d.target == Target::Part {
+                    tasks.push((9, scene_all.clone(), d.text.clone()));
+                    tasks.push((10, world_part_texts(), d.text.clone()));
+                } else {
+                    let noun = scene
+                        .object(*instance)
+                        .map(|o| o.noun.clone())
+                        .unwrap_or_default();
+                    tasks.push((8, class_texts(), with_article(&noun)));
+                }
+            }
+            let tasks_windows = matches!(c, Crop::Window(_));
             match d.target {
+                _ if !tasks_windows => {}
                 Target::Object => {
                     let noun = scene
                         .object(d.instance)
@@ -344,7 +378,9 @@ pub fn eval_windows(clip: &Clip, cfg: &EvalConfig) -> Result<EvalReport> {
                     tasks.push((6, class_texts(), d.text.clone()));
                 }
             }
-            tasks.push((7, scene_all.clone(), d.text.clone()));
+            if tasks_windows {
+                tasks.push((7, scene_all.clone(), d.text.clone()));
+            }
             for (k, cands, want) in tasks {
                 let mut best = (f32::NEG_INFINITY, String::new());
                 for c in &cands {

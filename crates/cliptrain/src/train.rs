@@ -17,7 +17,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::config::TrainClipConfig;
-use crate::data::{Sampling, ScenePool, Window};
+use crate::data::{Crop, Sampling, ScenePool};
 use crate::error::{io_err, save_tensors, write_atomic, Result, TrainError};
 use crate::eval::anchor_texts;
 
@@ -62,8 +62,8 @@ pub struct Batch {
     pub texts: Vec<String>,
     /// `[B * U]` row-major: 1 where text `u` is one of window `b`'s phrasings.
     pub positive: Vec<f32>,
-    /// Windows in the batch.
-    pub windows: Vec<Window>,
+    /// The crops of the batch (windows and region crops).
+    pub windows: Vec<Crop>,
     /// Columns of `texts` that are anchor texts ([`anchor_texts`]; empty when
     /// `anchor_weight` is 0).
     pub anchors: Vec<usize>,
@@ -232,6 +232,15 @@ pub fn anchor_cross_entropy(
     weighted_mean(&ce, &row_has)
 }
 
+/// The tensors of a safetensors file (an error names the file).
+fn read_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
+    let bytes = std::fs::read(path).map_err(io_err(path))?;
+    candle_core::safetensors::load_buffer(&bytes, &Device::Cpu).map_err(|e| TrainError::Format {
+        path: path.to_path_buf(),
+        msg: format!("not a readable safetensors file: {e}"),
+    })
+}
+
 #[derive(Serialize, Deserialize)]
 struct State {
     format: String,
@@ -282,7 +291,8 @@ impl Trainer {
             .map(|v| v.as_tensor().zeros_like())
             .collect::<candle_core::Result<Vec<_>>>()?;
         let v = m.clone();
-        Ok(Self {
+        let init = cfg.init.clone();
+        let mut t = Self {
             cfg,
             clip_cfg,
             names,
@@ -296,7 +306,55 @@ impl Trainer {
             token_init,
             token_rows: Vec::new(),
             token_row_of: HashMap::new(),
-        })
+        };
+        if let Some(dir) = init {
+            t.init_from(&dir)?;
+        }
+        Ok(t)
+    }
+
+    /// Replace the random parameters by those of the exported model in `dir` (same shapes;
+    /// f16 or f32): every tensor, the full token table (rows are taken from it as texts need
+    /// them) and the logit scale; its training words are kept.
+    fn init_from(&mut self, dir: &Path) -> Result<()> {
+        let wp = dir.join("model.safetensors");
+        let map = read_tensors(&wp)?;
+        for k in 0..self.names.len() {
+            let n = self.names[k].clone();
+            let want: Vec<usize> = if n == TOKEN_TABLE {
+                self.token_init.dims().to_vec()
+            } else {
+                self.vars[k].dims().to_vec()
+            };
+            let x = map.get(&n).ok_or_else(|| TrainError::Format {
+                path: wp.clone(),
+                msg: format!("tensor {n} missing (is it a model of this shape?)"),
+            })?;
+            if x.dims() != want.as_slice() {
+                return Err(TrainError::Format {
+                    path: wp.clone(),
+                    msg: format!(
+                        "tensor {n}: shape {:?}, the configured model needs {want:?}",
+                        x.dims()
+                    ),
+                });
+            }
+            let x = x.to_dtype(DType::F32)?;
+            if n == TOKEN_TABLE {
+                self.token_init = x;
+            } else {
+                self.vars[k].set(&x)?;
+            }
+        }
+        let words = dir.join(clipgrasp_encoder::TRAINING_WORDS_FILE);
+        if let Ok(s) = std::fs::read_to_string(&words) {
+            let w: Vec<String> = serde_json::from_str(&s).map_err(|e| TrainError::Format {
+                path: words.clone(),
+                msg: e.to_string(),
+            })?;
+            self.words.extend(w);
+        }
+        Ok(())
     }
 
     fn index_of(&self, name: &str) -> usize {
@@ -418,6 +476,7 @@ impl Trainer {
             p_object: c.p_object_centred,
             p_part: c.p_part_centred,
             min_fraction: c.min_fraction,
+            p_region: c.p_region,
         }
     }
 
@@ -674,13 +733,7 @@ impl Trainer {
         }
         let mut t = Self::new(cfg)?;
         let wp: PathBuf = dir.join(&state.weights);
-        let bytes = std::fs::read(&wp).map_err(io_err(&wp))?;
-        let map = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu).map_err(|e| {
-            TrainError::Format {
-                path: wp.clone(),
-                msg: format!("not a readable safetensors file: {e}"),
-            }
-        })?;
+        let map = read_tensors(&wp)?;
         for (k, n) in t.names.clone().iter().enumerate() {
             let get = |p: &str| {
                 let key = format!("{p}.{n}");

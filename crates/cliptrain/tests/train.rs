@@ -39,6 +39,32 @@ fn pool(c: &TrainClipConfig) -> ScenePool {
     ScenePool::render(&seeds, (3, 4), c.views_per_scene, c.view_px, 1).unwrap()
 }
 
+/// The tiny configuration with f32 export, its pool and a trainer after three steps.
+fn three_f32_steps() -> (TrainClipConfig, ScenePool, Trainer) {
+    let c = TrainClipConfig {
+        steps: 3,
+        export_f16: false,
+        ..tiny()
+    };
+    let p = pool(&c);
+    let mut t = Trainer::new(c.clone()).unwrap();
+    for _ in 0..3 {
+        t.train_step(&p).unwrap();
+    }
+    (c, p, t)
+}
+
+/// Every parameter of `a` equals `b`'s, bit for bit.
+fn assert_same_tensors(a: &Trainer, b: &Trainer) {
+    let (x, y) = (a.tensors().unwrap(), b.tensors().unwrap());
+    assert_eq!(x.len(), y.len());
+    for (n, tx) in &x {
+        let vx: Vec<f32> = tx.flatten_all().unwrap().to_vec1().unwrap();
+        let vy: Vec<f32> = y[n].flatten_all().unwrap().to_vec1().unwrap();
+        assert_eq!(max_diff(&vx, &vy), 0.0, "{n}");
+    }
+}
+
 fn max_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
     a.iter()
@@ -87,12 +113,7 @@ fn resume_continues_exactly() {
     assert_eq!(b.step, 2);
     b.train_step(&p).unwrap();
     b.train_step(&p).unwrap();
-    let (x, y) = (straight.tensors().unwrap(), b.tensors().unwrap());
-    for (n, tx) in &x {
-        let vx: Vec<f32> = tx.flatten_all().unwrap().to_vec1().unwrap();
-        let vy: Vec<f32> = y[n].flatten_all().unwrap().to_vec1().unwrap();
-        assert_eq!(max_diff(&vx, &vy), 0.0, "{n}");
-    }
+    assert_same_tensors(&straight, &b);
     // another configuration is refused
     let other = TrainClipConfig { lr: 1e-4, ..c };
     let e = Trainer::resume(d.path(), other).err().unwrap().to_string();
@@ -101,16 +122,7 @@ fn resume_continues_exactly() {
 
 #[test]
 fn export_round_trips_through_clip_load() {
-    let c = TrainClipConfig {
-        steps: 3,
-        export_f16: false,
-        ..tiny()
-    };
-    let p = pool(&c);
-    let mut t = Trainer::new(c.clone()).unwrap();
-    for _ in 0..3 {
-        t.train_step(&p).unwrap();
-    }
+    let (c, p, t) = three_f32_steps();
     let mem = t.clip().unwrap();
     let d = tempfile::tempdir().unwrap();
     export_model(&t, d.path()).unwrap();
@@ -158,4 +170,29 @@ fn export_round_trips_through_clip_load() {
     let b = l16.embed_text("a red mug").unwrap().1;
     let cos: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
     assert!(cos > 0.999, "f16 cos {cos}");
+}
+
+#[test]
+fn init_from_an_export_starts_where_it_ended_and_refuses_other_shapes() {
+    let (c, _, t) = three_f32_steps();
+    let d = tempfile::tempdir().unwrap();
+    export_model(&t, d.path()).unwrap();
+    // another seed would give other random weights: the init replaces all of them
+    let ft = Trainer::new(TrainClipConfig {
+        seed: 7,
+        init: Some(d.path().to_path_buf()),
+        ..c.clone()
+    })
+    .unwrap();
+    assert_same_tensors(&t, &ft);
+    assert_eq!(ft.words, t.words);
+    // a model of another shape names the tensor and both shapes
+    let mut wide = c.clone();
+    wide.model.vision_width = 48;
+    wide.init = Some(d.path().to_path_buf());
+    let e = Trainer::new(wide).err().unwrap().to_string();
+    assert!(
+        e.contains("model.safetensors") && e.contains("[32]") && e.contains("[48]"),
+        "{e}"
+    );
 }

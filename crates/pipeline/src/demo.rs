@@ -40,7 +40,7 @@ pub struct DemoOptions {
     pub scene: SynthConfig,
     /// Training time of the radiance field in seconds, used when `rgb_steps` is `None`.
     pub rgb_seconds: f64,
-    /// Train the radiance field for this many steps (default 1000: a budget that does not
+    /// Train the radiance field for this many steps (default 400: a budget that does not
     /// depend on the machine's speed, so a seed gives the same table anywhere); `None`
     /// trains for `rgb_seconds`.
     pub rgb_steps: Option<u64>,
@@ -69,8 +69,9 @@ impl Default for DemoOptions {
             feature_steps: 500,
             rgb_config: None,
             mode: EncodeMode::Window,
-            // Two levels, chosen by measurement on scene seed 0 (docs/BENCHMARKS.md, "Feature
-            // levels"): 24 px windows (parts) and 40 px windows (objects).
+            // Two levels, chosen by measurement on scene seeds 0 and 21 (docs/BENCHMARKS.md,
+            // "Feature levels"): 24 px windows (parts) and 40 px windows (objects); graph
+            // regions with the fine-tuned model found fewer parts on seed 21.
             window: WindowParams {
                 window: 40,
                 scales: vec![24, 40],
@@ -87,8 +88,10 @@ impl Default for DemoOptions {
     }
 }
 
-/// Radiance-field steps of the demo by default.
-pub const DEFAULT_RGB_STEPS: u64 = 1000;
+/// Radiance-field steps of the demo by default: 400 (about 200 s on the 2-core VM on
+/// 2026-12-16; seed 21 gave 100 % class with it, docs/BENCHMARKS.md). 1000 steps took 12 min
+/// there, which broke the ten-minute demo.
+pub const DEFAULT_RGB_STEPS: u64 = 400;
 
 /// The demo's scene of `seed`: five objects, 60 views of 256 x 256 px, 4 rays per pixel.
 pub fn demo_scene(seed: u64) -> SynthConfig {

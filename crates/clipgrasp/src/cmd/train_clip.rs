@@ -60,6 +60,17 @@ pub struct TrainClipArgs {
     /// Continue from OUT/checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Fine-tune: start from this exported model folder (same shape, e.g.
+    /// models/clipgrasp-tiny) instead of random weights.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// Share of samples that are region crops (ground-truth object, part or table masks,
+    /// outside blanked white, as `encode --mode regions` cuts them); default 0.3.
+    #[arg(long)]
+    pub p_region: Option<f32>,
+    /// Smallest window side sampled (pixels of the 256 px view); default 24.
+    #[arg(long)]
+    pub window_min: Option<u32>,
     /// Export f32 weights instead of f16.
     #[arg(long)]
     pub f32: bool,
@@ -133,6 +144,14 @@ fn config_from(args: &TrainClipArgs) -> anyhow::Result<TrainClipConfig> {
     set!(c.model.text_width, args.text_width);
     set!(c.model.text_layers, args.text_layers);
     set!(c.model.projection_dim, args.proj);
+    set!(c.p_region, args.p_region);
+    set!(c.window_min, args.window_min);
+    if let Some(d) = &args.init {
+        if !d.join("model.safetensors").is_file() {
+            bail!("--init {}: no model.safetensors there", d.display());
+        }
+        c.init = Some(d.clone());
+    }
     if args.f32 {
         c.export_f16 = false;
     }
