@@ -1,6 +1,5 @@
 //! The committed model `models/clipgrasp-tiny` loads and ranks the right description first
-//! for most windows and region crops of evaluation scenes (seeds below 1000, never trained
-//! on).
+//! for most windows of evaluation scenes (seeds below 1000, never trained on).
 
 #![allow(clippy::unwrap_used)]
 
@@ -63,8 +62,35 @@ fn bundled_model_ranks_the_right_description_first() {
         class.windows >= 10 && class.accuracy >= 0.5,
         "class: {class:?}"
     );
-    // region crops (what `encode --mode regions` shows it): the fine-tuned model's task; the
-    // window-only model before it ranked 1 % of object crops and 2 % of part crops right
+}
+
+#[test]
+fn bundled_model_knows_its_words_only() {
+    let clip = Clip::load(&bundled().to_string_lossy()).unwrap();
+    assert!(clip.unknown_words("The red mug, the table").is_empty());
+    // the model card: handles were seen, banana stems never
+    assert!(clip.unknown_words("the handle of a red mug").is_empty());
+    assert_eq!(clip.unknown_words("the stem of a banana"), ["stem"]);
+    assert_eq!(
+        clip.unknown_words("a red teapot on the table"),
+        ["teapot", "on"]
+    );
+}
+
+/// The fine-tuned model `models/clipgrasp-tiny-regions` (its model card): trained on region
+/// crops too, it ranks region crops right, and it knows every part word of the generator.
+#[test]
+fn region_model_ranks_region_crops_and_knows_every_part() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/clipgrasp-tiny-regions");
+    let clip = Clip::load(&dir.to_string_lossy()).unwrap();
+    let cfg = EvalConfig {
+        seeds: vec![7, 8],
+        views: 2,
+        cells_per_view: 30,
+        ..EvalConfig::default()
+    };
+    let r = eval_windows(&clip, &cfg).unwrap();
+    // the window-only bundled model ranks 1 % of object crops and 2 % of part crops right
     let rc = r.task("class (region crops)").unwrap();
     assert!(
         rc.windows >= 10 && rc.accuracy >= 0.6,
@@ -75,19 +101,8 @@ fn bundled_model_ranks_the_right_description_first() {
         rp.windows >= 10 && rp.accuracy >= 0.6,
         "part (world, region crops): {rp:?}"
     );
-}
-
-#[test]
-fn bundled_model_knows_its_words_only() {
-    let clip = Clip::load(&bundled().to_string_lossy()).unwrap();
-    assert!(clip.unknown_words("The red mug, the table").is_empty());
-    // the model card: every part word of the generator was seen (stems and legs only in
-    // region crops of their masks)
-    assert!(clip.unknown_words("the handle of a red mug").is_empty());
+    let class = r.task("class").unwrap();
+    assert!(class.accuracy >= 0.5, "class: {class:?}");
     assert!(clip.unknown_words("the stem of a banana").is_empty());
     assert!(clip.unknown_words("the legs of a chair").is_empty());
-    assert_eq!(
-        clip.unknown_words("a red teapot on the table"),
-        ["teapot", "on"]
-    );
 }
