@@ -200,6 +200,18 @@ impl Crop {
     }
 }
 
+/// The description of a region crop: the part `part` of object `instance`, or the whole
+/// object (its main part) when `part` is `None`.
+pub fn describe_region(scene: &SceneGt, instance: u16, part: Option<u16>) -> Description {
+    let main = || {
+        scene
+            .object(instance)
+            .and_then(|o| o.parts.iter().find(|p| p.main))
+            .map_or(0, |p| p.id)
+    };
+    describe_ids(scene, instance, part.unwrap_or_else(main))
+}
+
 /// The `(instance, part)` regions of one view (see [`PoolView::regions`]).
 fn view_regions(scene: &SceneGt, view: &ViewGt) -> Vec<(u16, Option<u16>)> {
     let mut counts: std::collections::BTreeMap<(u16, u16), usize> = Default::default();
@@ -307,14 +319,7 @@ impl ScenePool {
         if self.region_pixels(&crop).len() < MIN_REGION_PIXELS {
             return None;
         }
-        let main = || {
-            scene
-                .object(instance)
-                .and_then(|o| o.parts.iter().find(|p| p.main))
-                .map_or(0, |p| p.id)
-        };
-        let d = describe_ids(scene, instance, part.unwrap_or_else(main));
-        Some((crop, d))
+        Some((crop, describe_region(scene, instance, part)))
     }
 
     /// The pixels (`y * width + x`) of a region crop's mask.

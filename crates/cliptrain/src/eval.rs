@@ -31,7 +31,7 @@ use clipgrasp_synth::{hash_words, with_article, Rng};
 use clipgrasp_synth::{ClassKind, Description, SceneGt, Target};
 use serde::{Deserialize, Serialize};
 
-use crate::data::{around, Crop, ScenePool};
+use crate::data::{around, describe_region, Crop, ScenePool};
 use crate::error::{Result, TrainError};
 
 /// What to evaluate on.
@@ -311,13 +311,7 @@ pub fn eval_windows(clip: &Clip, cfg: &EvalConfig) -> Result<EvalReport> {
                 }
             }
             for &(instance, part) in &v.regions {
-                let main = || {
-                    scene
-                        .object(instance)
-                        .and_then(|o| o.parts.iter().find(|p| p.main))
-                        .map_or(0, |p| p.id)
-                };
-                let d = clipgrasp_synth::describe_ids(scene, instance, part.unwrap_or_else(main));
+                let d = describe_region(scene, instance, part);
                 let crop = Crop::Region {
                     view: vi,
                     instance,

@@ -12,6 +12,17 @@ fn bundled() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/clipgrasp-tiny")
 }
 
+/// Windows and region crops of two evaluation scenes, two views each.
+fn eval_small(clip: &Clip) -> clipgrasp_cliptrain::EvalReport {
+    let cfg = EvalConfig {
+        seeds: vec![7, 8],
+        views: 2,
+        cells_per_view: 30,
+        ..EvalConfig::default()
+    };
+    eval_windows(clip, &cfg).unwrap()
+}
+
 #[test]
 fn bundled_model_ranks_the_right_description_first() {
     let dir = bundled();
@@ -20,13 +31,7 @@ fn bundled_model_ranks_the_right_description_first() {
         clip.training_words.is_some(),
         "training_words.json is missing"
     );
-    let cfg = EvalConfig {
-        seeds: vec![7, 8],
-        views: 2,
-        cells_per_view: 30,
-        ..EvalConfig::default()
-    };
-    let r = eval_windows(&clip, &cfg).unwrap();
+    let r = eval_small(&clip);
     for t in &r.tasks {
         println!(
             "{:<22} {:5.1} % ({}/{})",
@@ -83,13 +88,7 @@ fn bundled_model_knows_its_words_only() {
 fn region_model_ranks_region_crops_and_knows_every_part() {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/clipgrasp-tiny-regions");
     let clip = Clip::load(&dir.to_string_lossy()).unwrap();
-    let cfg = EvalConfig {
-        seeds: vec![7, 8],
-        views: 2,
-        cells_per_view: 30,
-        ..EvalConfig::default()
-    };
-    let r = eval_windows(&clip, &cfg).unwrap();
+    let r = eval_small(&clip);
     // the window-only bundled model ranks 1 % of object crops and 2 % of part crops right
     let rc = r.task("class (region crops)").unwrap();
     assert!(
