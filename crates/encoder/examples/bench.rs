@@ -10,7 +10,8 @@
 //! size 448 (images/s); regions: region mode (graph segmentation, three levels, stride 4) on
 //! the image file given as the fourth argument (default: a synthetic 800x800 pattern), N
 //! times (images/s; the JSON also gives the regions encoded and the proposal time). Prints one
-//! JSON line.
+//! JSON line; `rate_cpu` (forward) is the rate per CPU time, `threads / cpu seconds` per image,
+//! steadier than `rate` on a VM whose cores are shared.
 
 use std::time::Instant;
 
@@ -24,6 +25,25 @@ fn cfg_of(arch: &str) -> ClipConfig {
         "b16" => ClipConfig::vit_b16(),
         _ => ClipConfig::vit_b32(),
     }
+}
+
+/// CPU seconds (user + system) this process has used so far, from `/proc/self/stat` (Linux;
+/// NaN elsewhere). On a shared VM whose vCPUs are stolen by neighbours the wall clock is
+/// noisy; `threads / cpu seconds` per item is the rate with the cores to itself.
+fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return f64::NAN;
+    };
+    // fields after the command name (which ends with the last ')'): state is field 3,
+    // utime and stime are fields 14 and 15, in clock ticks (100 per second on Linux)
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| {
+        f.get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(f64::NAN)
+    };
+    (tick(11) + tick(12)) / 100.0
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -68,11 +88,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
         return Ok(());
     }
+    let mut cpu0 = f64::NAN;
     let (count, secs, unit) = match what {
         "forward" => {
             let b = 32usize;
             let x = Tensor::randn(0f32, 1f32, (b, 3, 224, 224), &Device::Cpu)?;
             clip.model.vision.forward(&x.narrow(0, 0, 2)?)?; // warm-up
+            cpu0 = cpu_seconds();
             let t = Instant::now();
             let mut done = 0;
             while done < n {
@@ -132,7 +154,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!(
         "{}",
         serde_json::json!({"arch": arch, "what": what, "count": count, "seconds": secs,
-            "rate": count as f64 / secs, "unit": unit, "threads": threads})
+            "rate": count as f64 / secs, "unit": unit, "threads": threads,
+            "rate_cpu": count as f64 * threads as f64 / (cpu_seconds() - cpu0)})
     );
     Ok(())
 }

@@ -8,6 +8,8 @@
 //! - [`preprocess`] (public): `CLIPImageProcessor` resizing / cropping / normalisation,
 //!   Pillow-exact, also used by the CLIP trainer.
 //! - `model`: the two towers and the MaskCLIP value path ([`ClipModel`]).
+//! - `fused`: the block stack on flat buffers for inference (bias and residual fused into the
+//!   matmuls, strided attention per head, buffers reused across layers).
 //! - `features`: sliding-window and dense feature maps ([`FeatureMap`]).
 //! - `cache`: f16 safetensors feature maps with metadata, keyed by content, and the feature
 //!   folder's `index.json` ([`FeatureIndex`]).
@@ -21,6 +23,7 @@ mod cache;
 mod config;
 mod error;
 mod features;
+mod fused;
 mod heatmap;
 mod load;
 mod model;

@@ -13,6 +13,7 @@ use candle_core::{DType, Device, Tensor, D};
 
 use crate::config::{Activation, ClipConfig};
 use crate::error::{EncoderError, Result};
+use crate::fused::{forward_blocks, BlockWeights, F32View, Scratch};
 
 /// Tensors of a checkpoint, taken by name with their shapes checked.
 pub struct TensorStore {
@@ -292,6 +293,84 @@ impl Block {
         let m = self.mlp(&x)?;
         Ok((x + m)?)
     }
+}
+
+/// Runs `blocks` on `x` (`[B, T, C]`): the fused path ([`crate::fused`]) unless a block is
+/// built for autograd or a weight is not a contiguous f32 CPU tensor, else candle's ops.
+/// `causal` masks later tokens (the text tower).
+fn run_blocks(blocks: &[Block], x: Tensor, causal: bool) -> Result<Tensor> {
+    if let Some(y) = run_blocks_fused(blocks, &x, causal)? {
+        return Ok(y);
+    }
+    let mask = if causal {
+        Some(causal_mask(x.dims3()?.1)?)
+    } else {
+        None
+    };
+    let mut x = x;
+    for blk in blocks {
+        x = blk.forward(&x, mask.as_ref())?;
+    }
+    Ok(x)
+}
+
+fn run_blocks_fused(blocks: &[Block], x: &Tensor, causal: bool) -> Result<Option<Tensor>> {
+    if blocks.is_empty() || blocks.iter().any(|b| b.differentiable) {
+        return Ok(None);
+    }
+    let (b, t, c) = x.dims3()?;
+    let mut views = Vec::with_capacity(blocks.len());
+    for blk in blocks {
+        let tensors = [
+            Some(&blk.ln1.w),
+            Some(&blk.ln1.b),
+            Some(&blk.qkv.wt),
+            blk.qkv.b.as_ref(),
+            Some(&blk.o.wt),
+            blk.o.b.as_ref(),
+            Some(&blk.ln2.w),
+            Some(&blk.ln2.b),
+            Some(&blk.fc1.wt),
+            blk.fc1.b.as_ref(),
+            Some(&blk.fc2.wt),
+            blk.fc2.b.as_ref(),
+        ];
+        let v: Option<Vec<F32View<'_>>> = tensors
+            .into_iter()
+            .map(|t| t.and_then(F32View::of))
+            .collect();
+        let Some(v) = v else {
+            return Ok(None);
+        };
+        views.push(v);
+    }
+    let weights: Vec<BlockWeights<'_>> = blocks
+        .iter()
+        .zip(&views)
+        .map(|(blk, v)| BlockWeights {
+            ln1_w: v[0].slice(),
+            ln1_b: v[1].slice(),
+            qkv_wt: v[2].slice(),
+            qkv_b: v[3].slice(),
+            o_wt: v[4].slice(),
+            o_b: v[5].slice(),
+            ln2_w: v[6].slice(),
+            ln2_b: v[7].slice(),
+            fc1_wt: v[8].slice(),
+            fc1_b: v[9].slice(),
+            fc2_wt: v[10].slice(),
+            fc2_b: v[11].slice(),
+            eps: blk.ln1.eps,
+            heads: blk.heads,
+            act: blk.act,
+        })
+        .collect();
+    let mut buf = x.flatten_all()?.to_vec1::<f32>()?;
+    let mut scratch = Scratch::default();
+    if forward_blocks(&weights, &mut buf, b, t, causal, &mut scratch)?.is_none() {
+        return Ok(None);
+    }
+    Ok(Some(Tensor::from_vec(buf, (b, t, c), &Device::Cpu)?))
 }
 
 /// The vision tower (`CLIPVisionTransformer`) and `visual_projection`.
@@ -677,10 +756,8 @@ impl VisionTower {
 
     /// Image embeddings `[B, D]` (not normalised), as `CLIPModel.get_image_features`.
     pub fn forward(&self, pixels: &Tensor) -> Result<Tensor> {
-        let (mut x, _, _) = self.embed(pixels)?;
-        for blk in &self.blocks {
-            x = blk.forward(&x, None)?;
-        }
+        let (x, _, _) = self.embed(pixels)?;
+        let x = run_blocks(&self.blocks, x, false)?;
         let pooled = self.post_ln.forward(&x.narrow(1, 0, 1)?.squeeze(1)?)?;
         self.proj.forward(&pooled)
     }
@@ -688,15 +765,13 @@ impl VisionTower {
     /// MaskCLIP dense features `[B, gh, gw, D]` (not normalised) for any input size that is a
     /// multiple of the patch size (positional embedding interpolated).
     pub fn forward_dense(&self, pixels: &Tensor) -> Result<Tensor> {
-        let (mut x, gh, gw) = self.embed(pixels)?;
+        let (x, gh, gw) = self.embed(pixels)?;
         let b = x.dims()[0];
         let n = self.blocks.len();
         if n == 0 {
             return Err(EncoderError::Config("vision tower has no blocks".into()));
         }
-        for blk in &self.blocks[..n - 1] {
-            x = blk.forward(&x, None)?;
-        }
+        let x = run_blocks(&self.blocks[..n - 1], x, false)?;
         let x = self.blocks[n - 1].forward_value_path(&x)?;
         let patches = x.narrow(1, 1, gh * gw)?;
         let y = self.proj.forward(&self.post_ln.forward(&patches)?)?;
@@ -727,20 +802,7 @@ impl TextTower {
         let idx = Tensor::from_slice(ids, t, &dev)?;
         let x = self.tok_emb.index_select(&idx, 0)?;
         let x = (x + self.pos_emb.narrow(0, 0, t)?)?.unsqueeze(0)?;
-        let mask: Vec<f32> = (0..t * t)
-            .map(|k| {
-                if k % t > k / t {
-                    f32::NEG_INFINITY
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        let mask = Tensor::from_vec(mask, (t, t), &dev)?;
-        let mut x = x;
-        for blk in &self.blocks {
-            x = blk.forward(&x, Some(&mask))?;
-        }
+        let x = run_blocks(&self.blocks, x, true)?;
         let x = self.final_ln.forward(&x)?;
         let pos = if self.eos_token_id == 2 {
             ids.iter()
@@ -788,11 +850,7 @@ impl TextTower {
         let idx = Tensor::from_vec(ids, b * t, &dev)?;
         let x = self.tok_emb.index_select(&idx, 0)?.reshape((b, t, c))?;
         let x = x.broadcast_add(&self.pos_emb.narrow(0, 0, t)?.unsqueeze(0)?)?;
-        let mask = causal_mask(t)?;
-        let mut x = x;
-        for blk in &self.blocks {
-            x = blk.forward(&x, Some(&mask))?;
-        }
+        let x = run_blocks(&self.blocks, x, true)?;
         let x = self.final_ln.forward(&x)?.reshape((b * t, c))?;
         let at = Tensor::from_vec(pooled_at, b, &dev)?;
         self.proj.forward(&x.index_select(&at, 0)?)

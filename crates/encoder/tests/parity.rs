@@ -132,3 +132,59 @@ fn tokenizer_matches_reference_cases() {
         bad.join("\n")
     );
 }
+
+/// The fused inference path (used by every model not built for autograd, so also by the
+/// tests above against transformers) against candle's composed ops (`differentiable`), on a
+/// batch of several images and of texts of different lengths, for each activation.
+#[test]
+fn fused_blocks_match_the_composed_ops() {
+    use clipgrasp_encoder::{Activation, ClipModel, TensorStore};
+    for act in [
+        Activation::QuickGelu,
+        Activation::Gelu,
+        Activation::GeluTanh,
+    ] {
+        let mut cfg = clip().model.config.clone();
+        cfg.vision.hidden_act = act;
+        cfg.text.hidden_act = act;
+        let map = ClipModel::random_tensors(&cfg, 7).unwrap();
+        let build = |differentiable: bool| {
+            let store = TensorStore::new(map.clone(), Path::new("<random>"))
+                .unwrap()
+                .differentiable(differentiable);
+            ClipModel::from_store(cfg.clone(), &store).unwrap()
+        };
+        let (fused, composed) = (build(false), build(true));
+        let side = cfg.vision.image_size;
+        let x = Tensor::randn(0f32, 1f32, (3, 3, side, side), &Device::Cpu).unwrap();
+        let flat = |t: Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let a = flat(fused.vision.forward(&x).unwrap());
+        let b = flat(composed.vision.forward(&x).unwrap());
+        assert!(
+            a.iter().any(|v| v.abs() > 1e-3),
+            "{act:?}: image embeddings all ~0"
+        );
+        let d = max_abs(&a, &b);
+        assert!(d <= 1e-4, "{act:?}: image embeddings differ by {d}");
+        let a = flat(fused.vision.forward_dense(&x).unwrap());
+        let b = flat(composed.vision.forward_dense(&x).unwrap());
+        let d = max_abs(&a, &b);
+        assert!(d <= 1e-4, "{act:?}: dense features differ by {d}");
+        let seqs = vec![
+            vec![49406, 320, 1929, 49407],
+            vec![49406, 49407],
+            vec![49406, 5, 6, 7, 8, 49407],
+        ];
+        let a = flat(fused.text.forward_batch(&seqs).unwrap());
+        let b = flat(composed.text.forward_batch(&seqs).unwrap());
+        let d = max_abs(&a, &b);
+        assert!(d <= 1e-4, "{act:?}: text embeddings differ by {d}");
+        // a padded batch row equals the sequence alone (the causal mask hides the padding)
+        let one = flat(fused.text.forward_ids(&seqs[1]).unwrap());
+        let d = max_abs(&one, &a[one.len()..2 * one.len()]);
+        assert!(
+            d <= 1e-4,
+            "{act:?}: batched text row differs from its sequence by {d}"
+        );
+    }
+}
