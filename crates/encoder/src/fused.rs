@@ -48,43 +48,43 @@ impl F32View<'_> {
     }
 }
 
-/// The weights of one block as slices (`*_wt` are `[in, out]` row-major).
+/// The weights of one block, read in place (`*_wt` are `[in, out]` row-major).
 pub(crate) struct BlockWeights<'a> {
-    pub ln1_w: &'a [f32],
-    pub ln1_b: &'a [f32],
-    pub qkv_wt: &'a [f32],
-    pub qkv_b: &'a [f32],
-    pub o_wt: &'a [f32],
-    pub o_b: &'a [f32],
-    pub ln2_w: &'a [f32],
-    pub ln2_b: &'a [f32],
-    pub fc1_wt: &'a [f32],
-    pub fc1_b: &'a [f32],
-    pub fc2_wt: &'a [f32],
-    pub fc2_b: &'a [f32],
+    pub ln1_w: F32View<'a>,
+    pub ln1_b: F32View<'a>,
+    pub qkv_wt: F32View<'a>,
+    pub qkv_b: F32View<'a>,
+    pub o_wt: F32View<'a>,
+    pub o_b: F32View<'a>,
+    pub ln2_w: F32View<'a>,
+    pub ln2_b: F32View<'a>,
+    pub fc1_wt: F32View<'a>,
+    pub fc1_b: F32View<'a>,
+    pub fc2_wt: F32View<'a>,
+    pub fc2_b: F32View<'a>,
     pub eps: f32,
     pub heads: usize,
     pub act: Activation,
 }
 
 impl BlockWeights<'_> {
-    /// Hidden width and MLP width, or `None` when the slices do not fit together.
+    /// Hidden width and MLP width, or `None` when the tensors do not fit together.
     fn dims(&self) -> Option<(usize, usize)> {
-        let c = self.ln1_w.len();
-        let i = self.fc1_b.len();
+        let c = self.ln1_w.len;
+        let i = self.fc1_b.len;
         let ok = c > 0
             && self.heads > 0
             && c.is_multiple_of(self.heads)
-            && self.ln1_b.len() == c
-            && self.qkv_wt.len() == c * 3 * c
-            && self.qkv_b.len() == 3 * c
-            && self.o_wt.len() == c * c
-            && self.o_b.len() == c
-            && self.ln2_w.len() == c
-            && self.ln2_b.len() == c
-            && self.fc1_wt.len() == c * i
-            && self.fc2_wt.len() == i * c
-            && self.fc2_b.len() == c;
+            && self.ln1_b.len == c
+            && self.qkv_wt.len == c * 3 * c
+            && self.qkv_b.len == 3 * c
+            && self.o_wt.len == c * c
+            && self.o_b.len == c
+            && self.ln2_w.len == c
+            && self.ln2_b.len == c
+            && self.fc1_wt.len == c * i
+            && self.fc2_wt.len == i * c
+            && self.fc2_b.len == c;
         ok.then_some((c, i))
     }
 }
@@ -105,7 +105,7 @@ fn parallelism() -> Parallelism {
     }
 }
 
-/// Rows handed to one rayon task in the row-wise passes.
+/// Rows (or elements) handed to one rayon task in the row-wise passes.
 fn rows_per_task(rows: usize) -> usize {
     rows.div_ceil(4 * rayon::current_num_threads().max(1))
         .max(1)
@@ -295,11 +295,7 @@ fn activate(x: &mut [f32], act: Activation) -> candle_core::Result<()> {
         x.copy_from_slice(&v);
         return Ok(());
     }
-    let chunk = x
-        .len()
-        .div_ceil(4 * rayon::current_num_threads().max(1))
-        .max(1);
-    x.par_chunks_mut(chunk).for_each(|s| {
+    x.par_chunks_mut(rows_per_task(x.len())).for_each(|s| {
         if act == Activation::QuickGelu {
             s.iter_mut().for_each(|v| *v /= 1.0 + exp(-1.702 * *v));
         } else {
@@ -396,8 +392,20 @@ pub(crate) fn forward_blocks(
         scratch.qkv.resize(rows * 3 * c, 0.0);
         scratch.attended.resize(rows * c, 0.0);
         scratch.hidden.resize(rows * i, 0.0);
-        layer_norm(x, &mut scratch.normed, w.ln1_w, w.ln1_b, w.eps);
-        linear(&scratch.normed, w.qkv_wt, w.qkv_b, &mut scratch.qkv, false);
+        layer_norm(
+            x,
+            &mut scratch.normed,
+            w.ln1_w.slice(),
+            w.ln1_b.slice(),
+            w.eps,
+        );
+        linear(
+            &scratch.normed,
+            w.qkv_wt.slice(),
+            w.qkv_b.slice(),
+            &mut scratch.qkv,
+            false,
+        );
         attention(
             &scratch.qkv,
             &mut scratch.attended,
@@ -407,17 +415,23 @@ pub(crate) fn forward_blocks(
             w.heads,
             causal,
         );
-        linear(&scratch.attended, w.o_wt, w.o_b, x, true);
-        layer_norm(x, &mut scratch.normed, w.ln2_w, w.ln2_b, w.eps);
+        linear(&scratch.attended, w.o_wt.slice(), w.o_b.slice(), x, true);
+        layer_norm(
+            x,
+            &mut scratch.normed,
+            w.ln2_w.slice(),
+            w.ln2_b.slice(),
+            w.eps,
+        );
         linear(
             &scratch.normed,
-            w.fc1_wt,
-            w.fc1_b,
+            w.fc1_wt.slice(),
+            w.fc1_b.slice(),
             &mut scratch.hidden,
             false,
         );
         activate(&mut scratch.hidden, w.act)?;
-        linear(&scratch.hidden, w.fc2_wt, w.fc2_b, x, true);
+        linear(&scratch.hidden, w.fc2_wt.slice(), w.fc2_b.slice(), x, true);
     }
     Ok(Some(()))
 }

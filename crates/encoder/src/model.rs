@@ -319,52 +319,32 @@ fn run_blocks_fused(blocks: &[Block], x: &Tensor, causal: bool) -> Result<Option
         return Ok(None);
     }
     let (b, t, c) = x.dims3()?;
-    let mut views = Vec::with_capacity(blocks.len());
-    for blk in blocks {
-        let tensors = [
-            Some(&blk.ln1.w),
-            Some(&blk.ln1.b),
-            Some(&blk.qkv.wt),
-            blk.qkv.b.as_ref(),
-            Some(&blk.o.wt),
-            blk.o.b.as_ref(),
-            Some(&blk.ln2.w),
-            Some(&blk.ln2.b),
-            Some(&blk.fc1.wt),
-            blk.fc1.b.as_ref(),
-            Some(&blk.fc2.wt),
-            blk.fc2.b.as_ref(),
-        ];
-        let v: Option<Vec<F32View<'_>>> = tensors
-            .into_iter()
-            .map(|t| t.and_then(F32View::of))
-            .collect();
-        let Some(v) = v else {
-            return Ok(None);
-        };
-        views.push(v);
-    }
-    let weights: Vec<BlockWeights<'_>> = blocks
+    let weights: Option<Vec<BlockWeights<'_>>> = blocks
         .iter()
-        .zip(&views)
-        .map(|(blk, v)| BlockWeights {
-            ln1_w: v[0].slice(),
-            ln1_b: v[1].slice(),
-            qkv_wt: v[2].slice(),
-            qkv_b: v[3].slice(),
-            o_wt: v[4].slice(),
-            o_b: v[5].slice(),
-            ln2_w: v[6].slice(),
-            ln2_b: v[7].slice(),
-            fc1_wt: v[8].slice(),
-            fc1_b: v[9].slice(),
-            fc2_wt: v[10].slice(),
-            fc2_b: v[11].slice(),
-            eps: blk.ln1.eps,
-            heads: blk.heads,
-            act: blk.act,
+        .map(|blk| {
+            let v = F32View::of;
+            Some(BlockWeights {
+                ln1_w: v(&blk.ln1.w)?,
+                ln1_b: v(&blk.ln1.b)?,
+                qkv_wt: v(&blk.qkv.wt)?,
+                qkv_b: v(blk.qkv.b.as_ref()?)?,
+                o_wt: v(&blk.o.wt)?,
+                o_b: v(blk.o.b.as_ref()?)?,
+                ln2_w: v(&blk.ln2.w)?,
+                ln2_b: v(&blk.ln2.b)?,
+                fc1_wt: v(&blk.fc1.wt)?,
+                fc1_b: v(blk.fc1.b.as_ref()?)?,
+                fc2_wt: v(&blk.fc2.wt)?,
+                fc2_b: v(blk.fc2.b.as_ref()?)?,
+                eps: blk.ln1.eps,
+                heads: blk.heads,
+                act: blk.act,
+            })
         })
         .collect();
+    let Some(weights) = weights else {
+        return Ok(None);
+    };
     let mut buf = x.flatten_all()?.to_vec1::<f32>()?;
     let mut scratch = Scratch::default();
     if forward_blocks(&weights, &mut buf, b, t, causal, &mut scratch)?.is_none() {
