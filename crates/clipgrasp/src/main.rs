@@ -45,6 +45,8 @@ enum Command {
     /// Ground truth of generated scenes for the grasp stage: grounding, geometry, scoring.
     #[command(subcommand, name = "grasp-gt")]
     GraspGt(cmd::grasp_gt::GraspGtCommand),
+    /// Web viewer of a run: type a phrase, see it in 3D, orbit, plan and send the grasp.
+    Serve(cmd::serve::ServeArgs),
     /// ROS1 node: text queries in, grasp pose / trajectory / markers out (`--features ros`).
     Ros(cmd::ros::RosArgs),
     /// CLIP embeddings of texts or images (JSON lines).
@@ -70,6 +72,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Grasp(a) => cmd::grasp::run(a),
         Command::GraspGt(c) => cmd::grasp_gt::run(c),
         Command::Ros(a) => cmd::ros::run(a),
+        Command::Serve(a) => cmd::serve::run(a),
         Command::Clip(a) => cmd::clip::run(a),
         Command::Encode(a) => cmd::encode::run_encode(a),
         Command::Heatmap2d(a) => cmd::encode::run_heatmap2d(a),

@@ -4,7 +4,8 @@
 //!
 //! The node is started before the master (it must retry and say so), then a private `roscore`
 //! on a free port; a bad query must give an error status and leave the node serving; a good
-//! query must give a pose in `panda_link0` inside the target's box.
+//! query must give a pose in `panda_link0` inside the target's box; the viewer's robot link
+//! (`clipgrasp_ros::QueryClient`) must get the node's status lines back.
 #![cfg(feature = "ros")]
 
 use std::io::Read;
@@ -225,5 +226,29 @@ fn node_answers_queries_over_a_real_master() {
         |s| s.contains("ok:") && s.contains("green box"),
         "the second answer",
     );
+
+    // 6. The viewer's "send to robot" link (`clipgrasp serve --ros`): the query JSON it
+    // publishes, and the node's status line back, through the same master.
+    // This file's only test sets them: no other thread reads the environment meanwhile.
+    std::env::set_var("ROS_MASTER_URI", &env.master);
+    std::env::set_var("ROS_IP", "127.0.0.1");
+    let client = clipgrasp_ros::QueryClient::connect(&clipgrasp_ros::RosOptions {
+        name: "viewer_link_test".into(),
+        max_wait_s: 30.0,
+        ..clipgrasp_ros::RosOptions::default()
+    })
+    .expect("query client");
+    let message = r#"{"query": "the red can", "minus": null, "within": null, "level": null}"#;
+    let status = client
+        .ask(message, Duration::from_secs(30))
+        .expect("the node answers");
+    assert!(
+        status.starts_with("ok:") && status.contains("red can"),
+        "{status}"
+    );
+    let status = client
+        .ask(r#"{"query": "a banana"}"#, Duration::from_secs(30))
+        .expect("the node answers");
+    assert!(status.starts_with("error:"), "{status}");
     drop(node);
 }

@@ -30,7 +30,7 @@ mod train;
 mod tv;
 
 pub use checkpoint::{CheckpointError, TrainState};
-pub use feature::Opacity;
+pub use feature::{FeatureScene, Opacity};
 pub use feature_run::{
     open_feature, read_feature_config, FeatureRunConfig, FeatureRunError, LoadedFeature,
     SurfaceCloud, FEATURE_CONFIG, FEATURE_RUN_FORMAT,
@@ -39,7 +39,7 @@ pub use feature_train::{
     load_feature_field, FeatureConfig, FeatureStepStats, FeatureTargets, FeatureTrainError,
     FeatureTrainer, FrozenRgb, TargetRay,
 };
-pub use grid::{trilinear_weights, GridGeom};
+pub use grid::{trilinear_weights, GridGeom, Occupancy};
 pub use pca::{NormTerms, Pca, PcaError, ProjectedQuery};
 pub use rgb::{softplus, MarchParams, RadianceField};
 pub use run::{

@@ -10,7 +10,8 @@ use std::time::Instant;
 use clipgrasp_core::Camera;
 use clipgrasp_encoder::Clip;
 use clipgrasp_field::{
-    open_feature, FeatureRunError, LoadedFeature, Opacity, PcaError, RenderedView, SurfaceCloud,
+    open_feature, FeatureRunError, FeatureScene, LoadedFeature, Opacity, PcaError, RenderedView,
+    SurfaceCloud,
 };
 use serde::{Deserialize, Serialize};
 
@@ -100,6 +101,9 @@ impl GroundRequest {
         }
     }
 }
+
+/// Text embeddings kept in memory per engine (the cache is emptied when full).
+const TEXT_CACHE: usize = 1024;
 
 /// Margin (world units) around the box of a `within` object that still counts as inside.
 pub const WITHIN_MARGIN: f64 = 0.01;
@@ -237,10 +241,12 @@ impl QueryEngine {
             return Ok(e.clone());
         }
         let (_, e) = self.clip.embed_text(text)?;
-        self.texts
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .insert(text.to_string(), e.clone());
+        let mut texts = self.texts.lock().unwrap_or_else(|e| e.into_inner());
+        // Bounded for long-lived front ends (the viewer, the ROS node) fed arbitrary texts.
+        if texts.len() >= TEXT_CACHE {
+            texts.clear();
+        }
+        texts.insert(text.to_string(), e.clone());
         Ok(e)
     }
 
@@ -484,8 +490,38 @@ impl QueryEngine {
 
     /// Relevancy of every pixel of `camera` under `mode` (the scorer picks the level).
     pub fn heatmap(&self, camera: &Camera, scorer: &Scorer, mode: Opacity) -> Vec<f32> {
-        let v = self.run.render_features(camera, mode);
-        scorer.score_all(&v.features, v.dim)
+        self.heatmap_in(&self.run.scene(), camera, scorer, mode)
+    }
+
+    /// [`Self::heatmap`] with another march of the same fields (e.g. the viewer's coarser
+    /// display settings).
+    pub fn heatmap_in(
+        &self,
+        scene: &FeatureScene<'_>,
+        camera: &Camera,
+        scorer: &Scorer,
+        mode: Opacity,
+    ) -> Vec<f32> {
+        use rayon::prelude::*;
+        // As `render_features` then `score_all`, fused per row: one feature vector per worker
+        // instead of a W x H x D buffer.
+        let (w, h, d) = (
+            camera.width as usize,
+            camera.height as usize,
+            self.run.field.dim,
+        );
+        let mut scores = vec![0.0f32; w * h];
+        scores.par_chunks_mut(w.max(1)).enumerate().for_each_init(
+            || vec![0.0f32; d],
+            |f, (y, row)| {
+                for (x, s) in row.iter_mut().enumerate() {
+                    let ray = camera.pixel_ray(x as u32, y as u32);
+                    scene.render_ray(mode, &ray, 0.5, true, f);
+                    *s = scorer.score(f);
+                }
+            },
+        );
+        scores
     }
 
     /// The RGB render of `camera` (for overlays).

@@ -120,10 +120,8 @@ pub fn draw_box(
 /// Width in pixels of the colour-bar panel.
 pub const BAR_PANEL: u32 = 48;
 
-/// The overlay: `rgb` (row-major, `[0, 1]`) of `width x height`, relevancy `scores` per pixel.
-/// Colours are normalised to the view's range `[lo, hi]`; pixels in the upper half of it (and
-/// above `neutral`, the score of "no better than the negatives": 0.5 for LERF, 0 for a
-/// raw difference query) are blended 60/40 over the render, the rest show the render dimmed.
+/// The overlay: `rgb` (row-major, `[0, 1]`) of `width x height`, relevancy `scores` per pixel,
+/// with a colour-bar panel on the right (see [`blend_relevancy`] for the colours).
 pub fn overlay(
     rgb: &[[f32; 3]],
     scores: &[f32],
@@ -131,32 +129,8 @@ pub fn overlay(
     height: u32,
     neutral: Option<f32>,
 ) -> RgbImage {
-    let lo = scores
-        .iter()
-        .copied()
-        .filter(|s| s.is_finite())
-        .fold(f32::INFINITY, f32::min);
-    let hi = scores
-        .iter()
-        .copied()
-        .filter(|s| s.is_finite())
-        .fold(f32::NEG_INFINITY, f32::max);
-    let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 0.0) };
-    let span = (hi - lo).max(1e-12);
     let mut img = RgbImage::from_pixel(width + BAR_PANEL, height, Rgb([255, 255, 255]));
-    for y in 0..height {
-        for x in 0..width {
-            let k = (y * width + x) as usize;
-            let t = ((scores[k] - lo) / span).clamp(0.0, 1.0);
-            let c = turbo(t);
-            let base = rgb[k].map(|v| v.clamp(0.0, 1.0) * 255.0);
-            let lit = t >= 0.5 && neutral.is_none_or(|n| scores[k] > n);
-            let a = if lit { 0.6 } else { 0.0 };
-            let dim = if lit { 1.0 } else { 0.6 };
-            let px = [0, 1, 2].map(|i| (base[i] * dim * (1.0 - a) + c[i] as f32 * a).round() as u8);
-            img.put_pixel(x, y, Rgb(px));
-        }
-    }
+    let (lo, hi) = blend_into(&mut img, rgb, scores, width, height, neutral);
     // Colour bar: top = hi, bottom = lo.
     let (bx, bw) = (width + 6, 10u32);
     let (top, bottom) = (14u32, height.saturating_sub(14));
@@ -177,6 +151,59 @@ pub fn overlay(
         [0, 0, 0],
     );
     img
+}
+
+/// The relevancy blended over the render, without the colour bar: the image and the view's
+/// range `(lo, hi)` the colours are normalised to. Pixels in the upper half of the range (and
+/// above `neutral`, the score of "no better than the negatives": 0.5 for LERF, 0 for a raw
+/// difference query) are blended 60/40 over the render in turbo colours, the rest show the
+/// render dimmed.
+pub fn blend_relevancy(
+    rgb: &[[f32; 3]],
+    scores: &[f32],
+    width: u32,
+    height: u32,
+    neutral: Option<f32>,
+) -> (RgbImage, f32, f32) {
+    let mut img = RgbImage::new(width, height);
+    let (lo, hi) = blend_into(&mut img, rgb, scores, width, height, neutral);
+    (img, lo, hi)
+}
+
+fn blend_into(
+    img: &mut RgbImage,
+    rgb: &[[f32; 3]],
+    scores: &[f32],
+    width: u32,
+    height: u32,
+    neutral: Option<f32>,
+) -> (f32, f32) {
+    let lo = scores
+        .iter()
+        .copied()
+        .filter(|s| s.is_finite())
+        .fold(f32::INFINITY, f32::min);
+    let hi = scores
+        .iter()
+        .copied()
+        .filter(|s| s.is_finite())
+        .fold(f32::NEG_INFINITY, f32::max);
+    let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 0.0) };
+    let span = (hi - lo).max(1e-12);
+    for y in 0..height {
+        for x in 0..width {
+            let k = (y * width + x) as usize;
+            let t = ((scores[k] - lo) / span).clamp(0.0, 1.0);
+            let c = turbo(t);
+            let base = rgb[k].map(|v| v.clamp(0.0, 1.0) * 255.0);
+            let lit = t >= 0.5 && neutral.is_none_or(|n| scores[k] > n);
+            let a = if lit { 0.6 } else { 0.0 };
+            let dim = if lit { 1.0 } else { 0.6 };
+            let px = [0, 1, 2].map(|i| (base[i] * dim * (1.0 - a) + c[i] as f32 * a).round() as u8);
+            img.put_pixel(x, y, Rgb(px));
+        }
+    }
+    (lo, hi)
 }
 
 #[cfg(test)]

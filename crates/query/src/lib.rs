@@ -26,6 +26,6 @@ pub use ground::{
     ground_points, BestPoint, ClusterOut, GroundParams, GroundTruthSource, Grounding,
     GroundingError, LevelChoice, ObbOut, Timing, WithinOut,
 };
-pub use heatmap::{draw_box, draw_line, draw_text, overlay};
+pub use heatmap::{blend_relevancy, draw_box, draw_line, draw_text, overlay};
 pub use ply::{ply_bytes, write_ply};
 pub use relevancy::{lerf_relevancy, QueryEmbeddings, Score, Scorer, CANONICAL_NEGATIVES};

@@ -10,6 +10,9 @@
 //! or `error: ...`). All four outputs are latched. A bad query gives an error status and the
 //! node keeps serving; a master that is not up yet is retried with a log line.
 //!
+//! [`QueryClient`] is the other side: it publishes query messages to a running node and waits
+//! for its status line (the web viewer's "send to robot").
+//!
 //! The node itself is built only with the feature `ros` (needs `ROSRUST_MSG_PATH`, see
 //! `.ci/ros-setup.sh`); without it, [`serve`] says how to get it.
 
@@ -73,6 +76,46 @@ fn serve_ros(_opts: &RosOptions, _node: &Node) -> Result<usize, RosError> {
 #[cfg(feature = "ros")]
 fn serve_ros(opts: &RosOptions, node: &Node) -> Result<usize, RosError> {
     ros_node::serve(opts, node)
+}
+
+/// A client of a running node: publishes on `/clipgrasp/query`, reads `/clipgrasp/status`.
+pub struct QueryClient {
+    #[cfg(feature = "ros")]
+    inner: ros_node::Client,
+}
+
+impl QueryClient {
+    /// Joins the ROS master as node `opts.name` (retrying as [`serve`] does).
+    pub fn connect(opts: &RosOptions) -> Result<QueryClient, RosError> {
+        if !(opts.retry_s.is_finite() && opts.retry_s > 0.0) {
+            return Err(RosError::Retry(opts.retry_s));
+        }
+        #[cfg(feature = "ros")]
+        {
+            Ok(QueryClient {
+                inner: ros_node::Client::connect(opts)?,
+            })
+        }
+        #[cfg(not(feature = "ros"))]
+        {
+            Err(RosError::NotBuilt)
+        }
+    }
+
+    /// Publishes `message` (plain text or the query JSON) and returns the node's next status
+    /// line; an error when no node subscribes or none answers within `timeout`. Queries sent
+    /// by other clients at the same moment may answer first: the status is the next one.
+    pub fn ask(&self, message: &str, timeout: std::time::Duration) -> Result<String, RosError> {
+        #[cfg(feature = "ros")]
+        {
+            self.inner.ask(message, timeout)
+        }
+        #[cfg(not(feature = "ros"))]
+        {
+            let _ = (message, timeout);
+            Err(RosError::NotBuilt)
+        }
+    }
 }
 
 #[cfg(feature = "ros")]

@@ -286,6 +286,61 @@ pub(crate) fn serve(args: &RosOptions, node: &Node) -> Result<usize, RosError> {
     Ok(answered)
 }
 
+/// The query client's publisher and status subscription.
+pub(crate) struct Client {
+    publisher: rosrust::Publisher<std_msgs::String>,
+    status: std::sync::Mutex<mpsc::Receiver<String>>,
+    _sub: rosrust::Subscriber,
+}
+
+impl Client {
+    pub(crate) fn connect(args: &RosOptions) -> Result<Client, RosError> {
+        connect(args)?;
+        let ros = |e: rosrust::error::Error| RosError::Ros(e.to_string());
+        let publisher =
+            rosrust::publish::<std_msgs::String>("/clipgrasp/query", 10).map_err(ros)?;
+        let (tx, rx) = mpsc::channel::<String>();
+        let sub = rosrust::subscribe("/clipgrasp/status", 10, move |m: std_msgs::String| {
+            let _ = tx.send(m.data);
+        })
+        .map_err(ros)?;
+        Ok(Client {
+            publisher,
+            status: std::sync::Mutex::new(rx),
+            _sub: sub,
+        })
+    }
+
+    pub(crate) fn ask(&self, message: &str, timeout: Duration) -> Result<String, RosError> {
+        let deadline = Instant::now() + timeout;
+        let rx = self.status.lock().unwrap_or_else(|e| e.into_inner());
+        // The node's subscriber connects to our publisher asynchronously.
+        while self.publisher.subscriber_count() == 0 {
+            if Instant::now() >= deadline {
+                return Err(RosError::Ros(
+                    "no node subscribes to /clipgrasp/query: is `clipgrasp ros` running?".into(),
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        // Statuses that came before this query (the latched one among them) are not its answer.
+        std::thread::sleep(Duration::from_millis(100));
+        while rx.try_recv().is_ok() {}
+        self.publisher
+            .send(std_msgs::String {
+                data: message.to_string(),
+            })
+            .map_err(|e| RosError::Ros(format!("publishing /clipgrasp/query: {e}")))?;
+        let left = deadline.saturating_duration_since(Instant::now());
+        rx.recv_timeout(left).map_err(|_| {
+            RosError::Ros(format!(
+                "no status from the node within {:.0} s",
+                timeout.as_secs_f64()
+            ))
+        })
+    }
+}
+
 /// Progress of the node's stages, as log lines.
 struct Log;
 

@@ -79,5 +79,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
         done.summary.total_s,
         done.html.display()
     );
+    let run = o.out.join("run");
+    println!(
+        "explore it in the viewer: clipgrasp serve --run {} (then open http://127.0.0.1:8080/)",
+        run.display()
+    );
     Ok(())
 }

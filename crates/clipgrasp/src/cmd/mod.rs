@@ -11,6 +11,7 @@ pub mod panda;
 pub mod query;
 pub mod render;
 pub mod ros;
+pub mod serve;
 pub mod synth;
 pub mod train;
 pub mod train_clip;
