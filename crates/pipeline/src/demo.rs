@@ -284,6 +284,10 @@ pub struct DemoSummary {
     pub total_s: f64,
     pub queries: Vec<QueryAnswer>,
     pub grasp: Option<DemoGrasp>,
+    /// Why the object query got no grasp (the planner found no pick, or the grounding had no
+    /// points); `grasp` is then `None`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp_error: Option<String>,
     pub eval: Vec<ModeSummary>,
 }
 
@@ -551,16 +555,23 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
 
     // 6. Grasp for the object query.
     st.begin("planning a Franka Panda grasp for the object query");
-    let grasp = match answered.first() {
-        Some((q, g)) => Some(demo_grasp(
-            &run_dir,
-            &scene,
-            &gt,
-            g,
-            &q.query.targets,
-            &a.out,
-        )?),
-        None => None,
+    // A grasp the planner cannot find (or a grounding with no points) is reported, not fatal:
+    // the evaluation and the report still follow, and say why.
+    let (grasp, grasp_error) = match answered.first() {
+        Some((q, g)) => match demo_grasp(&run_dir, &scene, &gt, g, &q.query.targets, &a.out) {
+            Ok(gr) => (Some(gr), None),
+            Err(e @ (crate::PipelineError::NoPick { .. } | crate::PipelineError::Invalid(_))) => {
+                let why = e.to_string();
+                progress.log(&format!("      no grasp: {why}"));
+                // No stale grasp of an earlier run beside this report.
+                for f in ["grasp.json", "grasp.png"] {
+                    let _ = std::fs::remove_file(a.out.join(f));
+                }
+                (None, Some(why))
+            }
+            Err(e) => return Err(e),
+        },
+        None => (None, None),
     };
     st.done("grasp");
 
@@ -584,6 +595,7 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
         &model,
         &answered,
         grasp.as_ref(),
+        grasp_error.as_deref(),
         &report,
         &st.timings,
         &renders,
@@ -600,6 +612,7 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
         total_s: t_all.elapsed().as_secs_f64(),
         queries: answered.into_iter().map(|(q, _)| q).collect(),
         grasp,
+        grasp_error,
         eval: report
             .modes
             .iter()
@@ -704,6 +717,7 @@ fn report_html(
     model: &str,
     answered: &[(QueryAnswer, Grounding)],
     grasp: Option<&DemoGrasp>,
+    grasp_error: Option<&str>,
     report: &EvalReport,
     timings: &[StageTime],
     renders: &[RenderedView],
@@ -772,17 +786,21 @@ fn report_html(
             let _ = write!(h, "<img src=\"{i}\" width=304>");
         }
     }
+    if let Some(why) = grasp_error {
+        let _ = write!(
+            h,
+            "<h2>Grasp</h2><p>No grasp for the object query: {}</p>",
+            esc(why)
+        );
+    }
     if let Some(gr) = grasp {
         h += "<h2>Grasp</h2>";
         let _ = write!(h, "<p>{}</p>", esc(&gr.summary));
         if let (Some(cam), Some(rgb)) = (cams.first(), renders.first()) {
-            let mut img = overlay(
-                &rgb.rgb,
-                &vec![0.0; rgb.rgb.len()],
-                cam.width,
-                cam.height,
-                Some(1.0),
-            );
+            // The plain render (no relevancy, so no colour bar) under the grasp's lines.
+            let mut img = image::RgbImage::from_fn(cam.width, cam.height, |x, y| {
+                image::Rgb(rgb.rgb[(y * cam.width + x) as usize].map(clipgrasp_data::quantize8))
+            });
             for pair in gr.fingers_world.windows(2) {
                 if let (Some((p, _)), Some((q, _))) = (
                     cam.project(Vec3::from_array(pair[0])),
