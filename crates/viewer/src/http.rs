@@ -143,34 +143,33 @@ async fn render(State(app): State<App>, body: Result<Bytes, BytesRejection>) -> 
 }
 
 async fn query(State(app): State<App>, body: Result<Bytes, BytesRejection>) -> Response {
-    let q: QueryBody = match parse(body).and_then(|q: QueryBody| q.normalised()) {
-        Ok(q) => q,
-        Err(e) => return e.into_response(),
-    };
-    match run_job(&app, &app.answers, move |v| v.query(&q)).await {
-        Ok(a) => json_ok(&a),
-        Err(e) => e.into_response(),
-    }
+    answer(&app, body, |v, q| v.query(q)).await
 }
 
 async fn grasp(State(app): State<App>, body: Result<Bytes, BytesRejection>) -> Response {
-    let q: QueryBody = match parse(body).and_then(|q: QueryBody| q.normalised()) {
-        Ok(q) => q,
-        Err(e) => return e.into_response(),
-    };
-    match run_job(&app, &app.answers, move |v| v.grasp(&q)).await {
-        Ok(a) => json_ok(&a),
-        Err(e) => e.into_response(),
-    }
+    answer(&app, body, |v, q| v.grasp(q)).await
 }
 
 async fn send(State(app): State<App>, body: Result<Bytes, BytesRejection>) -> Response {
+    answer(&app, body, |v, q| {
+        v.send(q)
+            .map(|status| serde_json::json!({ "status": status }))
+    })
+    .await
+}
+
+/// A query body checked at once, then `job` in the answers lane, its result as JSON.
+async fn answer<T: serde::Serialize + Send + 'static>(
+    app: &App,
+    body: Result<Bytes, BytesRejection>,
+    job: fn(&Viewer, &QueryBody) -> Result<T, ApiError>,
+) -> Response {
     let q: QueryBody = match parse(body).and_then(|q: QueryBody| q.normalised()) {
         Ok(q) => q,
         Err(e) => return e.into_response(),
     };
-    match run_job(&app, &app.answers, move |v| v.send(&q)).await {
-        Ok(status) => json_ok(&serde_json::json!({ "status": status })),
+    match run_job(app, &app.answers, move |v| job(v, &q)).await {
+        Ok(a) => json_ok(&a),
         Err(e) => e.into_response(),
     }
 }

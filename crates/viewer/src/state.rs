@@ -13,10 +13,8 @@ use clipgrasp_field::{
     open_rgb, render_view, FeatureScene, LoadedRgb, MarchParams, Occupancy, Opacity, RenderedView,
     FEATURE_CONFIG,
 };
-use clipgrasp_grasp::{plan_pick, Calibration, PickConfig, PickPlanFile};
-use clipgrasp_pipeline::grasp::{
-    calibration_path, pick_config, target_points, Geometry, TARGET_MARGIN,
-};
+use clipgrasp_grasp::{Calibration, PickConfig, PickPlanFile};
+use clipgrasp_pipeline::grasp::{calibration_path, pick_config, Geometry};
 use clipgrasp_query::{blend_relevancy, GroundRequest, Grounding, QueryEngine, Score};
 use image::ImageEncoder;
 use serde::{Deserialize, Serialize};
@@ -569,15 +567,9 @@ impl Viewer {
                 q.query
             )));
         };
-        let target = target_points(&g, &p.calib, TARGET_MARGIN);
-        if target.is_empty() {
-            return Err(ApiError::unprocessable(format!(
-                "{:?}: the best cluster has no points",
-                q.query
-            )));
-        }
-        let plan = plan_pick(p.geometry.scene(), &target, &p.calib, &p.cfg)
-            .map_err(|e| ApiError::unprocessable(format!("no pick for {:?}: {e}", q.query)))?;
+        let (plan, targets) =
+            clipgrasp_pipeline::grasp::plan(p.geometry.scene(), &g, &p.calib, &p.cfg)
+                .map_err(|e| ApiError::unprocessable(e.to_string()))?;
         let chosen = &plan.grasps[plan.chosen];
         let nerf_from_world = p.calib.world_from_nerf.inverse();
         let tcp = nerf_from_world.point(&chosen.world_from_tcp.translation.vector.into());
@@ -589,7 +581,7 @@ impl Viewer {
             q.query, b.x, b.y, b.z, chosen.width
         );
         let mut file = PickPlanFile::new(&plan, &q.query, q.minus.as_deref());
-        file.target_points = Some(target.len());
+        file.target_points = Some(targets);
         file.geometry = Some(p.geometry.record());
         Ok(GraspAnswer {
             summary,
