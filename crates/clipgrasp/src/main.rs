@@ -42,6 +42,9 @@ enum Command {
     Panda(cmd::panda::PandaArgs),
     /// Franka Hand grasps + Panda pick trajectory for a grounded region.
     Grasp(cmd::grasp::GraspArgs),
+    /// Benchmarks: `bench grasp --seeds 21,22` (text-to-grasp success on generated scenes).
+    #[command(subcommand)]
+    Bench(cmd::bench::BenchCommand),
     /// Ground truth of generated scenes for the grasp stage: grounding, geometry, scoring.
     #[command(subcommand, name = "grasp-gt")]
     GraspGt(cmd::grasp_gt::GraspGtCommand),
@@ -70,6 +73,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(args) => cmd::synth::run(args),
         Command::Panda(a) => cmd::panda::run(a),
         Command::Grasp(a) => cmd::grasp::run(a),
+        Command::Bench(c) => cmd::bench::run(c),
         Command::GraspGt(c) => cmd::grasp_gt::run(c),
         Command::Ros(a) => cmd::ros::run(a),
         Command::Serve(a) => cmd::serve::run(a),

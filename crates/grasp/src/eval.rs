@@ -2,7 +2,7 @@
 //! beside the grounding evaluation of `clipgrasp-query`:
 //!
 //! - [`score_plan`]: the chosen grasp of a plan against the target's true box, the hand's
-//!   opening, the other objects' boxes and the table, and the joints (forward kinematics with
+//!   opening, the other objects' shapes (one per part, as [`analytic_scene`] has them) and the table, and the joints (forward kinematics with
 //!   `scene.json`'s own `world_from_base`): [`GraspCheck`], with every failure spelled out.
 //! - [`analytic_scene`]: the scene's ground truth as analytic geometry (each part's oriented
 //!   box as a box, round parts as upright cylinders), for planning without a field.
@@ -20,6 +20,7 @@ use nalgebra::{Isometry3, Point3, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::arm::{ArmModel, ArmSamples};
 use crate::field_scene::{FieldGeometryConfig, FieldScene, FieldSceneError, OccupancyMode};
 use crate::frames::Similarity;
 use crate::grasp::{hand_collides, HandModel, HandSamples, MAX_OPENING};
@@ -61,6 +62,11 @@ pub struct GraspCheck {
     pub width_ok: bool,
     /// Other objects the hand model hits ("orange cup (3)").
     pub collides_with: Vec<String>,
+    /// Objects (or "the table") the arm's capsules hit anywhere along the trajectory, with the
+    /// link ("orange cup (3) by the forearm (link 4-5)"); the target counts until the hand
+    /// closes on it.
+    #[serde(default)]
+    pub arm_collides_with: Vec<String>,
     pub lowest_hand_z: f64,
     pub table_clear: bool,
     pub reachable: bool,
@@ -115,20 +121,7 @@ pub fn analytic_scene(gt: &SceneGt) -> Result<AnalyticScene, GtError> {
     let mut shapes = Vec::new();
     let mut names = Vec::new();
     for o in &gt.objects {
-        for p in &o.parts {
-            let b = &p.obb;
-            let key = format!("{}.{}", o.class, p.name);
-            let s = if ROUND.contains(&key.as_str()) {
-                yaw_of(b)?;
-                let h = b.half_extents;
-                Shape::Cylinder {
-                    base: p3(b.center) - Vector3::new(0.0, 0.0, h.z as f64),
-                    radius: h.x.min(h.y) as f64,
-                    height: 2.0 * h.z as f64,
-                }
-            } else {
-                box_shape(b)?
-            };
+        for s in object_shapes(o)? {
             shapes.push(s);
             names.push(format!("{} {}", o.colour, o.noun));
         }
@@ -140,15 +133,39 @@ pub fn analytic_scene(gt: &SceneGt) -> Result<AnalyticScene, GtError> {
     })
 }
 
+/// One shape per part of `o`: an upright cylinder for the round parts, the part's box otherwise.
+fn object_shapes(o: &ObjectGt) -> Result<Vec<Shape>, GtError> {
+    o.parts
+        .iter()
+        .map(|p| {
+            let b = &p.obb;
+            let key = format!("{}.{}", o.class, p.name);
+            if ROUND.contains(&key.as_str()) {
+                yaw_of(b)?;
+                let h = b.half_extents;
+                Ok(Shape::Cylinder {
+                    base: p3(b.center) - Vector3::new(0.0, 0.0, h.z as f64),
+                    radius: h.x.min(h.y) as f64,
+                    height: 2.0 * h.z as f64,
+                })
+            } else {
+                box_shape(b)
+            }
+        })
+        .collect()
+}
+
 /// Scores the chosen grasp of `plan` against the ground truth of `object` (or its `part`):
 /// centre inside the target box, width within the hand, no collision of the `hand` model with
-/// the other objects' boxes or the table, joints reaching the pose.
+/// the other objects' part shapes (cylinders for round parts, boxes otherwise) or the table, no collision of the `arm` model (nominal radii) with
+/// any object's part shapes or the table along the trajectory, joints reaching the pose.
 pub fn score_plan(
     gt: &SceneGt,
     object: &ObjectGt,
     part: Option<&str>,
     plan: &PickPlanFile,
     hand: &HandModel,
+    arm: &ArmModel,
 ) -> Result<GraspCheck, GtError> {
     let target = object.target(part)?;
     let obb = target.obb;
@@ -167,12 +184,13 @@ pub fn score_plan(
         0.0,
     );
     let width_ok = width <= MAX_OPENING + 1e-9 && opening <= MAX_OPENING + 1e-9;
-    // The hand model against each other object's box and the table top.
+    // The hand model against each other object's shapes (one per part, as `analytic_scene`)
+    // and the table top.
     let samples = HandSamples::new(hand, 0.0);
     let mut collides_with = Vec::new();
     for other in gt.objects.iter().filter(|x| x.id != object.id) {
         let s = AnalyticScene {
-            shapes: vec![box_shape(&other.obb)?],
+            shapes: object_shapes(other)?,
             table_z: None,
             names: Vec::new(),
         };
@@ -198,6 +216,7 @@ pub fn score_plan(
     let pos_err = (got.translation.vector - want.translation.vector).norm();
     let ang_err = got.rotation.angle_to(&want.rotation).to_degrees();
     let reachable = panda::within_limits(&q, 1e-6) && pos_err < 1e-3 && ang_err < 1.0;
+    let arm_collides_with = arm_contacts(gt, object, plan, arm, &world_from_base)?;
     let mut failures = Vec::new();
     if !inside {
         failures.push("centre outside the target box".to_string());
@@ -207,6 +226,9 @@ pub fn score_plan(
     }
     if !collides_with.is_empty() {
         failures.push(format!("hand hits {}", collides_with.join(", ")));
+    }
+    if !arm_collides_with.is_empty() {
+        failures.push(format!("arm hits {}", arm_collides_with.join(", ")));
     }
     if !table_clear {
         failures.push(format!(
@@ -238,6 +260,7 @@ pub fn score_plan(
         width_m: width,
         width_ok,
         collides_with,
+        arm_collides_with,
         lowest_hand_z: lowest,
         table_clear,
         reachable,
@@ -245,6 +268,75 @@ pub fn score_plan(
         ik_orientation_error_deg: ang_err,
         failures,
     })
+}
+
+/// What the arm model hits along the plan's trajectory (its points, plus the grasp's joint
+/// solution): each object's box (the target's only before the hand closes, i.e. before the
+/// `close` waypoint) and the table top; one entry per object and link.
+fn arm_contacts(
+    gt: &SceneGt,
+    target: &ObjectGt,
+    plan: &PickPlanFile,
+    arm: &ArmModel,
+    world_from_base: &Isometry3<f64>,
+) -> Result<Vec<String>, GtError> {
+    // The real arm: nominal radii, without the planner's safety margin.
+    let samples = ArmSamples::new(&ArmModel {
+        margin: 0.0,
+        ..arm.clone()
+    });
+    let t_close = plan
+        .waypoints
+        .iter()
+        .find(|w| w.name == "grasp")
+        .map_or(f64::INFINITY, |w| w.time);
+    let mut configs: Vec<(f64, panda::Joints)> = plan
+        .trajectory
+        .points
+        .iter()
+        .map(|p| (p.time_from_start, p.positions))
+        .collect();
+    configs.push((t_close, plan.joint_solution));
+    let mut out: Vec<String> = Vec::new();
+    let mut add = |s: String| {
+        if !out.contains(&s) {
+            out.push(s);
+        }
+    };
+    let table = AnalyticScene {
+        shapes: Vec::new(),
+        table_z: Some(gt.table_height as f64),
+        names: Vec::new(),
+    };
+    for o in &gt.objects {
+        let s = AnalyticScene {
+            shapes: object_shapes(o)?,
+            table_z: None,
+            names: Vec::new(),
+        };
+        let until = if o.id == target.id {
+            t_close
+        } else {
+            f64::INFINITY
+        };
+        if let Some(c) = configs
+            .par_iter()
+            .filter(|(t, _)| *t <= until)
+            .find_map_first(|(_, q)| samples.contact(&s, q, world_from_base, 0.0, None))
+        {
+            add(format!(
+                "{} {} ({}) by the {}",
+                o.colour, o.noun, o.id, c.link
+            ));
+        }
+    }
+    if let Some(c) = configs
+        .par_iter()
+        .find_map_first(|(_, q)| samples.contact(&table, q, world_from_base, 0.0, None))
+    {
+        add(format!("the table by the {}", c.link));
+    }
+    Ok(out)
 }
 
 /// Chord of `obb` along the closing axis (TCP y) through the TCP: for a box (whose oriented

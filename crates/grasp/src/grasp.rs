@@ -17,8 +17,9 @@ use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vecto
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::arm::{ArmModel, ArmSamples};
 use crate::panda::{self, EndFrame, IkOptions, IkSolution, Joints};
-use crate::scene::{SceneGeometry, TargetPoint};
+use crate::scene::{Plane, SceneGeometry, TargetPoint};
 
 /// Franka Hand maximum opening between the fingers (m), Franka Hand datasheet.
 pub const MAX_OPENING: f64 = 0.08;
@@ -216,6 +217,12 @@ pub struct GraspConfig {
     pub surface_snap: f64,
     /// Fingertips must stay this far above the table (m).
     pub table_clearance: f64,
+    /// Safety margin (m): the hand model is inflated by this much for the collision check, for
+    /// a reconstruction that places surfaces a few millimetres off. 0 by default: the approach
+    /// opening already leaves 1 cm on either side of the object, and on the grasp benchmark
+    /// (seeds 0, 22-24, 2026-12-17) 2 mm and 4 mm lost two of 20 object grasps (a toy
+    /// airplane, a box: floaters and a bumpy table slab close to them) and gained none.
+    pub collision_margin: f64,
     /// Inflation of the hand model for the clearance score (m).
     pub clearance_margin: f64,
     /// Candidates (best first by the geometric score) passed to collision and IK checks.
@@ -228,6 +235,24 @@ pub struct GraspConfig {
     pub w_clearance: f64,
     /// Score weight of approaching from above.
     pub w_top_down: f64,
+    /// Score weight of the contact patch (see `patch`).
+    pub w_patch: f64,
+    /// Finger pad size (m): across the finger (TCP x) and along it (TCP z), centred on the
+    /// contact. The contact patch is the fraction of the pad that lies on the solid
+    /// `patch_depth` inside the surface, the smaller of the two fingers'.
+    pub pad: [f64; 2],
+    /// Depth below the surface at which the pad's overlap with the solid is measured (m).
+    pub patch_depth: f64,
+    /// Distances (m) the hand is pulled back along the approach when it collides at the
+    /// contacts' depth, tried in order (0 first): a shallower grasp. At most about half the
+    /// pad length, so the contacts stay on the pads.
+    pub depth_backoffs: Vec<f64>,
+    /// Candidates whose contact patch is below this fraction are dropped (a pinch on a thin
+    /// edge or a sliver of the reconstruction).
+    pub min_patch: f64,
+    /// The arm's collision model (base to flange), checked at the grasp's joint solution and
+    /// along the motion; an empty `capsules` list turns the check off.
+    pub arm: ArmModel,
     /// Reject approaches whose direction points upward by more than this (dot with +z).
     pub max_upward_approach: f64,
     /// Inverse kinematics settings used for reachability.
@@ -246,12 +271,19 @@ impl Default for GraspConfig {
             march_step: 0.001,
             surface_snap: 0.01,
             table_clearance: 0.005,
+            collision_margin: 0.0,
             clearance_margin: 0.01,
             max_checked: 300,
             w_relevancy: 1.0,
             w_antipodal: 1.0,
             w_clearance: 0.5,
             w_top_down: 0.5,
+            w_patch: 1.0,
+            pad: [0.018, 0.02],
+            patch_depth: 0.002,
+            min_patch: 0.15,
+            depth_backoffs: vec![0.0, 0.004, 0.008],
+            arm: ArmModel::default(),
             max_upward_approach: 0.2,
             ik: IkOptions {
                 seeds: 12,
@@ -284,7 +316,10 @@ pub struct Grasp {
     pub clearance: f64,
     /// How much the approach points down, in [0, 1].
     pub top_down: f64,
-    /// The arm configuration reaching it.
+    /// Contact patch in [0, 1]: the fraction of the finger pads on the solid (the smaller
+    /// finger's); a pinch on a thin edge scores low.
+    pub patch: f64,
+    /// The arm configuration reaching it (collision-free for the arm model).
     pub ik: IkSolution,
 }
 
@@ -303,17 +338,20 @@ pub enum GraspError {
         max_opening: f64,
     },
     /// Every candidate collides or is out of reach.
-    #[error("{candidates} candidates, none collision-free and reachable ({colliding} collide, {unreachable} unreachable)")]
+    #[error("{candidates} candidates, none collision-free and reachable ({colliding} collide, {arm_colliding} reachable only with the arm in collision, {unreachable} unreachable)")]
     NoneFeasible {
         /// Candidates checked.
         candidates: usize,
-        /// How many collided.
+        /// How many collided (the hand).
         colliding: usize,
+        /// How many had a free hand and joint solutions, all with the arm in collision.
+        arm_colliding: usize,
         /// How many were collision-free but unreachable.
         unreachable: usize,
     },
 }
 
+#[derive(Clone, Copy)]
 struct Candidate {
     world_from_tcp: Isometry3<f64>,
     width: f64,
@@ -321,6 +359,7 @@ struct Candidate {
     relevancy: f64,
     antipodal: f64,
     top_down: f64,
+    patch: f64,
     pre_score: f64,
 }
 
@@ -388,6 +427,20 @@ fn tcp_pose(center: &Point3<f64>, y: &Vector3<f64>, z: &Vector3<f64>) -> Isometr
     )
 }
 
+/// Occupied and above the table plane: the solid of the objects. A radiance field's occupancy
+/// holds the table slab too, and an object lying on it must not seem to continue into it
+/// (a march from a banana's top would close the jaw on banana plus table). "Above" is more
+/// than `above` (the fingertips' table clearance): the reconstructed slab's top lies a few
+/// millimetres off the calibrated plane, and nothing that low can be pinched anyway.
+fn object_solid(
+    scene: &dyn SceneGeometry,
+    table: Option<&Plane>,
+    above: f64,
+    p: &Point3<f64>,
+) -> bool {
+    table.is_none_or(|t| t.height(p) > above) && scene.occupied(p)
+}
+
 /// Moves `p` along its outward normal `n` onto the occupancy boundary (the midpoint of the
 /// last occupied and the first free step), at most `cfg.surface_snap` away.
 fn snap_to_surface(
@@ -396,13 +449,15 @@ fn snap_to_surface(
     n: &Vector3<f64>,
     cfg: &GraspConfig,
 ) -> Option<Point3<f64>> {
-    let inside = scene.occupied(p);
+    let table = scene.table();
+    let inside = object_solid(scene, table.as_ref(), cfg.table_clearance, p);
     // Inside: walk out along n until free; outside: walk in along -n until occupied.
     let dir = if inside { *n } else { -n };
     let steps = (cfg.surface_snap / cfg.march_step).ceil() as usize;
     (1..=steps.max(1)).find_map(|k| {
         let q = p + dir * (k as f64 * cfg.march_step);
-        (scene.occupied(&q) != inside).then(|| p + dir * ((k as f64 - 0.5) * cfg.march_step))
+        (object_solid(scene, table.as_ref(), cfg.table_clearance, &q) != inside)
+            .then(|| p + dir * ((k as f64 - 0.5) * cfg.march_step))
     })
 }
 
@@ -431,28 +486,108 @@ fn candidates_from(
     }
     let a = -n1.normalize();
     // March inside the solid along a until it is left: the far contact.
+    let table = scene.table();
+    match march_through(scene, table.as_ref(), p1, &a, cfg) {
+        March::Exit(p2) => push_pair(scene, p1, &p2, relevancy, cfg, out),
+        March::Table(depth) => {
+            // An object lying on the table, seen from above: the jaw cannot close through
+            // it and the table. Close across it instead, at half its height under the
+            // point, along directions perpendicular to the normal.
+            if depth < 2.0 * cfg.table_clearance {
+                return;
+            }
+            let mid = p1 + a * (0.5 * depth);
+            let (u, v) = perpendicular_basis(&a);
+            for i in 0..ACROSS_DIRECTIONS {
+                let th = i as f64 / ACROSS_DIRECTIONS as f64 * std::f64::consts::PI;
+                let d = u * th.cos() + v * th.sin();
+                let (March::Exit(q1), March::Exit(q2)) = (
+                    march_through(scene, table.as_ref(), &mid, &-d, cfg),
+                    march_through(scene, table.as_ref(), &mid, &d, cfg),
+                ) else {
+                    continue;
+                };
+                push_pair(scene, &q1, &q2, relevancy, cfg, out);
+            }
+        }
+        March::Nothing => {}
+    }
+}
+
+/// Two unit vectors perpendicular to the unit vector `a` and to each other.
+fn perpendicular_basis(a: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let helper = if a.z.abs() < 0.9 {
+        Vector3::z()
+    } else {
+        Vector3::x()
+    };
+    let u = a.cross(&helper).normalize();
+    (u, a.cross(&u).normalize())
+}
+
+/// Closing directions tried across an object lying on the table (half a turn).
+const ACROSS_DIRECTIONS: usize = 8;
+
+/// How a march through the solid ended.
+enum March {
+    /// Left the solid here (the far contact).
+    Exit(Point3<f64>),
+    /// Ran into the table after this distance inside the object.
+    Table(f64),
+    /// Not in a solid, or no exit within the hand's opening.
+    Nothing,
+}
+
+/// Marches from `p` along `a` through the objects' solid until it is left. A start that is not
+/// in the solid within three steps, a march that runs into the table, or one longer than the
+/// hand's opening gives no exit.
+fn march_through(
+    scene: &dyn SceneGeometry,
+    table: Option<&Plane>,
+    p: &Point3<f64>,
+    a: &Vector3<f64>,
+    cfg: &GraspConfig,
+) -> March {
     let max_steps = ((MAX_OPENING + 0.01) / cfg.march_step).ceil() as usize;
     let mut inside_seen = false;
-    let mut exit = None;
     for k in 1..=max_steps {
-        let q = p1 + a * (k as f64 * cfg.march_step);
-        if scene.occupied(&q) {
+        let q = p + a * (k as f64 * cfg.march_step);
+        if object_solid(scene, table, cfg.table_clearance, &q) {
             inside_seen = true;
+        } else if scene.occupied(&q) {
+            // The object rests on the table: the jaw cannot close there.
+            return March::Table(k as f64 * cfg.march_step);
         } else if inside_seen {
-            exit = Some(p1 + a * ((k as f64 - 0.5) * cfg.march_step));
-            break;
+            return March::Exit(p + a * ((k as f64 - 0.5) * cfg.march_step));
         } else if k > 3 {
-            return; // the normal does not point out of a solid here
+            return March::Nothing; // the normal does not point out of a solid here
         }
     }
-    let Some(p2) = exit else { return };
+    March::Nothing
+}
+
+/// The candidates of the contact pair `p1`, `p2` (the jaw closing from `p1` toward `p2`): width
+/// and friction-cone checks on the surface normals there, then approach directions around the
+/// closing axis, each with its contact patch.
+fn push_pair(
+    scene: &dyn SceneGeometry,
+    p1: &Point3<f64>,
+    p2: &Point3<f64>,
+    relevancy: f64,
+    cfg: &GraspConfig,
+    out: &mut Vec<Candidate>,
+) {
     let width = (p2 - p1).norm();
     if width < cfg.min_width || width > MAX_OPENING {
         return;
     }
-    let Some(n2) = scene.surface_normal(&p2) else {
+    let a = (p2 - p1) / width;
+    let (Some(n1), Some(n2)) = (scene.surface_normal(p1), scene.surface_normal(p2)) else {
         return;
     };
+    if n1.norm() < 0.5 || n2.norm() < 0.5 {
+        return;
+    }
     // Friction cone: the closing axis must lie within atan(mu) of both normals.
     let cone = cfg.friction.atan();
     let ang1 = (-n1.normalize()).dot(&a).clamp(-1.0, 1.0).acos();
@@ -464,13 +599,7 @@ fn candidates_from(
     let antipodal = 1.0 - worst / cone;
     let center = Point3::from((p1.coords + p2.coords) * 0.5);
     // Approach directions perpendicular to the closing axis.
-    let helper = if a.z.abs() < 0.9 {
-        Vector3::z()
-    } else {
-        Vector3::x()
-    };
-    let u = a.cross(&helper).normalize();
-    let v = a.cross(&u).normalize();
+    let (u, v) = perpendicular_basis(&a);
     for i in 0..cfg.approaches {
         let th = i as f64 / cfg.approaches as f64 * std::f64::consts::TAU;
         let z = u * th.cos() + v * th.sin();
@@ -478,18 +607,81 @@ fn candidates_from(
             continue;
         }
         let top_down = (-z.z).max(0.0);
-        let pre_score =
-            cfg.w_relevancy * relevancy + cfg.w_antipodal * antipodal + cfg.w_top_down * top_down;
+        let pose = tcp_pose(&center, &a, &z);
+        let patch = contact_patch(scene, &pose, [p1, p2], cfg);
+        if patch < cfg.min_patch {
+            continue;
+        }
+        let pre_score = cfg.w_relevancy * relevancy
+            + cfg.w_antipodal * antipodal
+            + cfg.w_top_down * top_down
+            + cfg.w_patch * patch;
         out.push(Candidate {
-            world_from_tcp: tcp_pose(&center, &a, &z),
+            world_from_tcp: pose,
             width,
-            contacts: [*p1, p2],
+            contacts: [*p1, *p2],
             relevancy,
             antipodal,
             top_down,
+            patch,
             pre_score,
         });
     }
+}
+
+/// Samples per side of the pad lattice of [`contact_patch`].
+const PAD_SAMPLES: usize = 6;
+
+/// The contact patch of a grasp at `world_from_tcp` with contacts `[p1, p2]` (either order): for each contact, the pad (`cfg.pad`, spanned by the TCP's
+/// x and z axes) is moved `cfg.patch_depth` into the solid along the closing axis and sampled
+/// on a lattice; the patch is the smaller of the two occupied fractions, in [0, 1]. A flat face
+/// under the whole pad gives 1; a rod or an edge as thin as a fifth of the pad about 0.2.
+pub fn contact_patch(
+    scene: &dyn SceneGeometry,
+    world_from_tcp: &Isometry3<f64>,
+    contacts: [&Point3<f64>; 2],
+    cfg: &GraspConfig,
+) -> f64 {
+    let x = world_from_tcp.rotation * Vector3::x();
+    let z = world_from_tcp.rotation * Vector3::z();
+    let centre = world_from_tcp.translation.vector;
+    let n = PAD_SAMPLES;
+    let at = |i: usize| (i as f64 + 0.5) / n as f64 - 0.5;
+    let mut worst: f64 = 1.0;
+    for c in contacts {
+        // The pad is fixed to the finger: centred at the TCP's depth along the approach, at
+        // the contact's place across it; into the solid is toward the TCP across the jaw.
+        let along = z * (centre - c.coords).dot(&z);
+        let inward = centre - c.coords - along;
+        let len = inward.norm();
+        if len < 1e-9 {
+            return 0.0;
+        }
+        let base = c + along + inward * (cfg.patch_depth.min(len) / len);
+        let mut hits = 0usize;
+        for i in 0..n {
+            for j in 0..n {
+                let p = base + x * (at(i) * cfg.pad[0]) + z * (at(j) * cfg.pad[1]);
+                if scene.occupied(&p) {
+                    hits += 1;
+                }
+            }
+        }
+        worst = worst.min(hits as f64 / (n * n) as f64);
+    }
+    worst
+}
+
+/// Seeds of the inverse kinematics tried when the first arm configuration collides: the ready
+/// pose with the elbow swung to either side (another branch of the redundant arm).
+fn arm_seeds() -> [Joints; 3] {
+    let mut a = panda::Q_READY;
+    a[0] -= 0.5;
+    a[2] += 0.9;
+    let mut b = panda::Q_READY;
+    b[0] += 0.5;
+    b[2] -= 0.9;
+    [panda::Q_READY, a, b]
 }
 
 /// The finger opening used to approach an object of `width`.
@@ -559,33 +751,53 @@ pub fn plan_grasps(
         Translation3::identity(),
         UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI),
     );
-    let body = HandSamples::new(hand, 0.0);
+    let body = HandSamples::new(hand, cfg.collision_margin);
     let halo = HandSamples::new(hand, cfg.clearance_margin);
+    let arm = ArmSamples::new(&cfg.arm);
+    let seeds_ik = arm_seeds();
     enum Outcome {
         Collides,
+        ArmCollides,
         Unreachable,
         Ok(Box<Grasp>),
     }
     let check = |c: &Candidate| -> Outcome {
         // The nominal opening first; when the fingers touch something there, the hand's full
-        // opening (more room on both sides, for surfaces known only to a few millimetres).
+        // opening (more room on both sides, for surfaces known only to a few millimetres);
+        // then the same hand pulled back along the approach (a shallower grasp: an object
+        // lying low on the table is held higher up, the fingertips clear of the table).
         let nominal = approach_opening(c.width, cfg);
-        let Some(opening) = [nominal, MAX_OPENING]
-            .into_iter()
-            .filter(|&o| o >= nominal)
-            .find(|&o| {
-                !hand_collides(
-                    scene,
-                    &body,
-                    o,
-                    &c.world_from_tcp,
-                    cfg.table_clearance,
-                    None,
-                )
+        let Some((opening, world_from_tcp)) = cfg
+            .depth_backoffs
+            .iter()
+            .map(|&d| c.world_from_tcp * Translation3::new(0.0, 0.0, -d))
+            .flat_map(|pose| {
+                [nominal, MAX_OPENING]
+                    .into_iter()
+                    .filter(move |&o| o >= nominal)
+                    .map(move |o| (o, pose))
             })
+            .find(|(o, pose)| !hand_collides(scene, &body, *o, pose, cfg.table_clearance, None))
         else {
             return Outcome::Collides;
         };
+        let c = &Candidate {
+            patch: if world_from_tcp == c.world_from_tcp {
+                c.patch
+            } else {
+                contact_patch(
+                    scene,
+                    &world_from_tcp,
+                    [&c.contacts[0], &c.contacts[1]],
+                    cfg,
+                )
+            },
+            world_from_tcp,
+            ..*c
+        };
+        if c.patch < cfg.min_patch {
+            return Outcome::Collides;
+        }
         let clearance = free_fraction(
             scene,
             &halo,
@@ -593,12 +805,25 @@ pub fn plan_grasps(
             &c.world_from_tcp,
             cfg.table_clearance,
         );
-        // The hand is symmetric under a half turn about the approach: try both.
+        // The hand is symmetric under a half turn about the approach: try both. When the
+        // arm collides at a solution, other IK seeds (other branches) are tried.
         let mut best: Option<(Isometry3<f64>, IkSolution)> = None;
+        let mut arm_hit = false;
         for pose in [c.world_from_tcp, c.world_from_tcp * flip] {
             let base_from_tcp = base_from_world * pose;
-            let s = panda::ik(&base_from_tcp, EndFrame::Tcp, None, &cfg.ik);
-            if s.reachable {
+            for seed in &seeds_ik {
+                let s = panda::ik(&base_from_tcp, EndFrame::Tcp, Some(seed), &cfg.ik);
+                if !s.reachable {
+                    // Every seed's search already ran through the same fallback seeds.
+                    break;
+                }
+                if arm
+                    .contact(scene, &s.q, world_from_base, cfg.table_clearance, None)
+                    .is_some()
+                {
+                    arm_hit = true;
+                    continue;
+                }
                 let cost = joint_distance(&s.q, &panda::Q_READY);
                 if best
                     .as_ref()
@@ -606,10 +831,15 @@ pub fn plan_grasps(
                 {
                     best = Some((pose, s));
                 }
+                break;
             }
         }
         let Some((pose, ik)) = best else {
-            return Outcome::Unreachable;
+            return if arm_hit {
+                Outcome::ArmCollides
+            } else {
+                Outcome::Unreachable
+            };
         };
         Outcome::Ok(Box::new(Grasp {
             world_from_tcp: pose,
@@ -622,13 +852,14 @@ pub fn plan_grasps(
             antipodal: c.antipodal,
             clearance,
             top_down: c.top_down,
+            patch: c.patch,
             ik,
         }))
     };
     // Check in chunks, best geometric score first; stop once no remaining candidate can beat
     // the k-th feasible grasp (its final score is at most pre_score + w_clearance).
     let k = cfg.top_k.max(1);
-    let (mut colliding, mut unreachable, mut checked) = (0, 0, 0);
+    let (mut colliding, mut arm_colliding, mut unreachable, mut checked) = (0, 0, 0, 0);
     let mut grasps: Vec<Grasp> = Vec::new();
     for chunk in cands.chunks(32) {
         if grasps.len() >= k {
@@ -642,6 +873,7 @@ pub fn plan_grasps(
         for o in outcomes {
             match o {
                 Outcome::Collides => colliding += 1,
+                Outcome::ArmCollides => arm_colliding += 1,
                 Outcome::Unreachable => unreachable += 1,
                 Outcome::Ok(g) => grasps.push(*g),
             }
@@ -651,6 +883,7 @@ pub fn plan_grasps(
         return Err(GraspError::NoneFeasible {
             candidates: checked,
             colliding,
+            arm_colliding,
             unreachable,
         });
     }

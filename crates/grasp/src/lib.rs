@@ -6,8 +6,10 @@
 //!   table) and an analytic implementation (boxes, cylinders) for ground truth and tests.
 //! - `field_scene`: the trained radiance field's σ1 as a [`SceneGeometry`] (occupancy
 //!   by opacity per voxel, normals from ∇σ1, table plane from the σ1 surface).
-//! - `grasp`: antipodal parallel-jaw candidates for the Franka Hand, scoring, collision and
-//!   reachability checks.
+//! - `grasp`: antipodal parallel-jaw candidates for the Franka Hand, scoring (relevancy,
+//!   antipodality, contact patch, clearance, top-down), collision and reachability checks.
+//! - `arm`: the Panda's links as capsules ([`ArmModel`]), checked against the occupancy and
+//!   the table at a joint configuration; used by `grasp`, `motion` and `eval`.
 //! - `motion`: pre-grasp → grasp → close → lift joint trajectory within velocity limits.
 //! - `pick`: grasps then motion in one call ([`plan_pick`]); `plan`: the plan as a file
 //!   (`grasp.json`, [`PickPlanFile`]).
@@ -21,6 +23,7 @@
 //! Frames are named `<to>_from_<from>`; `base` is the robot's `panda_link0`, `world` the
 //! metric frame shared by cameras and robot (+z up), `nerf` the run's reconstruction frame.
 
+mod arm;
 mod eval;
 mod field_scene;
 mod frames;
@@ -31,6 +34,7 @@ mod pick;
 mod plan;
 mod scene;
 
+pub use arm::{chain_frames, ArmContact, ArmModel, ArmSamples, Capsule};
 pub use eval::{
     analytic_scene, occupancy_agreement, score_plan, DepthAgreement, GraspCheck, GtError,
     OccupancyRow,
@@ -41,8 +45,8 @@ pub use field_scene::{
 };
 pub use frames::{Calibration, FrameError, Similarity, SimilarityJson};
 pub use grasp::{
-    approach_opening, hand_collides, joint_distance, plan_grasps, Grasp, GraspConfig, GraspError,
-    HandBox, HandModel, HandSamples, MAX_OPENING,
+    approach_opening, contact_patch, hand_collides, joint_distance, plan_grasps, Grasp,
+    GraspConfig, GraspError, HandBox, HandModel, HandSamples, MAX_OPENING,
 };
 pub use motion::{
     plan_motion, Motion, MotionConfig, MotionError, TrajectoryPoint, Waypoint, JOINT_NAMES,

@@ -6,11 +6,13 @@
 //! the previous one, so the arm does not switch branches), timed with one cubic profile
 //! `s(t) = 3 tau^2 - 2 tau^3` (rest to rest, peak speed 1.5 / T) whose duration makes the
 //! fastest joint reach `velocity_scale * DQ_MAX`. Every path sample is checked for collisions
-//! of the hand model (not the whole arm) with the scene and the table.
+//! of the hand model and of the arm's capsules ([`crate::ArmModel`], from the grasp settings)
+//! with the scene and the table; on lift, the grasped object's box is ignored for both.
 
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::arm::ArmSamples;
 use crate::grasp::{hand_collides, Grasp, GraspConfig, HandModel, HandSamples};
 use crate::panda::{self, EndFrame, IkOptions, Joints, DOF, DQ_MAX};
 use crate::scene::SceneGeometry;
@@ -136,6 +138,18 @@ pub enum MotionError {
         /// TCP position at the collision (world).
         position: [f64; 3],
     },
+    /// A link of the arm hits the scene or the table on a path sample.
+    #[error("{segment}: the arm's {link} hits {what} at ({:.3}, {:.3}, {:.3})", position[0], position[1], position[2])]
+    ArmCollision {
+        /// Segment name.
+        segment: &'static str,
+        /// The capsule of the arm model.
+        link: String,
+        /// "the table" or "the scene".
+        what: &'static str,
+        /// The colliding sample (world).
+        position: [f64; 3],
+    },
 }
 
 struct Segment {
@@ -231,6 +245,7 @@ fn check_path(
     name: &'static str,
     scene: &dyn SceneGeometry,
     hand: &HandSamples,
+    arm: &ArmSamples,
     gripper: f64,
     path: &[Joints],
     world_from_base: &Isometry3<f64>,
@@ -255,6 +270,14 @@ fn check_path(
                     position: [p.x, p.y, p.z],
                 });
             }
+            if let Some(c) = arm.contact(scene, &q, world_from_base, table_clearance, ignore) {
+                return Err(MotionError::ArmCollision {
+                    segment: name,
+                    link: c.link,
+                    what: if c.table { "the table" } else { "the scene" },
+                    position: c.position,
+                });
+            }
         }
     }
     Ok(())
@@ -273,6 +296,7 @@ pub fn plan_motion(
     cfg: &MotionConfig,
 ) -> Result<Motion, MotionError> {
     let hand = HandSamples::new(hand_model, 0.0);
+    let arm = ArmSamples::new(&grasp_cfg.arm);
     let base_from_world = world_from_base.inverse();
     let grasp_pose = grasp.base_from_tcp;
     // Back off along the approach (the TCP z axis).
@@ -310,6 +334,7 @@ pub fn plan_motion(
         "to_pregrasp",
         scene,
         &hand,
+        &arm,
         opening,
         &to_pre,
         world_from_base,
@@ -321,6 +346,7 @@ pub fn plan_motion(
         "approach",
         scene,
         &hand,
+        &arm,
         opening,
         &approach,
         world_from_base,
@@ -335,6 +361,7 @@ pub fn plan_motion(
         "lift",
         scene,
         &hand,
+        &arm,
         grasp.width + 0.004,
         &lift,
         world_from_base,

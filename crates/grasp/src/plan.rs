@@ -63,6 +63,10 @@ pub struct GraspRecord {
     pub antipodal: f64,
     pub clearance: f64,
     pub top_down: f64,
+    /// Contact patch in [0, 1] (fraction of the finger pads on the solid); absent in plans
+    /// written before it existed.
+    #[serde(default)]
+    pub patch: Option<f64>,
     /// The arm configuration reaching it.
     pub q: Joints,
 }
@@ -80,6 +84,7 @@ impl GraspRecord {
             antipodal: g.antipodal,
             clearance: g.clearance,
             top_down: g.top_down,
+            patch: Some(g.patch),
             q: g.ik.q,
         }
     }

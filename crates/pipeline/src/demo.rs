@@ -215,16 +215,16 @@ fn slug(s: &str) -> String {
     out
 }
 
-/// Does a target (object or its part) contain `p` (1 cm margin)?
-fn in_target(gt: &SceneGt, q: &DemoQuery, p: [f32; 3]) -> bool {
+/// Does one of the `targets` (objects, or their `part`) contain `p` (1 cm margin)?
+pub(crate) fn in_target(gt: &SceneGt, targets: &[u16], part: Option<&str>, p: [f32; 3]) -> bool {
     let p = Vec3::from_array(p);
-    q.targets.iter().any(|&id| {
-        gt.object(id).is_some_and(|o| match &q.part {
+    targets.iter().any(|&id| {
+        gt.object(id).is_some_and(|o| match part {
             None => o.obb.contains(p, 0.01),
             Some(name) => o
                 .parts
                 .iter()
-                .any(|x| &x.name == name && x.obb.contains(p, 0.01)),
+                .any(|x| x.name == name && x.obb.contains(p, 0.01)),
         })
     })
 }
@@ -309,22 +309,34 @@ fn rgb_budget(a: &DemoOptions) -> String {
     }
 }
 
-/// Times the stages and announces them.
-struct Stages<'a> {
-    progress: &'a dyn Progress,
+/// Times the stages and announces them ("[n/total] what").
+pub(crate) struct Stages<'a> {
+    pub(crate) progress: &'a dyn Progress,
     n: usize,
+    total: usize,
     started: Instant,
-    timings: Vec<StageTime>,
+    pub(crate) timings: Vec<StageTime>,
 }
 
 impl<'a> Stages<'a> {
-    fn begin(&mut self, what: &str) {
+    pub(crate) fn new(progress: &'a dyn Progress, total: usize) -> Self {
+        Self {
+            progress,
+            n: 0,
+            total,
+            started: Instant::now(),
+            timings: Vec::new(),
+        }
+    }
+
+    pub(crate) fn begin(&mut self, what: &str) {
         self.n += 1;
-        self.progress.log(&format!("[{}/{STAGES}] {what}", self.n));
+        self.progress
+            .log(&format!("[{}/{}] {what}", self.n, self.total));
         self.started = Instant::now();
     }
 
-    fn done(&mut self, name: &str) {
+    pub(crate) fn done(&mut self, name: &str) {
         let seconds = self.started.elapsed().as_secs_f64();
         self.progress.log(&format!("      {name}: {seconds:.1}s"));
         self.timings.push(StageTime {
@@ -334,42 +346,24 @@ impl<'a> Stages<'a> {
     }
 }
 
-/// Runs the demo (see the module header).
-pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome> {
-    let t_all = Instant::now();
-    if a.rgb_seconds.is_nan()
-        || a.rgb_seconds <= 0.0
-        || a.feature_steps == 0
-        || a.rgb_steps == Some(0)
-    {
-        return Err(invalid!(
-            "--rgb-seconds, --rgb-steps and --feature-steps must be positive"
-        ));
-    }
-    let mut extra = Vec::new();
-    for q in &a.queries {
-        let (text, within) = split_within(q);
-        let (text, minus) = split_minus(&text);
-        if text.is_empty() || within.as_deref() == Some("") || minus.as_deref() == Some("") {
-            return Err(invalid!("--query {q:?}: empty text"));
-        }
-        extra.push(DemoQuery {
-            kind: "user".into(),
-            text,
-            minus,
-            within,
-            targets: vec![],
-            part: None,
-        });
-    }
-    create_dir(&a.out)?;
-    let mut st = Stages {
-        progress,
-        n: 0,
-        started: Instant::now(),
-        timings: Vec::new(),
-    };
+/// What [`build_run`] leaves: the generated scene, the model and the trained run.
+pub struct BuiltRun {
+    /// The scene folder (`<out>/scene`).
+    pub scene: PathBuf,
+    /// Its ground truth.
+    pub gt: SceneGt,
+    /// The CLIP model folder or hub id used.
+    pub model: String,
+    /// The run folder (`<out>/run`) with both fields.
+    pub run: PathBuf,
+}
 
+/// The demo's first four stages in `a.out`: the scene, the encoding, the radiance field and the
+/// feature field, each reused when its output is already there (so a second call costs
+/// seconds). Shared by the demo and `clipgrasp bench grasp`.
+pub(crate) fn build_run(a: &DemoOptions, st: &mut Stages) -> Result<BuiltRun> {
+    let progress = st.progress;
+    create_dir(&a.out)?;
     // 1. Scene.
     let scene = a.out.join("scene");
     st.begin(&format!(
@@ -477,6 +471,49 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
         )?;
     }
     st.done("feature field");
+    Ok(BuiltRun {
+        scene,
+        gt,
+        model,
+        run: run_dir,
+    })
+}
+
+/// Runs the demo (see the module header).
+pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome> {
+    let t_all = Instant::now();
+    if a.rgb_seconds.is_nan()
+        || a.rgb_seconds <= 0.0
+        || a.feature_steps == 0
+        || a.rgb_steps == Some(0)
+    {
+        return Err(invalid!(
+            "--rgb-seconds, --rgb-steps and --feature-steps must be positive"
+        ));
+    }
+    let mut extra = Vec::new();
+    for q in &a.queries {
+        let (text, within) = split_within(q);
+        let (text, minus) = split_minus(&text);
+        if text.is_empty() || within.as_deref() == Some("") || minus.as_deref() == Some("") {
+            return Err(invalid!("--query {q:?}: empty text"));
+        }
+        extra.push(DemoQuery {
+            kind: "user".into(),
+            text,
+            minus,
+            within,
+            targets: vec![],
+            part: None,
+        });
+    }
+    let mut st = Stages::new(progress, STAGES);
+    let BuiltRun {
+        scene,
+        gt,
+        model,
+        run: run_dir,
+    } = build_run(a, &mut st)?;
 
     // 5. Queries.
     st.begin("answering the queries");
@@ -525,7 +562,10 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
             crate::render::save_png(&img, &dir.join(&name))?;
             images.push(format!("queries/{}/{name}", slug(&q.text)));
         }
-        let hit = g.best.as_ref().map(|b| in_target(&gt, q, b.point));
+        let hit = g
+            .best
+            .as_ref()
+            .map(|b| in_target(&gt, &q.targets, q.part.as_deref(), b.point));
         progress.log(&format!(
             "      {:?}{}: best point {:?}{}",
             q.text,
@@ -666,7 +706,7 @@ fn demo_grasp(
     let mut checks: Option<GraspCheck> = None;
     for &id in targets {
         let Some(o) = gt.object(id) else { continue };
-        let s = score_plan(gt, o, None, &file, &cfg.hand)?;
+        let s = score_plan(gt, o, None, &file, &cfg.hand, &cfg.grasp.arm)?;
         let inside = s.inside;
         if checks.is_none() || inside {
             checks = Some(s);

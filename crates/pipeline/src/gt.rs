@@ -52,7 +52,7 @@ pub fn score(
     let o = gt.find_object(object)?;
     let plan = PickPlanFile::load(plan)?;
     let cfg = crate::grasp::pick_config(config)?;
-    Ok(score_plan(&gt, o, part, &plan, &cfg.hand)?)
+    Ok(score_plan(&gt, o, part, &plan, &cfg.hand, &cfg.grasp.arm)?)
 }
 
 /// The σ1 occupancy of the run against the scene's true surfaces, per threshold.

@@ -18,9 +18,11 @@
 //! | render | [`render::render_frames`] | colour, depth, opacity PNGs |
 //! | train the compact CLIP | [`train_clip::train_clip`] | model folder, checkpoint, `eval.json` |
 //! | the demo | [`demo::run_demo`] | all of the above, `report.html`, `demo.json` |
+//! | text-to-grasp benchmark | [`bench::bench_grasp`] | a demo run per seed, `grasp_bench.json`, `grasp_bench.md` |
 //!
 //! Errors are one [`PipelineError`]; progress is `clipgrasp_core`'s [`Progress`].
 
+pub mod bench;
 pub mod bundled;
 pub mod demo;
 pub mod encode;

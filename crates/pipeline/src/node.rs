@@ -37,8 +37,15 @@ pub struct QueryMessage {
 }
 
 impl QueryMessage {
-    /// The query to ground.
+    /// The query to ground; a plain "grasp the red mug by the handle" becomes the part query
+    /// within the object ([`crate::query::TextQuery::instruction`]).
     pub fn text_query(&self) -> crate::query::TextQuery {
+        if self.minus.is_none() && self.within.is_none() {
+            return crate::query::TextQuery {
+                level: self.level,
+                ..crate::query::TextQuery::instruction(&self.query)
+            };
+        }
         crate::query::TextQuery {
             text: self.query.clone(),
             minus: self.minus.clone(),

@@ -39,6 +39,54 @@ impl TextQuery {
         }
     }
 
+    /// A text as a user instructs the robot: "grasp the red mug by the handle" (also "pick up
+    /// ... by its ...", "grab", "take", "hold") becomes the object-conditioned part query "the
+    /// handle of a mug" within "a red mug"; anything else is just a text (as [`Self::new`]).
+    pub fn instruction(text: &str) -> Self {
+        Self::part_instruction(text).unwrap_or_else(|| Self::new(text))
+    }
+
+    fn part_instruction(text: &str) -> Option<Self> {
+        let lower = text.trim().trim_end_matches(['.', '!']).to_lowercase();
+        let mut words: Vec<&str> = lower.split_whitespace().collect();
+        for verb in [
+            &["pick", "up"][..],
+            &["grasp"],
+            &["grab"],
+            &["take"],
+            &["hold"],
+            &["pick"],
+        ] {
+            if words.starts_with(verb) {
+                words.drain(..verb.len());
+                break;
+            }
+        }
+        let by = words.iter().position(|w| *w == "by")?;
+        let (object, rest) = (&words[..by], &words[by + 1..]);
+        let object = match object.first() {
+            Some(&("the" | "a" | "an")) => &object[1..],
+            _ => object,
+        };
+        let part = match rest.first() {
+            Some(&("the" | "its" | "a" | "an")) => &rest[1..],
+            _ => rest,
+        };
+        let noun = object.last()?;
+        if part.is_empty() {
+            return None;
+        }
+        Some(Self {
+            text: format!(
+                "the {} of {}",
+                part.join(" "),
+                clipgrasp_synth::with_article(noun)
+            ),
+            within: Some(clipgrasp_synth::with_article(&object.join(" "))),
+            ..Self::default()
+        })
+    }
+
     /// The texts to embed (for the unknown-word warning).
     pub fn texts(&self) -> impl Iterator<Item = &str> {
         std::iter::once(self.text.as_str())
@@ -329,4 +377,26 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
         summary,
         grounding_file,
     })
+}
+
+#[cfg(test)]
+mod instruction_tests {
+    use super::TextQuery;
+
+    #[test]
+    fn part_instructions_become_object_conditioned_queries() {
+        let q = TextQuery::instruction("grasp the red mug by the handle");
+        assert_eq!(q.text, "the handle of a mug");
+        assert_eq!(q.within.as_deref(), Some("a red mug"));
+        let q = TextQuery::instruction("Pick up the yellow banana by its stem.");
+        assert_eq!(q.text, "the stem of a banana");
+        assert_eq!(q.within.as_deref(), Some("a yellow banana"));
+        let q = TextQuery::instruction("the orange bottle by the cap");
+        assert_eq!(q.text, "the cap of a bottle");
+        assert_eq!(q.within.as_deref(), Some("an orange bottle"));
+        // Not instructions: kept as typed.
+        for t in ["the red mug", "grasp it by", "by the handle", "a mug"] {
+            assert_eq!(TextQuery::instruction(t), TextQuery::new(t), "{t}");
+        }
+    }
 }

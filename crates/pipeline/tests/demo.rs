@@ -4,6 +4,7 @@
 //! types, and a second call reuses every trained stage. Seconds in release mode.
 
 use clipgrasp_grasp::PickPlanFile;
+use clipgrasp_pipeline::bench::{bench_grasp, GraspBench, GraspBenchOptions};
 use clipgrasp_pipeline::demo::{run_demo, DemoOptions, DemoSummary};
 use clipgrasp_pipeline::{Event, Recorder};
 use clipgrasp_synth::SynthConfig;
@@ -25,7 +26,8 @@ fn demo_runs_every_stage_then_reuses_them() {
     )
     .expect("config");
     let o = DemoOptions {
-        out: dir.path().join("demo"),
+        // The layout of `bench grasp` (`<out>/seed-<N>`), so that it can reuse the run below.
+        out: dir.path().join("seed-3"),
         scene: SynthConfig {
             seed: 3,
             objects: 3,
@@ -116,4 +118,53 @@ fn demo_runs_every_stage_then_reuses_them() {
     let best = |s: &DemoSummary| s.queries.iter().map(|q| q.best.clone()).collect::<Vec<_>>();
     assert_eq!(best(&again.summary), best(s));
     assert_eq!(again.summary.eval, s.eval);
+
+    // The grasp benchmark on the same run: nothing is trained again; every object, colour and
+    // part query of the scene is asked, and each has a ground-truth check or the reason why not.
+    let rec = Recorder::new();
+    let b = bench_grasp(
+        &GraspBenchOptions {
+            seeds: vec![3],
+            out: dir.path().to_path_buf(),
+            demo: o.clone(),
+            pick: Default::default(),
+        },
+        &rec,
+    )
+    .unwrap_or_else(|e| panic!("bench: {e}\n{}", rec.lines().join("\n")));
+    let ev = rec.events();
+    for task in ["rendering", "radiance field", "feature field"] {
+        assert!(!began(&ev, task), "bench: {task} ran again");
+    }
+    let gt = clipgrasp_synth::read_scene(&o.out.join("scene")).expect("scene");
+    let kinds: Vec<&str> = b.kinds.iter().map(|k| k.kind.as_str()).collect();
+    assert_eq!(kinds, ["object", "colour", "part"], "three cans and mugs");
+    let objects = b.queries.iter().filter(|q| q.kind == "object").count();
+    assert!(objects >= 1 && objects <= gt.objects.len());
+    for q in &b.queries {
+        assert!(
+            q.ok == (q.check.as_ref().is_some_and(|c| c.ok)),
+            "{}: ok without a passing check",
+            q.text
+        );
+        assert!(
+            q.ok || !q.failures.is_empty(),
+            "{}: failed without a reason",
+            q.text
+        );
+        if q.check.is_some() {
+            assert!(q.plan_ms > 0.0 && q.patch.is_some_and(|p| (0.0..=1.0).contains(&p)));
+        }
+    }
+    assert_eq!(
+        b.kinds.iter().map(|k| k.queries).sum::<usize>(),
+        b.queries.len()
+    );
+    let back: GraspBench = serde_json::from_slice(
+        &std::fs::read(dir.path().join("grasp_bench.json")).expect("grasp_bench.json"),
+    )
+    .expect("a GraspBench");
+    assert_eq!(back.queries.len(), b.queries.len());
+    let md = std::fs::read_to_string(dir.path().join("grasp_bench.md")).expect("md");
+    assert!(md.contains("| object |") && md.contains("| part |"), "{md}");
 }

@@ -238,12 +238,14 @@ fn grounding_then_grasp_inside_the_target() {
         clipgrasp_pipeline::grasp::plan(&geometry, &g, &calib, &cfg).expect("a pick");
     assert!(targets > 0);
     let file = PickPlanFile::new(&plan, &g.query, None);
-    let check = clipgrasp_grasp::score_plan(&f.gt, can, None, &file, &cfg.hand).expect("score");
+    let check = clipgrasp_grasp::score_plan(&f.gt, can, None, &file, &cfg.hand, &cfg.grasp.arm)
+        .expect("score");
     assert!(check.inside && check.reachable, "{check:?}");
     let path = f.p("grasp.json");
     file.write(&path).expect("write");
     let back = PickPlanFile::load(&path).expect("read back");
-    let again = clipgrasp_grasp::score_plan(&f.gt, can, None, &back, &cfg.hand).expect("score");
+    let again = clipgrasp_grasp::score_plan(&f.gt, can, None, &back, &cfg.hand, &cfg.grasp.arm)
+        .expect("score");
     assert_eq!(again, check);
     // The file-level scorer of the ground-truth tools agrees.
     let via_file =

@@ -24,7 +24,8 @@ use crate::progress::Bars;
 /// `clipgrasp grasp ...`
 #[derive(Args, Debug)]
 pub struct GraspArgs {
-    /// Text query, grounded with the run's feature field (or pass --grounding).
+    /// Text query, grounded with the run's feature field (or pass --grounding); "grasp the red
+    /// mug by the handle" grounds the handle within the red mug and grasps it there.
     #[arg(value_name = "TEXT", conflicts_with = "grounding")]
     text: Option<String>,
     /// Part query: the text whose relevancy is subtracted (with TEXT).
@@ -68,6 +69,14 @@ pub struct GraspArgs {
 pub fn run(a: GraspArgs) -> Result<()> {
     let grounding = match (a.grounding, a.text) {
         (Some(g), _) => GroundingSource::File(g),
+        // "grasp the red mug by the handle" is a part query within the object, unless the
+        // flags say otherwise.
+        (None, Some(text)) if a.minus.is_none() && a.within.is_none() => {
+            GroundingSource::Text(TextQuery {
+                level: a.level,
+                ..TextQuery::instruction(&text)
+            })
+        }
         (None, Some(text)) => GroundingSource::Text(TextQuery {
             text,
             minus: a.minus,

@@ -1,6 +1,7 @@
 //! One module per subcommand: its arguments (clap) and what it prints. The work is done by
 //! `clipgrasp_pipeline`.
 
+pub mod bench;
 pub mod clip;
 pub mod demo;
 pub mod encode;
