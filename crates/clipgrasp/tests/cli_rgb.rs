@@ -34,6 +34,11 @@ fn assert_bad(o: Output, needle: &str) {
     assert_eq!(lines.len(), 1, "one error line: {e}");
     assert!(lines[0].contains(needle), "{needle:?} not in {e}");
     assert!(!e.contains("panicked"), "{e}");
+    // The cause reads once: no part of the message after a ": " comes again.
+    let parts: Vec<&str> = lines[0].split(": ").filter(|p| p.len() > 3).collect();
+    for (i, p) in parts.iter().enumerate() {
+        assert!(!parts[i + 1..].contains(p), "{p:?} repeated in {e}");
+    }
 }
 
 fn write_png(p: &Path, w: u32, h: u32) {
@@ -50,6 +55,8 @@ fn bad_datasets_exit_2_with_one_line() {
     let dir = d.path();
     write_png(&dir.join("a.png"), 8, 8);
     write_png(&dir.join("b.png"), 9, 8);
+    let png = std::fs::read(dir.join("a.png")).expect("png");
+    std::fs::write(dir.join("cut.png"), &png[..png.len() / 2]).expect("cut");
     let frame = |f: &str| format!(r#"{{"file_path": "{f}", "transform_matrix": {POSE}}}"#);
     let cases: Vec<(&str, String, &str)> = vec![
         ("malformed.json", "{ \"frames\": [".into(), "malformed JSON"),
@@ -67,6 +74,11 @@ fn bad_datasets_exit_2_with_one_line() {
                 frame("b")
             ),
             "b.png",
+        ),
+        (
+            "truncated.json",
+            format!(r#"{{"camera_angle_x": 0.7, "frames": [{}]}}"#, frame("cut")),
+            "cut.png",
         ),
         (
             "skew.json",

@@ -6,12 +6,12 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     /// A file could not be read or written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Io {
         /// The file at fault.
         path: PathBuf,
         /// The underlying error.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// A JSON or safetensors file is not what we wrote.
     #[error("{path}: {msg}")]
@@ -34,7 +34,7 @@ pub enum TrainError {
     #[error(transparent)]
     Synth(#[from] clipgrasp_synth::SynthError),
     /// A failure inside candle.
-    #[error("tensor op: {0}")]
+    #[error(transparent)]
     Candle(#[from] candle_core::Error),
     /// A write that did not happen.
     #[error(transparent)]
@@ -46,7 +46,7 @@ pub type Result<T> = std::result::Result<T, TrainError>;
 
 pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> TrainError {
     let path = path.into();
-    move |source| TrainError::Io { path, source }
+    move |cause| TrainError::Io { path, cause }
 }
 
 /// Write `bytes` to `path` atomically.

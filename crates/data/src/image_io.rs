@@ -84,9 +84,9 @@ fn open(path: &Path) -> Result<image::DynamicImage> {
 /// Maps an `image` error to [`DataError`] naming `path`.
 pub(crate) fn image_error(path: &Path, e: image::ImageError) -> DataError {
     match e {
-        image::ImageError::IoError(source) => DataError::Io {
+        image::ImageError::IoError(cause) => DataError::Io {
             path: path.to_path_buf(),
-            source,
+            cause,
         },
         other => DataError::Image {
             path: path.to_path_buf(),

@@ -22,24 +22,24 @@ use std::path::PathBuf;
 /// Everything that can be wrong with a dataset on disk. Every variant names the file at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
-    #[error("{path}: cannot read: {source}")]
+    #[error("{path}: cannot read: {cause}")]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
-    #[error("{path}: malformed JSON: {source}")]
+    #[error("{path}: malformed JSON: {cause}")]
     Json {
         path: PathBuf,
-        source: serde_json::Error,
+        cause: serde_json::Error,
     },
     #[error("{path}: {message}")]
     Format { path: PathBuf, message: String },
-    #[error("{path}: frame {index} ({file}): {source}")]
+    #[error("{path}: frame {index} ({file}): {cause}")]
     Pose {
         path: PathBuf,
         index: usize,
         file: String,
-        source: clipgrasp_core::PoseError,
+        cause: clipgrasp_core::PoseError,
     },
     #[error("{path}: cannot decode image: {message}")]
     Image { path: PathBuf, message: String },

@@ -82,13 +82,13 @@ fn image_size(path: &Path) -> Result<(u32, u32)> {
 /// Reads a Blender or nerfstudio `transforms*.json`. Poses are validated (finite, rigid);
 /// Blender image sizes are read from the image headers (all frames must share one size).
 pub fn load_transforms(path: &Path) -> Result<Dataset> {
-    let text = std::fs::read_to_string(path).map_err(|source| DataError::Io {
+    let text = std::fs::read_to_string(path).map_err(|cause| DataError::Io {
         path: path.to_path_buf(),
-        source,
+        cause,
     })?;
-    let raw: RawFile = serde_json::from_str(&text).map_err(|source| DataError::Json {
+    let raw: RawFile = serde_json::from_str(&text).map_err(|cause| DataError::Json {
         path: path.to_path_buf(),
-        source,
+        cause,
     })?;
     let fmt_err = |message: String| DataError::Format {
         path: path.to_path_buf(),
@@ -120,11 +120,11 @@ pub fn load_transforms(path: &Path) -> Result<Dataset> {
     let mut blender_size: Option<(u32, u32)> = None;
     for (index, f) in raw_frames.iter().enumerate() {
         let world_from_camera =
-            rigid_from_rows(&f.transform_matrix).map_err(|source| DataError::Pose {
+            rigid_from_rows(&f.transform_matrix).map_err(|cause| DataError::Pose {
                 path: path.to_path_buf(),
                 index,
                 file: f.file_path.clone(),
-                source,
+                cause,
             })?;
         let mut image_path = root.join(&f.file_path);
         if format == Format::Blender && image_path.extension().is_none() {

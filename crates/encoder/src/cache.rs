@@ -93,7 +93,7 @@ impl FeatureIndex {
         let path = dir.join(INDEX_FILE);
         let text = std::fs::read_to_string(&path).map_err(|e| EncoderError::Io {
             path: path.clone(),
-            source: std::io::Error::new(
+            cause: std::io::Error::new(
                 e.kind(),
                 format!("{e} (is it a folder written by `clipgrasp encode`?)"),
             ),

@@ -7,12 +7,12 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum EncoderError {
     /// A file could not be read or written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Io {
         /// The file at fault.
         path: PathBuf,
         /// The underlying error.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// `config.json` (or another JSON file) is not what we expect.
     #[error("{path}: invalid JSON: {msg}")]
@@ -86,7 +86,7 @@ pub enum EncoderError {
     #[error("{0}")]
     Hub(String),
     /// A failure inside candle.
-    #[error("tensor op: {0}")]
+    #[error(transparent)]
     Candle(#[from] candle_core::Error),
     /// A write that did not happen.
     #[error(transparent)]
@@ -98,5 +98,5 @@ pub type Result<T> = std::result::Result<T, EncoderError>;
 
 pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> EncoderError {
     let path = path.into();
-    move |source| EncoderError::Io { path, source }
+    move |cause| EncoderError::Io { path, cause }
 }

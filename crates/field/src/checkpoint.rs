@@ -19,10 +19,10 @@ pub const FORMAT: &str = "clipgrasp-rgb-v1";
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
-    #[error("{path}: cannot read: {source}")]
+    #[error("{path}: cannot read: {cause}")]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     #[error("{path}: not a clipgrasp radiance-field checkpoint: {message}")]
     Invalid { path: PathBuf, message: String },
@@ -99,15 +99,15 @@ pub struct Mapped {
 
 impl Mapped {
     pub fn open(path: &Path) -> Result<Self, CheckpointError> {
-        let file = std::fs::File::open(path).map_err(|source| CheckpointError::Io {
+        let file = std::fs::File::open(path).map_err(|cause| CheckpointError::Io {
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
         // SAFETY: the file is opened read-only; clipgrasp replaces checkpoints by rename, never
         // in place, so the mapped bytes do not change underneath us.
-        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|source| CheckpointError::Io {
+        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|cause| CheckpointError::Io {
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
         Ok(Self {
             path: path.to_path_buf(),

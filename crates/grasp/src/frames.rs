@@ -25,20 +25,20 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, thiserror::Error)]
 pub enum FrameError {
     /// The file could not be read.
-    #[error("cannot read calibration {path}: {source}")]
+    #[error("cannot read calibration {path}: {cause}")]
     Io {
         /// File at fault.
         path: PathBuf,
         /// Underlying error.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// The file is not valid JSON.
-    #[error("calibration {path} is not valid JSON: {source}")]
+    #[error("calibration {path} is not valid JSON: {cause}")]
     Json {
         /// File at fault.
         path: PathBuf,
         /// Underlying error.
-        source: serde_json::Error,
+        cause: serde_json::Error,
     },
     /// A required transform is absent.
     #[error("calibration {path} has no `{key}` (top level or under `calibration`)")]
@@ -281,9 +281,9 @@ impl Calibration {
     /// Parse from JSON text; `path` only names the source in errors.
     pub fn from_json_str(text: &str, path: &Path) -> Result<Calibration, FrameError> {
         let v: serde_json::Value =
-            serde_json::from_str(text).map_err(|source| FrameError::Json {
+            serde_json::from_str(text).map_err(|cause| FrameError::Json {
                 path: path.to_path_buf(),
-                source,
+                cause,
             })?;
         let get = |key: &'static str| -> Result<Option<Similarity>, FrameError> {
             let found = v
@@ -322,9 +322,9 @@ impl Calibration {
     /// or under `calibration` (a generated scene's `scene.json` has it); `None` when absent.
     pub fn table_height_from_json_str(text: &str, path: &Path) -> Result<Option<f64>, FrameError> {
         let v: serde_json::Value =
-            serde_json::from_str(text).map_err(|source| FrameError::Json {
+            serde_json::from_str(text).map_err(|cause| FrameError::Json {
                 path: path.to_path_buf(),
-                source,
+                cause,
             })?;
         let Some(h) = v
             .get("table_height")
@@ -344,9 +344,9 @@ impl Calibration {
 
     /// Read a calibration (or `scene.json`) file and its optional `table_height`.
     pub fn load_with_table(path: &Path) -> Result<(Calibration, Option<f64>), FrameError> {
-        let text = std::fs::read_to_string(path).map_err(|source| FrameError::Io {
+        let text = std::fs::read_to_string(path).map_err(|cause| FrameError::Io {
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
         Ok((
             Self::from_json_str(&text, path)?,
@@ -356,9 +356,9 @@ impl Calibration {
 
     /// Read a calibration (or `scene.json`) file.
     pub fn load(path: &Path) -> Result<Calibration, FrameError> {
-        let text = std::fs::read_to_string(path).map_err(|source| FrameError::Io {
+        let text = std::fs::read_to_string(path).map_err(|cause| FrameError::Io {
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
         Self::from_json_str(&text, path)
     }

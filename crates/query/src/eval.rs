@@ -56,10 +56,10 @@ pub enum EvalError {
         missing: usize,
         total: usize,
     },
-    #[error("{path}: cannot read: {source}")]
+    #[error("{path}: cannot read: {cause}")]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     #[error("{scene}: {message}")]
     Scene { scene: PathBuf, message: String },
@@ -328,9 +328,9 @@ pub fn derive_queries(gt: &SceneGt) -> Vec<EvalQuery> {
 
 /// Reads a queries file: a JSON list of [`EvalQuery`] or `{"queries": [...]}`.
 pub fn read_queries(path: &Path) -> Result<Vec<EvalQuery>, EvalError> {
-    let text = std::fs::read_to_string(path).map_err(|source| EvalError::Io {
+    let text = std::fs::read_to_string(path).map_err(|cause| EvalError::Io {
         path: path.to_path_buf(),
-        source,
+        cause,
     })?;
     #[derive(Deserialize)]
     struct Wrapped {
@@ -501,7 +501,7 @@ pub fn check_scene(engine: &QueryEngine, scene_dir: &Path, gt: &SceneGt) -> Resu
     let mut shas = HashSet::new();
     for v in &gt.views {
         let p = scene_dir.join(&v.rgb);
-        let bytes = std::fs::read(&p).map_err(|source| EvalError::Io { path: p, source })?;
+        let bytes = std::fs::read(&p).map_err(|cause| EvalError::Io { path: p, cause })?;
         shas.insert(clipgrasp_encoder::sha256_hex(&bytes));
     }
     let run = &engine.run.config.image_sha256;

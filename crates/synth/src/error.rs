@@ -19,23 +19,20 @@ pub enum SynthError {
     Placement { objects: usize, attempts: usize },
     #[error("{path}: refusing to write into a non-empty folder that is not a clipgrasp synth output (pass --force to write anyway)")]
     NotSynthOutput { path: PathBuf },
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        cause: std::io::Error,
     },
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Image {
         path: PathBuf,
-        #[source]
-        source: image::ImageError,
+        cause: image::ImageError,
     },
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Json {
         path: PathBuf,
-        #[source]
-        source: serde_json::Error,
+        cause: serde_json::Error,
     },
     #[error("{path}: {reason}")]
     BadFile { path: PathBuf, reason: String },
@@ -54,10 +51,10 @@ pub enum SynthError {
 }
 
 impl SynthError {
-    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+    pub(crate) fn io(path: impl Into<PathBuf>, cause: std::io::Error) -> Self {
         SynthError::Io {
             path: path.into(),
-            source,
+            cause,
         }
     }
 }

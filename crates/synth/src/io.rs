@@ -67,9 +67,9 @@ fn encode_rgb(path: &Path, w: u32, h: u32, rgb: &[u8]) -> Result<Vec<u8>, SynthE
         })?;
     let mut out = Vec::new();
     img.write_with_encoder(PngEncoder::new(Cursor::new(&mut out)))
-        .map_err(|source| SynthError::Image {
+        .map_err(|cause| SynthError::Image {
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
     Ok(out)
 }
@@ -83,9 +83,9 @@ fn encode_u16(path: &Path, w: u32, h: u32, data: Vec<u16>) -> Result<Vec<u8>, Sy
         })?;
     let mut out = Vec::new();
     img.write_with_encoder(PngEncoder::new(Cursor::new(&mut out)))
-        .map_err(|source| SynthError::Image {
+        .map_err(|cause| SynthError::Image {
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
     Ok(out)
 }
@@ -255,9 +255,9 @@ pub fn scene_gt(scene: &Scene, cfg: &SynthConfig, cams: &[Camera]) -> SceneGt {
 }
 
 fn to_json_bytes(path: &Path, v: &impl serde::Serialize) -> Result<Vec<u8>, SynthError> {
-    let mut s = serde_json::to_vec_pretty(v).map_err(|source| SynthError::Json {
+    let mut s = serde_json::to_vec_pretty(v).map_err(|cause| SynthError::Json {
         path: path.to_path_buf(),
-        source,
+        cause,
     })?;
     s.push(b'\n');
     Ok(s)
@@ -360,9 +360,9 @@ pub fn write_dataset(
 pub fn read_scene(dir: &Path) -> Result<SceneGt, SynthError> {
     let p = dir.join("scene.json");
     let s = fs::read_to_string(&p).map_err(|e| SynthError::io(&p, e))?;
-    let gt: SceneGt = serde_json::from_str(&s).map_err(|source| SynthError::Json {
+    let gt: SceneGt = serde_json::from_str(&s).map_err(|cause| SynthError::Json {
         path: p.clone(),
-        source,
+        cause,
     })?;
     if gt.format != gt::FORMAT {
         return Err(SynthError::BadFile {
@@ -383,9 +383,9 @@ pub struct U16Map {
 
 /// Reads a 16-bit grayscale PNG (id maps, raw depth codes).
 pub fn read_u16_png(path: &Path) -> Result<U16Map, SynthError> {
-    let img = image::open(path).map_err(|source| SynthError::Image {
+    let img = image::open(path).map_err(|cause| SynthError::Image {
         path: path.to_path_buf(),
-        source,
+        cause,
     })?;
     let (width, height) = (img.width(), img.height());
     match img {
