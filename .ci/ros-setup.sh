@@ -5,7 +5,8 @@
 # Run the node test afterwards with .ci/ros-test.sh.
 
 ROS_DEBS=(ros-core ros-std-msgs ros-geometry-msgs ros-trajectory-msgs ros-visualization-msgs
-          ros-rosgraph-msgs python3-geometry-msgs python3-trajectory-msgs python3-visualization-msgs)
+          ros-rosgraph-msgs ros-sensor-msgs python3-geometry-msgs python3-trajectory-msgs
+          python3-visualization-msgs python3-sensor-msgs)
 
 _missing=()
 for p in "${ROS_DEBS[@]}"; do
@@ -22,7 +23,7 @@ unset _missing
 
 # rosrust_msg generates message structs from these .msg folders at build time; without them
 # it silently generates empty structs (our code then fails to compile, loudly).
-export ROSRUST_MSG_PATH=/usr/share/std_msgs:/usr/share/geometry_msgs:/usr/share/trajectory_msgs:/usr/share/visualization_msgs:/usr/share/rosgraph_msgs
+export ROSRUST_MSG_PATH=/usr/share/std_msgs:/usr/share/geometry_msgs:/usr/share/trajectory_msgs:/usr/share/visualization_msgs:/usr/share/rosgraph_msgs:/usr/share/sensor_msgs
 for d in ${ROSRUST_MSG_PATH//:/ }; do
     [ -d "$d/msg" ] || { echo "ros-setup: $d/msg missing" >&2; return 1 2>/dev/null || exit 1; }
 done

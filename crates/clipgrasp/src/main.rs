@@ -36,9 +36,18 @@ enum Command {
     /// Evaluate a run against ground truth.
     #[command(subcommand)]
     Eval(cmd::eval::EvalCommand),
+    /// Record a wrist camera posed by the arm's joint states (ROS1) into a dataset in the
+    /// robot base frame.
+    Capture(cmd::capture::CaptureArgs),
+    /// Simulated wrist camera: a generated scene rendered along a `panda scan` trajectory,
+    /// published as Image + CameraInfo + JointState (ROS1).
+    SimCamera(cmd::capture::SimCameraArgs),
+    /// Import posed images made elsewhere: `import colmap --model sparse/0 --out DIR`.
+    #[command(subcommand)]
+    Import(cmd::import::ImportCommand),
     /// Generate a ground-truth tabletop scene (images, depth, masks, boxes, transforms).
     Synth(cmd::synth::SynthArgs),
-    /// Franka Panda kinematics: `panda fk <q1..q7>`, `panda ik <x y z qx qy qz qw>`.
+    /// Franka Panda kinematics and the wrist camera: `panda fk`, `panda ik`, `panda hand-eye`, `panda scan`.
     Panda(cmd::panda::PandaArgs),
     /// Franka Hand grasps + Panda pick trajectory for a grounded region.
     Grasp(cmd::grasp::GraspArgs),
@@ -71,6 +80,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Render(a) => cmd::render::run(a),
         Command::Eval(c) => cmd::eval::run(c),
         Command::Synth(args) => cmd::synth::run(args),
+        Command::Import(c) => cmd::import::run(c),
+        Command::Capture(a) => cmd::capture::run_capture(a),
+        Command::SimCamera(a) => cmd::capture::run_sim_camera(a),
         Command::Panda(a) => cmd::panda::run(a),
         Command::Grasp(a) => cmd::grasp::run(a),
         Command::Bench(c) => cmd::bench::run(c),

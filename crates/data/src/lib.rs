@@ -7,13 +7,22 @@
 //! - **nerfstudio** (Tancik et al., SIGGRAPH 2023): `transforms.json` with `fl_x, fl_y, cx, cy,
 //!   w, h`, optional OpenCV distortion `k1 k2 p1 p2`, each overridable per frame.
 //!
+//! - **COLMAP** sparse models (text or binary), imported as posed cameras in a normalised
+//!   frame and written out as nerfstudio `transforms.json` (`colmap`).
+//!
 //! `transform_matrix` is camera-to-world (`world_from_camera`) in the OpenGL convention.
 //! An optional top-level `scene_aabb: [[x, y, z], [x, y, z]]` (written by `clipgrasp synth`)
 //! names the region the fields should model.
 
+mod colmap;
 mod image_io;
 mod transforms;
 
+pub use colmap::{
+    import_colmap, nerfstudio_transforms, optical_axes_focus, CentreSource, ColmapCamera,
+    ColmapImage, ColmapImport, ColmapImportConfig, ColmapModel, ColmapPoint, ImportedFrame,
+    Intrinsics, ModelFormat, SimilarityParts, SUPPORTED_MODELS,
+};
 pub use image_io::{load_rgb, load_rgba, quantize8, RgbImage, RgbaImage};
 pub use transforms::{load_transforms, Dataset, Frame};
 
@@ -41,6 +50,8 @@ pub enum DataError {
         file: String,
         cause: clipgrasp_core::PoseError,
     },
+    #[error(transparent)]
+    Write(#[from] clipgrasp_core::WriteError),
     #[error("{path}: cannot decode image: {message}")]
     Image { path: PathBuf, message: String },
     #[error("{path}: image is {got_w}x{got_h} but the camera expects {want_w}x{want_h} (give per-frame w/h and intrinsics for images of different sizes)")]

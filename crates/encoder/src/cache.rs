@@ -347,6 +347,11 @@ pub fn load_feature_levels(path: &Path) -> Result<LoadedLevels> {
         .tensor("features")
         .map_err(|_| bad("no tensor `features` (nor `table` + `index`)".into()))?;
     let shape = t.shape().to_vec();
+    if shape.contains(&0) {
+        return Err(bad(format!(
+            "`features` has shape {shape:?}: a map without cells or channels"
+        )));
+    }
     let data = floats(&t, "features").map_err(bad)?;
     let levels = match shape.len() {
         3 => vec![grid(shape[0], shape[1], shape[2], data)?],
@@ -402,6 +407,37 @@ mod tests {
         let none = tempfile::tempdir().unwrap();
         let e = FeatureIndex::read(none.path()).unwrap_err().to_string();
         assert!(e.contains("clipgrasp encode"), "{e}");
+    }
+
+    #[test]
+    fn a_map_without_cells_is_an_error() {
+        // Found by clipgrasp-fuzz: `features` [2, 0, 3, 4] read as zero levels, and
+        // `load_feature_map` panicked taking the first.
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("f.safetensors");
+        let view = TensorView::new(Dtype::F16, vec![2, 0, 3, 4], &[]).unwrap();
+        let meta: HashMap<String, String> = [
+            ("image_width", "24"),
+            ("image_height", "16"),
+            ("cell_w", "8"),
+            ("cell_h", "8"),
+        ]
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+        std::fs::write(
+            &p,
+            safetensors::serialize([("features", view)], Some(meta)).unwrap(),
+        )
+        .unwrap();
+        let e = load_feature_map(&p).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            format!(
+                "{}: invalid JSON: `features` has shape [2, 0, 3, 4]: a map without cells or channels",
+                p.display()
+            )
+        );
     }
 
     #[test]

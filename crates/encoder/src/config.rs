@@ -151,6 +151,9 @@ struct RawConfig {
     logit_scale_init_value: f64,
 }
 
+/// Most layers a tower may have (the largest CLIP, ViT-bigG, has 48).
+const MAX_LAYERS: usize = 1000;
+
 /// A whole CLIP model's configuration.
 #[derive(Debug, Clone)]
 pub struct ClipConfig {
@@ -227,6 +230,18 @@ impl ClipConfig {
         if self.projection_dim == 0 {
             return bad("projection_dim is 0".into());
         }
+        // A layer count is only checked against the checkpoint once every layer's tensor
+        // names are listed: a corrupt count must not list billions.
+        for (tower, n) in [
+            ("text", t.num_hidden_layers),
+            ("vision", v.num_hidden_layers),
+        ] {
+            if n > MAX_LAYERS {
+                return bad(format!(
+                    "{tower} num_hidden_layers {n} is more than {MAX_LAYERS} (not a CLIP config?)"
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -273,5 +288,20 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("divisible"), "{e}");
+    }
+
+    #[test]
+    fn rejects_a_layer_count_too_large_to_list() {
+        // Found by clipgrasp-fuzz: listing the tensor names of 2^32 layers ran out of time
+        // and memory before the checkpoint was even looked at.
+        let e = ClipConfig::from_json_str(
+            r#"{"text_config": {"num_hidden_layers": 4294967296}}"#,
+            Path::new("x"),
+        )
+        .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "config: text num_hidden_layers 4294967296 is more than 1000 (not a CLIP config?)"
+        );
     }
 }

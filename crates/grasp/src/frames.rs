@@ -175,7 +175,8 @@ impl Similarity {
         let scale = det.cbrt();
         let r = a / scale;
         let ortho = (r.transpose() * r - Matrix3::identity()).abs().max();
-        if ortho > 1e-4 {
+        // NaN (from entries near f64::MAX) fails too: `from_matrix` below never converges on it.
+        if ortho.is_nan() || ortho > 1e-4 {
             return Err(format!(
                 "3x3 block is not a scaled rotation (|R^T R - I| = {ortho:.2e})"
             ));
@@ -367,6 +368,19 @@ impl Calibration {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_huge_entry_is_refused_not_iterated_forever() {
+        // Found by clipgrasp-fuzz: an entry of f64::MAX made |R^T R - I| NaN, the check passed
+        // and `Rotation3::from_matrix` looped forever.
+        let text = r#"{"world_from_base": {"matrix": [[2, 0, 0, 0], [0, 2, 0, 0],
+            [1.7976931348623157e308, 0, 2, 0], [0, 0, 0, 1]]}}"#;
+        let e = Calibration::from_json_str(text, Path::new("c.json")).expect_err("not rigid");
+        assert_eq!(
+            e.to_string(),
+            "calibration c.json: `world_from_base` 3x3 block is not a scaled rotation (|R^T R - I| = NaN)"
+        );
+    }
 
     fn sample() -> Similarity {
         Similarity {

@@ -13,6 +13,10 @@
 //! - `motion`: pre-grasp → grasp → close → lift joint trajectory within velocity limits.
 //! - `pick`: grasps then motion in one call ([`plan_pick`]); `plan`: the plan as a file
 //!   (`grasp.json`, [`PickPlanFile`]).
+//! - `handeye`: the wrist camera's `flange_from_camera` file ([`HandEye`]) and the eye-in-hand
+//!   `AX = XB` solver ([`solve_hand_eye`], Park & Martin 1994).
+//! - `scan`: open-world capture, N reachable Panda poses whose wrist camera looks at a target
+//!   from many directions, joined into one joint trajectory ([`plan_scan`], [`ScanPlanFile`]).
 //! - `eval`: the plan scored against a generated scene's ground truth ([`score_plan`]), the
 //!   ground truth as analytic geometry, σ1 occupancy against the true surfaces.
 //!
@@ -28,10 +32,12 @@ mod eval;
 mod field_scene;
 mod frames;
 mod grasp;
+mod handeye;
 mod motion;
 pub mod panda;
 mod pick;
 mod plan;
+mod scan;
 mod scene;
 
 pub use arm::{chain_frames, ArmContact, ArmModel, ArmSamples, Capsule};
@@ -48,6 +54,11 @@ pub use grasp::{
     approach_opening, contact_patch, hand_collides, joint_distance, plan_grasps, Grasp,
     GraspConfig, GraspError, HandBox, HandModel, HandSamples, MAX_OPENING,
 };
+pub use handeye::{
+    load_pairs, pairs_from_json_value, rigid_from_json, solve_hand_eye, HandEye, HandEyeError,
+    HandEyePair, HandEyeResiduals, HandEyeSolution, HandEyeSolveError, CAMERA_CONVENTION,
+    FLANGE_FROM_CAMERA_KEY, MIN_AXIS_SPREAD_DEG, MIN_POSES, MIN_ROTATION_DEG,
+};
 pub use motion::{
     plan_motion, Motion, MotionConfig, MotionError, TrajectoryPoint, Waypoint, JOINT_NAMES,
 };
@@ -56,5 +67,9 @@ pub use pick::{plan_pick, PickConfig, PickError, PickPlan};
 pub use plan::{
     GeometryRecord, GraspRecord, PickPlanFile, PlanFileError, PlanTiming, PoseRecord,
     TrajectoryPointRecord, TrajectoryRecord, WaypointRecord,
+};
+pub use scan::{
+    plan_scan, ScanConfig, ScanCounts, ScanError, ScanPlanFile, ScanTrajectory,
+    ScanTrajectoryPoint, ScanView,
 };
 pub use scene::{AnalyticScene, Plane, SceneGeometry, Shape, TargetPoint};

@@ -208,7 +208,7 @@ fn cartesian_path(
 }
 
 /// Largest over segments and joints of |dq| / (scale * vmax).
-fn path_duration(path: &[Joints], cfg: &MotionConfig) -> f64 {
+pub(crate) fn path_duration(path: &[Joints], cfg: &MotionConfig) -> f64 {
     let n = path.len().saturating_sub(1);
     if n == 0 {
         return 0.0;
@@ -221,6 +221,41 @@ fn path_duration(path: &[Joints], cfg: &MotionConfig) -> f64 {
     }
     // u in [0, 1] runs through n pieces: dq/du = n * dq_piece; peak du/dt = 1.5 / T.
     1.5 * n as f64 * worst
+}
+
+/// Append `path` to `points`, timed with the cubic rest-to-rest profile (duration from
+/// [`path_duration`], at least `min_duration`), starting at time `t0`; the path's first point
+/// is left out when `points` already ends the previous segment. Raises `peak` to the largest
+/// |velocity| / limit; returns the segment's duration (s).
+pub(crate) fn append_timed(
+    points: &mut Vec<TrajectoryPoint>,
+    path: &[Joints],
+    gripper: (f64, f64),
+    min_duration: f64,
+    t0: f64,
+    cfg: &MotionConfig,
+    peak: &mut f64,
+) -> f64 {
+    let dur = path_duration(path, cfg).max(min_duration).max(1e-3);
+    let n = ((dur / cfg.sample_dt).ceil() as usize).max(1);
+    let first = if points.is_empty() { 0 } else { 1 };
+    for k in first..=n {
+        let tau = k as f64 / n as f64;
+        let s = 3.0 * tau * tau - 2.0 * tau * tau * tau;
+        let ds = (6.0 * tau - 6.0 * tau * tau) / dur;
+        let (q, dqdu) = path_at(path, s);
+        let v: Joints = std::array::from_fn(|i| dqdu[i] * ds);
+        for i in 0..DOF {
+            *peak = peak.max(v[i].abs() / DQ_MAX[i]);
+        }
+        points.push(TrajectoryPoint {
+            time_from_start: t0 + tau * dur,
+            positions: q,
+            velocities: v,
+            gripper: gripper.0 + s * (gripper.1 - gripper.0),
+        });
+    }
+    dur
 }
 
 fn path_at(path: &[Joints], u: f64) -> (Joints, Joints) {
@@ -241,7 +276,9 @@ fn path_at(path: &[Joints], u: f64) -> (Joints, Joints) {
     (q, d)
 }
 
-fn check_path(
+/// Check every sample of `path` (at most `cfg.check_step` rad apart) for hand and arm
+/// collisions with the scene and its table.
+pub(crate) fn check_path(
     name: &'static str,
     scene: &dyn SceneGeometry,
     hand: &HandSamples,
@@ -407,27 +444,15 @@ pub fn plan_motion(
     let mut t0 = 0.0;
     let mut peak: f64 = 0.0;
     for seg in &segments {
-        let dur = path_duration(&seg.path, cfg)
-            .max(seg.min_duration)
-            .max(1e-3);
-        let n = ((dur / cfg.sample_dt).ceil() as usize).max(1);
-        let first = if points.is_empty() { 0 } else { 1 };
-        for k in first..=n {
-            let tau = k as f64 / n as f64;
-            let s = 3.0 * tau * tau - 2.0 * tau * tau * tau;
-            let ds = (6.0 * tau - 6.0 * tau * tau) / dur;
-            let (q, dqdu) = path_at(&seg.path, s);
-            let v: Joints = std::array::from_fn(|i| dqdu[i] * ds);
-            for i in 0..DOF {
-                peak = peak.max(v[i].abs() / DQ_MAX[i]);
-            }
-            points.push(TrajectoryPoint {
-                time_from_start: t0 + tau * dur,
-                positions: q,
-                velocities: v,
-                gripper: seg.gripper.0 + s * (seg.gripper.1 - seg.gripper.0),
-            });
-        }
+        let dur = append_timed(
+            &mut points,
+            &seg.path,
+            seg.gripper,
+            seg.min_duration,
+            t0,
+            cfg,
+            &mut peak,
+        );
         t0 += dur;
         let q_end = *seg.path.last().unwrap_or(q_start);
         waypoints.push(Waypoint {

@@ -8,6 +8,8 @@
 //! | stage | function | writes |
 //! |---|---|---|
 //! | generate a scene | [`scene::synth_scene`] | images, ground-truth maps, `scene.json`, transforms |
+//! | import a COLMAP model | [`import::import_colmap_model`] | `transforms*.json`, `calibration.json`, `import.json` |
+//! | capture from the wrist camera (transport-free core) | [`capture::Capture`] | images, `transforms.json` (base frame), `calibration.json`, `capture.json` |
 //! | encode | [`encode::encode`] | feature maps + `index.json` |
 //! | train the radiance field | [`train::train_rgb`] | `rgb_config.json`, `rgb.safetensors`, `train_log.jsonl` |
 //! | train the feature field | [`train::train_feature`] | `feature_config.json`, `feature.safetensors` |
@@ -24,12 +26,14 @@
 
 pub mod bench;
 pub mod bundled;
+pub mod capture;
 pub mod demo;
 pub mod encode;
 mod error;
 pub mod eval;
 pub mod grasp;
 pub mod gt;
+pub mod import;
 mod jsonl;
 pub mod node;
 pub mod query;

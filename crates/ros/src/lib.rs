@@ -13,9 +13,15 @@
 //! [`QueryClient`] is the other side: it publishes query messages to a running node and waits
 //! for its status line (the web viewer's "send to robot").
 //!
+//! [`capture`] records a wrist camera (`sensor_msgs/Image` + `CameraInfo`) posed by the arm's
+//! `sensor_msgs/JointState` into a dataset in the base frame; [`simulate_wrist_camera`]
+//! publishes those three topics from rendered views along a joint trajectory.
+//!
 //! The node itself is built only with the feature `ros` (needs `ROSRUST_MSG_PATH`, see
 //! `.ci/ros-setup.sh`); without it, [`serve`] says how to get it.
 
+use clipgrasp_grasp::panda::Joints;
+use clipgrasp_pipeline::capture::{Camera, Capture, CaptureRecord};
 use clipgrasp_pipeline::node::Node;
 
 /// How the node meets ROS.
@@ -57,6 +63,133 @@ pub enum RosError {
     },
     #[error("ROS: {0}")]
     Ros(String),
+    #[error(transparent)]
+    Pipeline(#[from] clipgrasp_pipeline::PipelineError),
+}
+
+/// Topics and limits of [`capture`].
+#[derive(Clone, Debug)]
+pub struct CaptureOptions {
+    pub ros: RosOptions,
+    /// `sensor_msgs/Image` topic (rgb8, bgr8, rgba8, bgra8 or mono8).
+    pub image_topic: String,
+    /// `sensor_msgs/CameraInfo` topic of the same camera.
+    pub info_topic: String,
+    /// `sensor_msgs/JointState` topic with `panda_joint1..7`.
+    pub joint_topic: String,
+    /// Stop after this many seconds (0: no limit).
+    pub duration_s: f64,
+    /// Stop when no image or joint state came for this long after the first image (0: never).
+    pub idle_s: f64,
+    /// How long (wall clock) an image waits for the joint states after its stamp.
+    pub wait_for_joints_s: f64,
+    /// Fail when no joint state arrived this long after the first image.
+    pub joint_timeout_s: f64,
+}
+
+impl Default for CaptureOptions {
+    fn default() -> Self {
+        Self {
+            ros: RosOptions {
+                name: "clipgrasp_capture".into(),
+                ..RosOptions::default()
+            },
+            image_topic: "/camera/color/image_raw".into(),
+            info_topic: "/camera/color/camera_info".into(),
+            joint_topic: "/joint_states".into(),
+            duration_s: 0.0,
+            idle_s: 5.0,
+            wait_for_joints_s: 1.0,
+            joint_timeout_s: 5.0,
+        }
+    }
+}
+
+/// How [`simulate_wrist_camera`] publishes.
+#[derive(Clone, Debug)]
+pub struct SimCameraOptions {
+    pub ros: RosOptions,
+    pub image_topic: String,
+    pub info_topic: String,
+    pub joint_topic: String,
+    /// Images per second of trajectory time.
+    pub image_rate_hz: f64,
+    /// Joint states per second of trajectory time.
+    pub joint_rate_hz: f64,
+    /// Each image is stamped this much later than the moment it shows (a clock offset).
+    pub image_offset_s: f64,
+    /// Uniform noise on every published joint position (radians, half width).
+    pub joint_noise_rad: f64,
+    /// Trajectory time per wall-clock second.
+    pub speed: f64,
+    /// Seed of the joint noise.
+    pub seed: u64,
+    /// Give up when the three topics have no subscriber after this long.
+    pub wait_subscribers_s: f64,
+}
+
+impl Default for SimCameraOptions {
+    fn default() -> Self {
+        let c = CaptureOptions::default();
+        Self {
+            ros: RosOptions {
+                name: "clipgrasp_sim_camera".into(),
+                ..RosOptions::default()
+            },
+            image_topic: c.image_topic,
+            info_topic: c.info_topic,
+            joint_topic: c.joint_topic,
+            image_rate_hz: 5.0,
+            joint_rate_hz: 100.0,
+            image_offset_s: 0.0,
+            joint_noise_rad: 0.0,
+            speed: 1.0,
+            seed: 0,
+            wait_subscribers_s: 30.0,
+        }
+    }
+}
+
+/// Records the wrist camera into `cap` until it is full, `duration_s` passed, the topics
+/// went idle, or ROS shuts down; writes the dataset and returns its record.
+pub fn capture(opts: &CaptureOptions, cap: Capture) -> Result<CaptureRecord, RosError> {
+    if !(opts.ros.retry_s.is_finite() && opts.ros.retry_s > 0.0) {
+        return Err(RosError::Retry(opts.ros.retry_s));
+    }
+    #[cfg(feature = "ros")]
+    {
+        capture::capture(opts, cap)
+    }
+    #[cfg(not(feature = "ros"))]
+    {
+        let _ = cap;
+        Err(RosError::NotBuilt)
+    }
+}
+
+/// Publishes a simulated wrist camera along `trajectory` (`(time s, joints)`, time
+/// increasing): joint states, and at each image time the view `render(q)` gives. Returns
+/// each image's stamp with the true joints it shows.
+pub fn simulate_wrist_camera(
+    opts: &SimCameraOptions,
+    trajectory: &[(f64, Joints)],
+    render: &dyn Fn(&Joints) -> (Camera, Vec<u8>),
+) -> Result<Vec<(f64, Joints)>, RosError> {
+    if !(opts.image_rate_hz > 0.0 && opts.joint_rate_hz > 0.0 && opts.speed > 0.0) {
+        return Err(RosError::Ros(format!(
+            "image rate {} Hz, joint rate {} Hz and speed {} must be positive",
+            opts.image_rate_hz, opts.joint_rate_hz, opts.speed
+        )));
+    }
+    #[cfg(feature = "ros")]
+    {
+        capture::simulate(opts, trajectory, render)
+    }
+    #[cfg(not(feature = "ros"))]
+    {
+        let _ = (trajectory, render);
+        Err(RosError::NotBuilt)
+    }
 }
 
 /// Serves `node` over ROS until shut down (or `max_queries` answers); returns the number of
@@ -118,5 +251,7 @@ impl QueryClient {
     }
 }
 
+#[cfg(feature = "ros")]
+mod capture;
 #[cfg(feature = "ros")]
 mod ros_node;

@@ -13,7 +13,7 @@ use crate::{RosError, RosOptions};
 
 const BASE_FRAME: &str = "panda_link0";
 
-fn connect(args: &RosOptions) -> Result<(), RosError> {
+pub(crate) fn connect(args: &RosOptions) -> Result<(), RosError> {
     let master = std::env::var("ROS_MASTER_URI")
         .unwrap_or_else(|_| "http://localhost:11311 (default)".into());
     let start = Instant::now();

@@ -2,12 +2,14 @@
 //! `clipgrasp_pipeline`.
 
 pub mod bench;
+pub mod capture;
 pub mod clip;
 pub mod demo;
 pub mod encode;
 pub mod eval;
 pub mod grasp;
 pub mod grasp_gt;
+pub mod import;
 pub mod panda;
 pub mod query;
 pub mod render;

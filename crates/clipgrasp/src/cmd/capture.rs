@@ -1,0 +1,261 @@
+//! `clipgrasp capture`: record a wrist camera posed by the arm's joint states over ROS1 into a
+//! dataset in the robot base frame (`clipgrasp_ros::capture` over
+//! `clipgrasp_pipeline::capture`). `clipgrasp sim-camera`: the simulated wrist camera, a
+//! generated scene rendered along a `panda scan` trajectory and published on the same topics.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use clipgrasp_grasp::nalgebra::Isometry3;
+use clipgrasp_grasp::{HandEye, ScanPlanFile};
+use clipgrasp_pipeline::capture::{Capture, CaptureConfig};
+use clipgrasp_ros::{CaptureOptions, RosOptions, SimCameraOptions};
+
+/// Arguments of `clipgrasp capture`.
+#[derive(Args, Debug)]
+pub struct CaptureArgs {
+    /// Output dataset folder (images/, transforms.json in the base frame, capture.json).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The hand-eye file (`flange_from_camera`; `clipgrasp panda hand-eye`).
+    #[arg(long)]
+    pub hand_eye: PathBuf,
+    /// Capture settings (`CaptureConfig` JSON); the flags below override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// sensor_msgs/Image topic.
+    #[arg(long, default_value = "/camera/color/image_raw")]
+    pub image_topic: String,
+    /// sensor_msgs/CameraInfo topic.
+    #[arg(long, default_value = "/camera/color/camera_info")]
+    pub info_topic: String,
+    /// sensor_msgs/JointState topic (panda_joint1..7).
+    #[arg(long, default_value = "/joint_states")]
+    pub joint_topic: String,
+    /// Stop after this many kept frames (0: no limit).
+    #[arg(long, default_value_t = 0)]
+    pub frames: usize,
+    /// Stop after this many seconds (0: no limit).
+    #[arg(long, default_value_t = 0.0)]
+    pub duration: f64,
+    /// Stop when the topics are silent this long after the first image (0: never).
+    #[arg(long, default_value_t = 5.0)]
+    pub idle: f64,
+    /// Added to image stamps before pairing with joint states (s).
+    #[arg(long, allow_negative_numbers = true)]
+    pub time_offset: Option<f64>,
+    /// Largest gap to the joint states an image is interpolated between (s).
+    #[arg(long)]
+    pub max_joint_gap: Option<f64>,
+    /// Fail when no joint state came this long after the first image (s).
+    #[arg(long, default_value_t = 5.0)]
+    pub joint_timeout: f64,
+    /// ROS node name.
+    #[arg(long, default_value = "clipgrasp_capture")]
+    pub name: String,
+    /// Give up when no ROS master answered for this many seconds (0: keep trying).
+    #[arg(long, default_value_t = 0.0)]
+    pub max_wait_s: f64,
+}
+
+/// Run `clipgrasp capture`.
+pub fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
+    let hand_eye = HandEye::load(&a.hand_eye)?;
+    let mut cfg: CaptureConfig = match &a.config {
+        Some(p) => clipgrasp_pipeline::read_config(p, "CaptureConfig")?,
+        None => CaptureConfig::default(),
+    };
+    if let Some(t) = a.time_offset {
+        cfg.time_offset_s = t;
+    }
+    if let Some(g) = a.max_joint_gap {
+        cfg.max_joint_gap_s = g;
+    }
+    if a.frames > 0 {
+        cfg.max_frames = a.frames;
+    }
+    let cap = Capture::new(&a.out, hand_eye, cfg)?;
+    let opts = CaptureOptions {
+        ros: RosOptions {
+            name: a.name,
+            max_wait_s: a.max_wait_s,
+            ..RosOptions::default()
+        },
+        image_topic: a.image_topic,
+        info_topic: a.info_topic,
+        joint_topic: a.joint_topic,
+        duration_s: a.duration,
+        idle_s: a.idle,
+        joint_timeout_s: a.joint_timeout,
+        ..CaptureOptions::default()
+    };
+    let r = clipgrasp_ros::capture(&opts, cap)
+        .with_context(|| format!("capture into {}", a.out.display()))?;
+    println!(
+        "{} frames kept of {} images ({} skipped), {} joint states, {:.1} s of stamps -> {}",
+        r.frames_kept,
+        r.frames_offered,
+        r.skipped.len(),
+        r.joint_states,
+        r.span_s,
+        a.out.join("transforms.json").display()
+    );
+    let mut reasons: Vec<(String, usize)> = Vec::new();
+    for s in &r.skipped {
+        let key: String = s
+            .reason
+            .split(':')
+            .next()
+            .unwrap_or(&s.reason)
+            .chars()
+            .take(60)
+            .collect();
+        match reasons.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, n)) => *n += 1,
+            None => reasons.push((key, 1)),
+        }
+    }
+    for (k, n) in reasons {
+        println!("  skipped {n}: {k}");
+    }
+    Ok(())
+}
+
+/// Arguments of `clipgrasp sim-camera`.
+#[derive(Args, Debug)]
+pub struct SimCameraArgs {
+    /// Seed of the generated scene (as `clipgrasp synth --seed`).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Objects on the table (as `clipgrasp synth --objects`).
+    #[arg(long, default_value_t = 5)]
+    pub objects: usize,
+    /// Restrict to these classes, comma separated (as `clipgrasp synth --classes`).
+    #[arg(long, value_delimiter = ',')]
+    pub classes: Option<Vec<String>>,
+    /// The scan plan to follow (`clipgrasp panda scan --out`).
+    #[arg(long)]
+    pub trajectory: PathBuf,
+    /// The hand-eye file of the simulated camera.
+    #[arg(long)]
+    pub hand_eye: PathBuf,
+    /// Image width and height (pixels).
+    #[arg(long, default_value_t = 128)]
+    pub size: u32,
+    /// Horizontal field of view (degrees).
+    #[arg(long, default_value_t = 60.0)]
+    pub fov: f32,
+    /// Images per second of trajectory time.
+    #[arg(long, default_value_t = 5.0)]
+    pub rate: f64,
+    /// Joint states per second.
+    #[arg(long, default_value_t = 100.0)]
+    pub joint_rate: f64,
+    /// Stamp images this much later than the moment they show (s).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub image_offset: f64,
+    /// Uniform joint noise (radians, half width).
+    #[arg(long, default_value_t = 0.0)]
+    pub joint_noise: f64,
+    /// Trajectory seconds per wall-clock second.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Write the true pose of every published image here (JSON).
+    #[arg(long)]
+    pub truth_out: Option<PathBuf>,
+    /// sensor_msgs/Image topic.
+    #[arg(long, default_value = "/camera/color/image_raw")]
+    pub image_topic: String,
+    /// sensor_msgs/CameraInfo topic.
+    #[arg(long, default_value = "/camera/color/camera_info")]
+    pub info_topic: String,
+    /// sensor_msgs/JointState topic.
+    #[arg(long, default_value = "/joint_states")]
+    pub joint_topic: String,
+    /// Give up when no ROS master answered for this many seconds (0: keep trying).
+    #[arg(long, default_value_t = 0.0)]
+    pub max_wait_s: f64,
+}
+
+fn rows(m: &Isometry3<f64>) -> [[f64; 4]; 4] {
+    let h = m.to_homogeneous();
+    let mut r = [[0.0; 4]; 4];
+    for (i, row) in r.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = h[(i, j)];
+        }
+    }
+    r
+}
+
+/// Run `clipgrasp sim-camera`.
+pub fn run_sim_camera(a: SimCameraArgs) -> anyhow::Result<()> {
+    let hand_eye = HandEye::load(&a.hand_eye)?;
+    let text = std::fs::read_to_string(&a.trajectory)
+        .with_context(|| format!("cannot read {}", a.trajectory.display()))?;
+    let plan: ScanPlanFile = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "{}: not a scan plan (clipgrasp panda scan --out)",
+            a.trajectory.display()
+        )
+    })?;
+    let trajectory: Vec<(f64, [f64; 7])> = plan
+        .trajectory
+        .points
+        .iter()
+        .map(|p| (p.time_from_start, p.positions))
+        .collect();
+    if trajectory.len() < 2 {
+        anyhow::bail!(
+            "{}: the trajectory has fewer than 2 points",
+            a.trajectory.display()
+        );
+    }
+    let synth = clipgrasp_pipeline::scene::SimScene::generate(
+        a.seed,
+        a.objects,
+        a.classes.clone(),
+        a.size,
+        a.fov,
+    )?;
+    let opts = SimCameraOptions {
+        ros: RosOptions {
+            name: "clipgrasp_sim_camera".into(),
+            max_wait_s: a.max_wait_s,
+            ..RosOptions::default()
+        },
+        image_topic: a.image_topic,
+        info_topic: a.info_topic,
+        joint_topic: a.joint_topic,
+        image_rate_hz: a.rate,
+        joint_rate_hz: a.joint_rate,
+        image_offset_s: a.image_offset,
+        joint_noise_rad: a.joint_noise,
+        speed: a.speed,
+        seed: a.seed,
+        ..SimCameraOptions::default()
+    };
+    let render = |q: &[f64; 7]| synth.render_base_camera(&hand_eye.base_from_camera(q));
+    let published = clipgrasp_ros::simulate_wrist_camera(&opts, &trajectory, &render)?;
+    if let Some(p) = &a.truth_out {
+        let list: Vec<serde_json::Value> = published
+            .iter()
+            .map(|(stamp, q)| {
+                serde_json::json!({
+                    "stamp_s": stamp,
+                    "joints": q,
+                    "base_from_camera": rows(&hand_eye.base_from_camera(q)),
+                })
+            })
+            .collect();
+        clipgrasp_core::write_json_atomic(p, &list)?;
+    }
+    println!(
+        "published {} images along {:.1} s of trajectory (scene seed {})",
+        published.len(),
+        trajectory.last().map_or(0.0, |t| t.0),
+        a.seed
+    );
+    Ok(())
+}

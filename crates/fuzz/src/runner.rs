@@ -1,0 +1,416 @@
+//! The runner: executes a target on mutated inputs on a worker thread, under `catch_unwind`
+//! and a per-input time limit, and records executions, panics and hangs (inputs saved for
+//! [`replay`]).
+
+use std::cell::RefCell;
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::time::{Duration, Instant};
+
+use crate::input::Input;
+use crate::mutate::Mutator;
+use crate::rng::Rng;
+use crate::targets::Target;
+
+/// When a target's run stops: after `execs` executions or `seconds` of wall time, whichever
+/// comes first (`None`: no limit of that kind; at least one must be set).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Budget {
+    /// Executions, seeds included.
+    pub execs: Option<u64>,
+    /// Wall-clock seconds.
+    pub seconds: Option<f64>,
+}
+
+/// Settings of a run.
+#[derive(Clone, Debug)]
+pub struct RunConfig {
+    /// Seed of the mutator: the same seed and execution budget give the same inputs.
+    pub seed: u64,
+    /// When to stop.
+    pub budget: Budget,
+    /// An input running longer than this is a hang.
+    pub time_limit: Duration,
+    /// Findings go to `<out_dir>/findings/<target>/`, the work folder is
+    /// `<out_dir>/work/<target>/`.
+    pub out_dir: PathBuf,
+    /// Most inputs kept in the corpus (seeds included).
+    pub max_corpus: usize,
+    /// Largest file a mutation may produce, in bytes (at least the largest seed file).
+    pub max_file: usize,
+    /// The run of a target stops after this many hangs (each leaves a thread behind).
+    pub max_hangs: usize,
+}
+
+impl RunConfig {
+    /// Defaults: 2 s per input, corpus of 256, files up to 256 KiB, stop after 3 hangs.
+    pub fn new(seed: u64, budget: Budget, out_dir: PathBuf) -> Self {
+        Self {
+            seed,
+            budget,
+            time_limit: Duration::from_secs(2),
+            out_dir,
+            max_corpus: 256,
+            max_file: 256 << 10,
+            max_hangs: 3,
+        }
+    }
+}
+
+/// What kind of failure an input caused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FindingKind {
+    /// The target panicked.
+    Panic,
+    /// The target ran past the time limit.
+    Hang,
+}
+
+/// A failing input, saved for reproduction.
+#[derive(Clone, Debug)]
+pub struct Finding {
+    pub kind: FindingKind,
+    /// The panic message and location, or the time limit passed.
+    pub message: String,
+    /// The folder holding the input's files and `message.txt`.
+    pub dir: PathBuf,
+}
+
+/// What a run of one target did.
+#[derive(Clone, Debug, Default)]
+pub struct Stats {
+    /// Target name.
+    pub target: String,
+    /// Executions, seeds included.
+    pub execs: u64,
+    /// Wall time of the run (seed generation excluded).
+    pub seconds: f64,
+    /// Executions that returned `Ok`.
+    pub ok: u64,
+    /// Distinct outcomes seen (error messages without their digits).
+    pub outcomes: usize,
+    /// Inputs in the corpus at the end.
+    pub corpus: usize,
+    pub panics: u64,
+    pub hangs: u64,
+    /// The saved inputs (one per distinct failure message).
+    pub findings: Vec<Finding>,
+}
+
+impl Stats {
+    /// Executions per second.
+    pub fn execs_per_second(&self) -> f64 {
+        self.execs as f64 / self.seconds.max(1e-9)
+    }
+}
+
+/// The name of worker threads; the panic hook keeps their panics quiet.
+const WORKER: &str = "clipgrasp-fuzz-worker";
+
+thread_local! {
+    static LAST_PANIC: RefCell<Option<String>> = const { RefCell::new(None) };
+}
+
+/// Installs (once) a panic hook that records the panics of worker threads instead of printing
+/// them, and passes every other thread's panic to the previous hook.
+fn install_hook() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let prev = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if std::thread::current().name() == Some(WORKER) {
+                // The message, and the project's frames of the backtrace (a panic inside std
+                // names only std's line).
+                let bt = std::backtrace::Backtrace::force_capture().to_string();
+                let frames: Vec<&str> = bt
+                    .lines()
+                    .map(str::trim)
+                    .filter(|l| l.contains("clipgrasp") && !l.contains("clipgrasp_fuzz"))
+                    .take(6)
+                    .collect();
+                let text = format!("{info}\n{}", frames.join("\n"));
+                LAST_PANIC.with(|p| *p.borrow_mut() = Some(text));
+            } else {
+                prev(info);
+            }
+        }));
+    });
+}
+
+/// The result of one execution as the worker reports it.
+enum Outcome {
+    Returned(Result<(), String>),
+    Panicked(String),
+}
+
+/// A worker thread that runs the target on the folders it is sent.
+struct Worker {
+    tx: Sender<PathBuf>,
+    rx: Receiver<Outcome>,
+}
+
+impl Worker {
+    fn spawn(run: fn(&Path) -> Result<(), String>) -> Result<Worker, String> {
+        let (tx, in_rx) = mpsc::channel::<PathBuf>();
+        let (out_tx, rx) = mpsc::channel();
+        std::thread::Builder::new()
+            .name(WORKER.into())
+            .stack_size(64 << 20)
+            .spawn(move || {
+                for dir in in_rx {
+                    let r = std::panic::catch_unwind(|| run(&dir));
+                    let o = match r {
+                        Ok(r) => Outcome::Returned(r),
+                        Err(payload) => {
+                            let msg = LAST_PANIC
+                                .with(|p| p.borrow_mut().take())
+                                .unwrap_or_else(|| panic_text(payload.as_ref()));
+                            Outcome::Panicked(msg)
+                        }
+                    };
+                    if out_tx.send(o).is_err() {
+                        break;
+                    }
+                }
+            })
+            .map_err(|e| format!("cannot start a worker thread: {e}"))?;
+        Ok(Worker { tx, rx })
+    }
+}
+
+fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "panic with a non-string payload".into())
+}
+
+/// An outcome with the work folder, digits and quoted text removed (so `line 3` and `line 4`,
+/// or two bad values of one key, are one behaviour), cut short.
+fn signature(r: &Result<(), String>, work: &str) -> String {
+    match r {
+        Ok(()) => "ok".into(),
+        Err(e) => {
+            let mut out = String::new();
+            let mut quoted = false;
+            for c in e.replace(work, "").chars() {
+                if c == '"' {
+                    quoted = !quoted;
+                    out.push(c);
+                } else if !quoted && !c.is_ascii_digit() {
+                    out.push(c);
+                }
+            }
+            out.chars().take(96).collect()
+        }
+    }
+}
+
+/// FNV-1a of an input's names and bytes: names saved findings.
+fn input_hash(input: &Input) -> u64 {
+    let mut h: u64 = 0xCBF2_9CE4_8422_2325;
+    for f in &input.files {
+        for &b in f.name.as_bytes().iter().chain([0u8].iter()).chain(&f.bytes) {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0100_0000_01B3);
+        }
+    }
+    h
+}
+
+/// Runs targets.
+#[derive(Debug, Default)]
+pub struct Runner;
+
+impl Runner {
+    /// Fuzzes `target` within `cfg.budget`: its seeds first, then mutants of the corpus.
+    /// Errors only when the harness itself fails (seeds cannot be made, folders cannot be
+    /// written); panics and hangs of the target are in the returned [`Stats`].
+    pub fn run(target: &Target, cfg: &RunConfig) -> Result<Stats, String> {
+        install_hook();
+        let io = |what: &str, p: &Path, e: std::io::Error| format!("{what} {}: {e}", p.display());
+        let work = cfg.out_dir.join("work").join(target.name);
+        if work.exists() {
+            std::fs::remove_dir_all(&work).map_err(|e| io("cannot clear", &work, e))?;
+        }
+        let seed_dir = work.join("seeds");
+        std::fs::create_dir_all(&seed_dir).map_err(|e| io("cannot create", &seed_dir, e))?;
+        let seeds = (target.seeds)(&seed_dir)?;
+        if seeds.is_empty() {
+            return Err(format!("target {} has no seed", target.name));
+        }
+        let largest = seeds
+            .iter()
+            .flat_map(|s| s.files.iter().map(|f| f.bytes.len()))
+            .max()
+            .unwrap_or(0);
+        let mut mutator = Mutator::new(cfg.seed, cfg.max_file.max(2 * largest));
+        let mut pick = Rng::new(cfg.seed ^ 0xC0FF_EE00_D00D_F00D);
+        let current = work.join("current");
+        let work_text = current.to_string_lossy().into_owned();
+        let mut stats = Stats {
+            target: target.name.into(),
+            ..Stats::default()
+        };
+        let mut seen: HashSet<String> = HashSet::new();
+        let mut saved: HashSet<String> = HashSet::new();
+        let mut corpus: Vec<Input> = seeds.clone();
+        let n_seeds = seeds.len();
+        let mut worker = Worker::spawn(target.run)?;
+        let start = Instant::now();
+        let mut queue: std::collections::VecDeque<Input> = seeds.into();
+        loop {
+            let elapsed = start.elapsed().as_secs_f64();
+            let out_of_execs = cfg.budget.execs.is_some_and(|n| stats.execs >= n);
+            let out_of_time = cfg.budget.seconds.is_some_and(|s| elapsed >= s);
+            let no_budget = cfg.budget.execs.is_none() && cfg.budget.seconds.is_none();
+            if out_of_execs || out_of_time || no_budget || stats.hangs as usize >= cfg.max_hangs {
+                break;
+            }
+            let input = match queue.pop_front() {
+                Some(i) => i,
+                None => {
+                    // Half the time a seed: without coverage feedback, valid inputs are the
+                    // surest way past the first checks.
+                    let n = if pick.one_in(2) {
+                        n_seeds
+                    } else {
+                        corpus.len()
+                    };
+                    let base = &corpus[pick.below(n)];
+                    mutator.mutate(base, &corpus)
+                }
+            };
+            if current.exists() {
+                std::fs::remove_dir_all(&current).map_err(|e| io("cannot clear", &current, e))?;
+            }
+            input
+                .write_to(&current)
+                .map_err(|e| io("cannot write the input to", &current, e))?;
+            stats.execs += 1;
+            worker
+                .tx
+                .send(current.clone())
+                .map_err(|_| "the worker thread stopped".to_string())?;
+            let (result, failure) = match worker.rx.recv_timeout(cfg.time_limit) {
+                Ok(Outcome::Returned(r)) => (Some(r), None),
+                Ok(Outcome::Panicked(msg)) => {
+                    stats.panics += 1;
+                    (None, Some((FindingKind::Panic, msg)))
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    stats.hangs += 1;
+                    // The old worker is left to finish on its own; a new one takes over.
+                    worker = Worker::spawn(target.run)?;
+                    let msg = format!("no result within {:?}", cfg.time_limit);
+                    (None, Some((FindingKind::Hang, msg)))
+                }
+                Err(RecvTimeoutError::Disconnected) => {
+                    return Err("the worker thread died".into());
+                }
+            };
+            if let Some((kind, message)) = failure {
+                // One saved input per distinct message (a panic location repeats).
+                let key = format!("{kind:?} {}", signature(&Err(message.clone()), ""));
+                if saved.insert(key) {
+                    let name = format!(
+                        "{}-{:016x}",
+                        if kind == FindingKind::Panic {
+                            "panic"
+                        } else {
+                            "hang"
+                        },
+                        input_hash(&input)
+                    );
+                    let dir = cfg.out_dir.join("findings").join(target.name).join(name);
+                    input
+                        .write_to(&dir)
+                        .map_err(|e| io("cannot save", &dir, e))?;
+                    std::fs::write(dir.join("message.txt"), &message)
+                        .map_err(|e| io("cannot save", &dir, e))?;
+                    stats.findings.push(Finding { kind, message, dir });
+                }
+                continue;
+            }
+            let Some(result) = result else { continue };
+            stats.ok += u64::from(result.is_ok());
+            if seen.insert(signature(&result, &work_text)) && stats.execs > n_seeds as u64 {
+                // A new behaviour: keep the input to mutate further.
+                if corpus.len() < cfg.max_corpus {
+                    corpus.push(input);
+                } else {
+                    let i = n_seeds + pick.below(corpus.len() - n_seeds);
+                    corpus[i] = input;
+                }
+            }
+        }
+        stats.seconds = start.elapsed().as_secs_f64();
+        stats.outcomes = seen.len();
+        stats.corpus = corpus.len();
+        Ok(stats)
+    }
+}
+
+/// Runs `target` once on the input saved in `dir` (a finding's folder), on this thread: a
+/// panic propagates with its backtrace.
+pub fn replay(target: &Target, dir: &Path) -> Result<(), String> {
+    let input = Input::read_dir(dir).map_err(|e| format!("cannot read {}: {e}", dir.display()))?;
+    let tmp = tempfile::tempdir().map_err(|e| format!("cannot make a temporary folder: {e}"))?;
+    input
+        .write_to(tmp.path())
+        .map_err(|e| format!("cannot write {}: {e}", tmp.path().display()))?;
+    (target.run)(tmp.path())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn seeds(_: &Path) -> Result<Vec<Input>, String> {
+        Ok(vec![Input::single("x.txt", b"0 1 2".to_vec())])
+    }
+
+    fn picky(dir: &Path) -> Result<(), String> {
+        let s = std::fs::read_to_string(dir.join("x.txt")).map_err(|e| e.to_string())?;
+        if s.contains('-') {
+            panic!("found a minus");
+        }
+        if s.contains("65535") {
+            std::thread::sleep(Duration::from_secs(3));
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn panics_and_hangs_are_caught_counted_and_saved() {
+        let out = tempfile::tempdir().unwrap();
+        let t = Target {
+            name: "picky",
+            about: "test",
+            seeds,
+            run: picky,
+        };
+        let mut cfg = RunConfig::new(
+            1,
+            Budget {
+                execs: Some(3000),
+                seconds: Some(30.0),
+            },
+            out.path().to_path_buf(),
+        );
+        cfg.time_limit = Duration::from_millis(200);
+        cfg.max_hangs = 2;
+        let s = Runner::run(&t, &cfg).unwrap();
+        assert!(s.panics > 0 && s.hangs >= 1, "{s:?}");
+        let p = s
+            .findings
+            .iter()
+            .find(|f| f.kind == FindingKind::Panic)
+            .unwrap();
+        assert!(p.message.contains("found a minus"), "{}", p.message);
+        let replayed = std::panic::catch_unwind(|| replay(&t, &p.dir));
+        assert!(replayed.is_err(), "the saved input panics again");
+    }
+}
