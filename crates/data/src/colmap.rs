@@ -900,17 +900,6 @@ pub struct ColmapImport {
     pub box_points: usize,
 }
 
-/// Rotation taking unit vector `a` onto unit vector `b` (the shortest arc).
-fn rotation_between(a: DVec3, b: DVec3) -> DQuat {
-    let d = a.dot(b);
-    if d < -1.0 + 1e-12 {
-        // Opposite: half turn about any axis perpendicular to a.
-        let axis = a.any_orthonormal_vector();
-        return DQuat::from_axis_angle(axis, std::f64::consts::PI);
-    }
-    DQuat::from_rotation_arc(a, b)
-}
-
 fn percentile(sorted: &[f64], q: f64) -> f64 {
     let i = ((sorted.len() - 1) as f64 * q).round() as usize;
     sorted[i.min(sorted.len() - 1)]
@@ -1058,7 +1047,7 @@ pub fn import_colmap(
     let points: Vec<DVec3> = model.points.iter().map(|p| DVec3::from(p.xyz)).collect();
     let (rot, centre, scale, centre_source) = if cfg.normalize {
         let up = mean_up.try_normalize().unwrap_or(DVec3::Z);
-        let rot = rotation_between(up, DVec3::Z);
+        let rot = DQuat::from_rotation_arc(up, DVec3::Z);
         let focus = focus_from_axes(posed.iter().map(|p| (p.centre, -(p.rot * DVec3::Z))));
         let (centre, source) = match focus {
             Some(f) => (f, CentreSource::OpticalAxes),

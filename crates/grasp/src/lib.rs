@@ -69,7 +69,7 @@ pub use plan::{
     TrajectoryPointRecord, TrajectoryRecord, WaypointRecord,
 };
 pub use scan::{
-    plan_scan, ScanConfig, ScanCounts, ScanError, ScanPlanFile, ScanTrajectory,
+    isometry_rows, plan_scan, ScanConfig, ScanCounts, ScanError, ScanPlanFile, ScanTrajectory,
     ScanTrajectoryPoint, ScanView,
 };
 pub use scene::{AnalyticScene, Plane, SceneGeometry, Shape, TargetPoint};

@@ -271,7 +271,8 @@ impl SceneGeometry for TableOnly {
     }
 }
 
-fn rows(m: &Isometry3<f64>) -> [[f64; 4]; 4] {
+/// A rigid pose as row-major 4x4 rows (the JSON form of `scan.json`, `capture.json`).
+pub fn isometry_rows(m: &Isometry3<f64>) -> [[f64; 4]; 4] {
     let h = m.to_homogeneous();
     std::array::from_fn(|r| std::array::from_fn(|c| h[(r, c)]))
 }
@@ -653,8 +654,8 @@ pub fn plan_scan(
             elevation_deg: el.to_degrees(),
             azimuth_deg: az.to_degrees(),
             roll_offset_deg: roll,
-            base_from_camera: rows(&base_from_camera),
-            world_from_camera: world_from_base.map(|w| rows(&(w * base_from_camera))),
+            base_from_camera: isometry_rows(&base_from_camera),
+            world_from_camera: world_from_base.map(|w| isometry_rows(&(w * base_from_camera))),
             joints: q,
             time_from_start: arrival,
             look_error_deg: look.angle(&to_target).to_degrees(),
@@ -706,8 +707,8 @@ pub fn plan_scan(
         .into(),
         target: [target.x, target.y, target.z],
         target_base: [target_base.x, target_base.y, target_base.z],
-        world_from_base: world_from_base.map(rows),
-        flange_from_camera: rows(&hand_eye.flange_from_camera),
+        world_from_base: world_from_base.map(isometry_rows),
+        flange_from_camera: isometry_rows(&hand_eye.flange_from_camera),
         table_z,
         views_requested: cfg.views,
         views_planned: views.len(),

@@ -455,13 +455,6 @@ impl Capture {
                 "_note": "captured in the robot base frame (panda_link0): no further calibration",
             }),
         )?;
-        let m = self.hand_eye.flange_from_camera.to_homogeneous();
-        let mut rows = [[0.0; 4]; 4];
-        for (r, row) in rows.iter_mut().enumerate() {
-            for (c, v) in row.iter_mut().enumerate() {
-                *v = m[(r, c)];
-            }
-        }
         let record = CaptureRecord {
             frames_kept: self.kept.len(),
             frames_offered: self.offered,
@@ -472,7 +465,7 @@ impl Capture {
                 _ => 0.0,
             },
             config: self.cfg.clone(),
-            flange_from_camera: rows,
+            flange_from_camera: clipgrasp_grasp::isometry_rows(&self.hand_eye.flange_from_camera),
         };
         write_json_atomic(&self.out.join("capture.json"), &record)?;
         Ok(record)

@@ -7,10 +7,23 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
-use clipgrasp_grasp::nalgebra::Isometry3;
-use clipgrasp_grasp::{HandEye, ScanPlanFile};
+use clipgrasp_grasp::{isometry_rows, HandEye, ScanPlanFile};
 use clipgrasp_pipeline::capture::{Capture, CaptureConfig};
 use clipgrasp_ros::{CaptureOptions, RosOptions, SimCameraOptions};
+
+/// The wrist camera's and the arm's topics (the same flags for `capture` and `sim-camera`).
+#[derive(Args, Debug)]
+pub struct Topics {
+    /// sensor_msgs/Image topic.
+    #[arg(long, default_value = "/camera/color/image_raw")]
+    pub image_topic: String,
+    /// sensor_msgs/CameraInfo topic.
+    #[arg(long, default_value = "/camera/color/camera_info")]
+    pub info_topic: String,
+    /// sensor_msgs/JointState topic (panda_joint1..7).
+    #[arg(long, default_value = "/joint_states")]
+    pub joint_topic: String,
+}
 
 /// Arguments of `clipgrasp capture`.
 #[derive(Args, Debug)]
@@ -24,15 +37,8 @@ pub struct CaptureArgs {
     /// Capture settings (`CaptureConfig` JSON); the flags below override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// sensor_msgs/Image topic.
-    #[arg(long, default_value = "/camera/color/image_raw")]
-    pub image_topic: String,
-    /// sensor_msgs/CameraInfo topic.
-    #[arg(long, default_value = "/camera/color/camera_info")]
-    pub info_topic: String,
-    /// sensor_msgs/JointState topic (panda_joint1..7).
-    #[arg(long, default_value = "/joint_states")]
-    pub joint_topic: String,
+    #[command(flatten)]
+    pub topics: Topics,
     /// Stop after this many kept frames (0: no limit).
     #[arg(long, default_value_t = 0)]
     pub frames: usize,
@@ -82,9 +88,9 @@ pub fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
             max_wait_s: a.max_wait_s,
             ..RosOptions::default()
         },
-        image_topic: a.image_topic,
-        info_topic: a.info_topic,
-        joint_topic: a.joint_topic,
+        image_topic: a.topics.image_topic,
+        info_topic: a.topics.info_topic,
+        joint_topic: a.topics.joint_topic,
         duration_s: a.duration,
         idle_s: a.idle,
         joint_timeout_s: a.joint_timeout,
@@ -164,29 +170,11 @@ pub struct SimCameraArgs {
     /// Write the true pose of every published image here (JSON).
     #[arg(long)]
     pub truth_out: Option<PathBuf>,
-    /// sensor_msgs/Image topic.
-    #[arg(long, default_value = "/camera/color/image_raw")]
-    pub image_topic: String,
-    /// sensor_msgs/CameraInfo topic.
-    #[arg(long, default_value = "/camera/color/camera_info")]
-    pub info_topic: String,
-    /// sensor_msgs/JointState topic.
-    #[arg(long, default_value = "/joint_states")]
-    pub joint_topic: String,
+    #[command(flatten)]
+    pub topics: Topics,
     /// Give up when no ROS master answered for this many seconds (0: keep trying).
     #[arg(long, default_value_t = 0.0)]
     pub max_wait_s: f64,
-}
-
-fn rows(m: &Isometry3<f64>) -> [[f64; 4]; 4] {
-    let h = m.to_homogeneous();
-    let mut r = [[0.0; 4]; 4];
-    for (i, row) in r.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = h[(i, j)];
-        }
-    }
-    r
 }
 
 /// Run `clipgrasp sim-camera`.
@@ -225,9 +213,9 @@ pub fn run_sim_camera(a: SimCameraArgs) -> anyhow::Result<()> {
             max_wait_s: a.max_wait_s,
             ..RosOptions::default()
         },
-        image_topic: a.image_topic,
-        info_topic: a.info_topic,
-        joint_topic: a.joint_topic,
+        image_topic: a.topics.image_topic,
+        info_topic: a.topics.info_topic,
+        joint_topic: a.topics.joint_topic,
         image_rate_hz: a.rate,
         joint_rate_hz: a.joint_rate,
         image_offset_s: a.image_offset,
@@ -245,7 +233,7 @@ pub fn run_sim_camera(a: SimCameraArgs) -> anyhow::Result<()> {
                 serde_json::json!({
                     "stamp_s": stamp,
                     "joints": q,
-                    "base_from_camera": rows(&hand_eye.base_from_camera(q)),
+                    "base_from_camera": isometry_rows(&hand_eye.base_from_camera(q)),
                 })
             })
             .collect();
