@@ -6,7 +6,8 @@
 //! on a free port; a bad query must give an error status and leave the node serving; a good
 //! query must give a pose in `panda_link0` inside the target's box; the viewer's robot link
 //! (`clipgrasp_ros::QueryClient`) must get the node's status lines back. The second test
-//! records a simulated wrist camera with `clipgrasp capture` (issue 17).
+//! records a simulated wrist camera with `clipgrasp capture` (issue 17). The third restarts the
+//! master under a running node (issue 19 item 4): it must re-register and answer again.
 #![cfg(feature = "ros")]
 
 use std::io::Read;
@@ -135,10 +136,10 @@ fn yaml_number(yaml: &str, section: &str, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("bad number in {line}"))
 }
 
-#[test]
-fn node_answers_queries_over_a_real_master() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let geom = dir.path().join("geom.json");
+/// The node tests' scene (a red can and a green box as analytic geometry), calibration, a
+/// free port and the ROS environment of a private master on it.
+fn node_fixture(dir: &Path) -> (PathBuf, PathBuf, u16, Env) {
+    let geom = dir.join("geom.json");
     std::fs::write(
         &geom,
         r#"{"table_z": 0.0, "names": ["red can", "green box"], "shapes": [
@@ -146,7 +147,7 @@ fn node_answers_queries_over_a_real_master() {
             {"box": {"center": [0.05, 0.09, 0.05], "half": [0.025, 0.03, 0.05], "yaw": 0.2}}]}"#,
     )
     .expect("geometry");
-    let calib = dir.path().join("calib.json");
+    let calib = dir.join("calib.json");
     std::fs::write(
         &calib,
         r#"{"world_from_base": {"rotation_xyzw": [0, 0, 0, 1], "translation": [-0.45, 0, 0]}}"#,
@@ -155,25 +156,38 @@ fn node_answers_queries_over_a_real_master() {
     let port = free_port();
     let env = Env {
         master: format!("http://127.0.0.1:{port}"),
-        home: dir.path().join("ros_home"),
+        home: dir.join("ros_home"),
     };
     std::fs::create_dir_all(&env.home).expect("ros home");
+    (geom, calib, port, env)
+}
+
+/// `clipgrasp ros` on the fixture's scene, logging to `log`, retrying the master every 0.5 s
+/// for `max_wait_s`.
+fn start_node(env: &Env, geom: &Path, calib: &Path, log: &Path, max_wait_s: &str) -> Guard {
+    Guard(
+        env.cmd(env!("CARGO_BIN_EXE_clipgrasp"))
+            .args(["ros", "--scene-geometry"])
+            .arg(geom)
+            .arg("--calib")
+            .arg(calib)
+            .args(["--retry-s", "0.5", "--max-wait-s", max_wait_s])
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(log).expect("log file"))
+            .spawn()
+            .expect("start node"),
+    )
+}
+
+#[test]
+fn node_answers_queries_over_a_real_master() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (geom, calib, port, env) = node_fixture(dir.path());
 
     // 1. The node first: no master yet.
     let log = dir.path().join("node.log");
-    let node = Guard(
-        env.cmd(env!("CARGO_BIN_EXE_clipgrasp"))
-            .args(["ros", "--scene-geometry"])
-            .arg(&geom)
-            .arg("--calib")
-            .arg(&calib)
-            .args(["--retry-s", "0.5", "--max-wait-s", "120"])
-            .env("RUST_LOG", "info")
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log).expect("log file"))
-            .spawn()
-            .expect("start node"),
-    );
+    let node = start_node(&env, &geom, &calib, &log, "120");
     let early = wait_log(&log, "retrying", 15);
     assert!(
         early.contains(&env.master) && early.contains("not reachable"),
@@ -254,6 +268,136 @@ fn node_answers_queries_over_a_real_master() {
     drop(node);
 }
 
+/// Processes whose command line names `rosmaster` and `-p <port>`.
+fn rosmasters_on(port: u16) -> Vec<String> {
+    let port = port.to_string();
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(raw) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = raw
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).to_string())
+            .collect();
+        let on_port = args.windows(2).any(|w| w[0] == "-p" && w[1] == port);
+        if on_port && args.iter().any(|a| a.ends_with("rosmaster")) {
+            found.push(args.join(" "));
+        }
+    }
+    found
+}
+
+fn start_roscore(env: &Env, port: u16) -> Guard {
+    Guard(
+        env.cmd("roscore")
+            .args(["-p", &port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start roscore (install ros-core: .ci/ros-setup.sh)"),
+    )
+}
+
+/// Issue 19 item 4: the master restarts under a running node. The node notices the master is
+/// gone (one warning, still running, state kept), and when a new master comes up on the same
+/// port it registers its topics again (the latched status and answer republished) and answers
+/// the next query, in the same process, without loading anything again.
+#[test]
+fn node_survives_a_master_restart() {
+    let started = Instant::now();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (geom, calib, port, env) = node_fixture(dir.path());
+
+    // 1. A master, the node, one answer.
+    let core = start_roscore(&env, port);
+    let log = dir.path().join("node.log");
+    let mut node = start_node(&env, &geom, &calib, &log, "60");
+    let pid = node.0.id();
+    wait_log(&log, "serving /clipgrasp/query", 60);
+    env.wait_status(|s| s.contains("ok: ready"), "ready");
+    env.publish_query("the red can");
+    let first = env.wait_status(|s| s.contains("ok:") && s.contains("red can"), "the answer");
+
+    // 2. The master goes: roscore stopped with SIGINT (its rosmaster with it).
+    drop(core);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !rosmasters_on(port).is_empty() {
+        assert!(
+            Instant::now() < deadline,
+            "rosmaster still running: {:?}",
+            rosmasters_on(port)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(
+        std::net::TcpStream::connect(("127.0.0.1", port)).is_err(),
+        "something still listens on {port}"
+    );
+    let gone = wait_log(&log, "went away", 15);
+    assert!(
+        gone.contains(&format!("ROS master at {} went away", env.master))
+            && gone.contains("keeping state, waiting for it"),
+        "{gone}"
+    );
+    // Still running a few watchdog periods later, and said so once.
+    std::thread::sleep(Duration::from_secs(3));
+    assert!(
+        matches!(node.0.try_wait(), Ok(None)),
+        "the node exited without a master:\n{}",
+        read_log(&log)
+    );
+    assert_eq!(read_log(&log).matches("went away").count(), 1, "{gone}");
+
+    // 3. A new master on the same port: the node registers again and answers.
+    let restarted = Instant::now();
+    let _core = start_roscore(&env, port);
+    let up_deadline = Instant::now() + Duration::from_secs(30);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            Instant::now() < up_deadline,
+            "the new roscore never listened"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let up_s = restarted.elapsed().as_secs_f64();
+    wait_log(&log, "re-registered with the ROS master", 30);
+    let rereg_s = restarted.elapsed().as_secs_f64();
+    // The latched status (the last answer) is there again for a new subscriber.
+    let again = env.wait_status(|s| s.contains("red can"), "the last status republished");
+    assert_eq!(again, first);
+    let pose = env.rostopic(&["echo", "-n", "1", "/clipgrasp/grasp_pose"], 10);
+    assert!(pose.contains("frame_id: \"panda_link0\""), "{pose}");
+    env.publish_query("the green box");
+    env.wait_status(
+        |s| s.contains("ok:") && s.contains("green box"),
+        "the answer after the restart",
+    );
+
+    // 4. The same process throughout: connected, loaded and registered once at start.
+    assert!(matches!(node.0.try_wait(), Ok(None)), "{}", read_log(&log));
+    assert_eq!(node.0.id(), pid);
+    let text = read_log(&log);
+    assert_eq!(
+        text.matches("connected to the ROS master").count(),
+        1,
+        "{text}"
+    );
+    assert_eq!(
+        text.matches("serving /clipgrasp/query").count(),
+        1,
+        "{text}"
+    );
+    assert_eq!(text.matches("re-registered").count(), 1, "{text}");
+    eprintln!(
+        "master restart: new master listening {up_s:.2} s after roscore started, node \
+         re-registered {rereg_s:.2} s after it (watchdog {:.2} s after listening); test {:.1} s wall",
+        rereg_s - up_s,
+        started.elapsed().as_secs_f64()
+    );
+    drop(node);
+}
+
 fn rotation_deg(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> f64 {
     // angle of a^T b from its trace
     let mut tr = 0.0;
@@ -294,9 +438,9 @@ fn capture_records_a_simulated_wrist_camera_over_a_real_master() {
     .expect("hand-eye");
     let scan = Command::new(bin)
         .args([
-            "panda", "scan", "--target", "0.5", "0", "0.05", "--radius", "0.35",
+            "panda", "scan", "--target", "0.4", "0.03", "0.08", "--radius", "0.45",
         ])
-        .args(["--views", "8", "--hand-eye"])
+        .args(["--views", "12", "--hand-eye"])
         .arg(d.join("he.json"))
         .arg("--out")
         .arg(d.join("scan.json"))
@@ -327,7 +471,7 @@ fn capture_records_a_simulated_wrist_camera_over_a_real_master() {
             .args([
                 "sim-camera",
                 "--seed",
-                "3",
+                CLOSED_LOOP_SEED,
                 "--objects",
                 "3",
                 "--trajectory",
@@ -337,7 +481,7 @@ fn capture_records_a_simulated_wrist_camera_over_a_real_master() {
             .arg(d.join("he.json"))
             .args([
                 "--size",
-                "48",
+                "96",
                 "--rate",
                 "4",
                 "--speed",
@@ -363,6 +507,13 @@ fn capture_records_a_simulated_wrist_camera_over_a_real_master() {
             "3",
             "--time-offset",
             "-0.03",
+            "--scene-box",
+            CLOSED_LOOP_BOX[0],
+            CLOSED_LOOP_BOX[1],
+            CLOSED_LOOP_BOX[2],
+            CLOSED_LOOP_BOX[3],
+            CLOSED_LOOP_BOX[4],
+            CLOSED_LOOP_BOX[5],
             "--max-wait-s",
             "60",
         ])
@@ -438,6 +589,7 @@ fn capture_records_a_simulated_wrist_camera_over_a_real_master() {
     // The dataset loads, in the base frame, with the images.
     let ds = clipgrasp_data_check(&d.join("cap/transforms.json"));
     assert_eq!(ds, frames.len());
+    closed_loop(d, bin);
 
     // 2. Joint states that never come: one error line, exit 2.
     let capture = env
@@ -477,6 +629,192 @@ fn capture_records_a_simulated_wrist_camera_over_a_real_master() {
 }
 
 /// Frames of a transforms file whose images exist.
+/// The scene of the capture test: "purple bottle, red mug, black chair".
+const CLOSED_LOOP_SEED: &str = "40";
+/// The workspace in panda_link0: the table top around the scan target, 0.6 x 0.6 x 0.35 m.
+const CLOSED_LOOP_BOX: [&str; 6] = ["0.1", "-0.27", "-0.05", "0.7", "0.33", "0.3"];
+/// A small radiance field: 6 mm voxels in the 0.6 x 0.6 x 0.35 m workspace.
+const CLOSED_LOOP_RGB: &str =
+    r#"{"fine_points": [524288], "fine_at": [0.0], "coarse_steps": 150, "log_every": 50}"#;
+const CLOSED_LOOP_RGB_STEPS: &str = "400";
+const CLOSED_LOOP_FEATURE: &str = r#"{"grid_points": 262144}"#;
+const CLOSED_LOOP_FEATURE_STEPS: &str = "300";
+
+fn run_ok(bin: &str, dir: &Path, args: &[&str]) -> String {
+    let o = Command::new(bin)
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("run clipgrasp");
+    let e = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{args:?}: {e}");
+    e
+}
+
+/// The ground-truth box of the scene's object of `class`, carried from the generated scene's
+/// world into panda_link0 (the scene stands on the table rotation-free: base = world minus
+/// the base's position).
+fn gt_box_in_base(scene: &serde_json::Value, class: &str) -> ([f64; 3], [f64; 3]) {
+    let world_from_base = rows_of(&scene["world_from_base"]);
+    let o = scene["objects"]
+        .as_array()
+        .expect("objects")
+        .iter()
+        .find(|o| o["class"] == class)
+        .unwrap_or_else(|| panic!("the scene has no {class}"));
+    let corner = |k: &str| -> [f64; 3] {
+        std::array::from_fn(|i| {
+            o["aabb"][k][i].as_f64().expect("coordinate") - world_from_base[i][3]
+        })
+    };
+    (corner("min"), corner("max"))
+}
+
+fn assert_in_box(what: &str, p: &[f64; 3], (lo, hi): &([f64; 3], [f64; 3])) {
+    eprintln!(
+        "closed loop: {what} at ({:.3}, {:.3}, {:.3}) in panda_link0, ground-truth box \
+         ({:.3}, {:.3}, {:.3})..({:.3}, {:.3}, {:.3})",
+        p[0], p[1], p[2], lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+    );
+    assert!(
+        (0..3).all(|i| p[i] >= lo[i] - 0.01 && p[i] <= hi[i] + 0.01),
+        "{what} {p:?} is not in its ground-truth box {lo:?}..{hi:?} (base frame)"
+    );
+}
+
+/// The closed loop on the capture in `d/cap` (issue 17): both fields trained on it, "the red
+/// mug" grounded and "the purple bottle" grasped with the capture's own calibration
+/// (identity: the run lives in the base frame), both checked against the generated scene's
+/// ground-truth boxes carried into the base frame. (The red mug's grasp is not planned on
+/// this field yet: no antipodal pair or every candidate colliding at 4-6 mm voxels, see
+/// docs/BENCHMARKS.md "Capture over ROS".)
+fn closed_loop(d: &Path, bin: &str) {
+    let t0 = Instant::now();
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/clipgrasp-tiny");
+    let model = model.to_str().expect("utf-8");
+    std::fs::write(d.join("rgb.json"), CLOSED_LOOP_RGB).expect("rgb config");
+    run_ok(
+        bin,
+        d,
+        &[
+            "train",
+            "rgb",
+            "--data",
+            "cap/transforms.json",
+            "--out",
+            "run",
+            "--config",
+            "rgb.json",
+            "--max-steps",
+            CLOSED_LOOP_RGB_STEPS,
+        ],
+    );
+    let t_rgb = t0.elapsed().as_secs_f64();
+    run_ok(
+        bin,
+        d,
+        &[
+            "encode",
+            "--data",
+            "cap/transforms.json",
+            "--model",
+            model,
+            "--out",
+            "feats",
+        ],
+    );
+    std::fs::write(d.join("feat.json"), CLOSED_LOOP_FEATURE).expect("feature config");
+    run_ok(
+        bin,
+        d,
+        &[
+            "train",
+            "feature",
+            "--features",
+            "feats",
+            "--out",
+            "run",
+            "--config",
+            "feat.json",
+            "--max-steps",
+            CLOSED_LOOP_FEATURE_STEPS,
+        ],
+    );
+    eprintln!(
+        "closed loop: fields trained in {:.0} s ({t_rgb:.0} s radiance field)",
+        t0.elapsed().as_secs_f64()
+    );
+    // The ground truth: the same generated scene, its boxes in the scene's world.
+    run_ok(
+        bin,
+        d,
+        &[
+            "synth",
+            "--seed",
+            CLOSED_LOOP_SEED,
+            "--objects",
+            "3",
+            "--views",
+            "1",
+            "--size",
+            "16",
+            "--out",
+            "gt",
+        ],
+    );
+    let gt = read_json(&d.join("gt/scene.json"));
+    run_ok(
+        bin,
+        d,
+        &[
+            "query",
+            "--run",
+            "run",
+            "--views",
+            "none",
+            "--out",
+            "mug",
+            "the red mug",
+        ],
+    );
+    let g = read_json(&d.join("mug/grounding.json"));
+    let best: [f64; 3] =
+        std::array::from_fn(|i| g["clusters"][0]["centroid"][i].as_f64().expect("centroid"));
+    assert_in_box(
+        "\"the red mug\" grounded",
+        &best,
+        &gt_box_in_base(&gt, "mug"),
+    );
+    run_ok(
+        bin,
+        d,
+        &[
+            "grasp",
+            "the purple bottle",
+            "--run",
+            "run",
+            "--calib",
+            "cap/calibration.json",
+            "--out",
+            "grasp.json",
+        ],
+    );
+    let g = read_json(&d.join("grasp.json"));
+    let chosen = &g["grasps"][g["chosen"].as_u64().expect("chosen") as usize];
+    let p: [f64; 3] =
+        std::array::from_fn(|i| chosen["base"]["position"][i].as_f64().expect("position"));
+    assert_in_box(
+        "\"the purple bottle\" grasped",
+        &p,
+        &gt_box_in_base(&gt, "bottle"),
+    );
+}
+
+fn read_json(p: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
 fn clipgrasp_data_check(path: &Path) -> usize {
     let t: serde_json::Value =
         serde_json::from_slice(&std::fs::read(path).expect("read")).expect("json");

@@ -70,6 +70,26 @@ fn tiny_run_trains_exports_evaluates_and_resumes() {
         before,
         std::fs::read(out.join("model.safetensors")).expect("weights")
     );
+    // --resume of a run killed before its first checkpoint (only its log is there) starts
+    // it afresh and rewrites the log
+    let fresh = d.path().join("fresh");
+    std::fs::create_dir(&fresh).expect("mkdir");
+    std::fs::write(fresh.join("train_log.jsonl"), "{\"step\":0}\n{\"st").expect("write");
+    let f = fresh.to_str().expect("utf8");
+    let r = run(&[
+        "train-clip",
+        "--config",
+        c,
+        "--out",
+        f,
+        "--resume",
+        "--eval-seeds",
+        "0..1",
+    ]);
+    let e = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{e}");
+    assert!(e.contains("starting a new run"), "{e}");
+    assert_eq!(log(&fresh.join("train_log.jsonl")), 2);
     // --resume with more steps continues from step 2
     let r = run(&[
         "train-clip",
@@ -108,10 +128,19 @@ fn bad_input_exits_2() {
         "empty range",
     );
     assert_bad(run(&["train-clip", "--out", o, "--batch", "1"]), "batch");
+    // --resume where nothing can be resumed and the folder holds what is not ours
+    std::fs::create_dir(d.path().join("x")).expect("mkdir");
+    std::fs::write(d.path().join("x/notes.txt"), "keep").expect("write");
     assert_bad(
         run(&["train-clip", "--out", o, "--resume"]),
-        "no checkpoint",
+        "no checkpoint/state.json (but holds notes.txt)",
     );
+    assert_eq!(
+        std::fs::read_dir(d.path().join("x")).expect("dir").count(),
+        1,
+        "nothing written"
+    );
+    std::fs::remove_dir_all(d.path().join("x")).expect("rm");
     assert_bad(
         run(&[
             "train-clip",

@@ -288,9 +288,9 @@ fn floats(t: &TensorView<'_>, what: &str) -> std::result::Result<Vec<f32>, Strin
 /// index maps): one [`FeatureMap`] per level.
 pub fn load_feature_levels(path: &Path) -> Result<LoadedLevels> {
     let bytes = std::fs::read(path).map_err(io_err(path))?;
-    let bad = |m: String| EncoderError::Json {
+    let bad = |m: String| EncoderError::BadFile {
         path: path.to_path_buf(),
-        msg: m,
+        msg: format!("not a feature file: {m}"),
     };
     let (_, md) =
         safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
@@ -434,7 +434,7 @@ mod tests {
         assert_eq!(
             e,
             format!(
-                "{}: invalid JSON: `features` has shape [2, 0, 3, 4]: a map without cells or channels",
+                "{}: not a feature file: `features` has shape [2, 0, 3, 4]: a map without cells or channels",
                 p.display()
             )
         );

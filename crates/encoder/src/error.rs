@@ -22,6 +22,14 @@ pub enum EncoderError {
         /// What serde said.
         msg: String,
     },
+    /// A binary file (weights, a feature file) is not what we read.
+    #[error("{path}: {msg}")]
+    BadFile {
+        /// The file at fault.
+        path: PathBuf,
+        /// What is wrong with it.
+        msg: String,
+    },
     /// The model folder holds no weights we can read.
     #[error("{dir}: no model.safetensors or pytorch_model.bin found")]
     NoWeights {

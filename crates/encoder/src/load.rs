@@ -38,14 +38,14 @@ pub fn read_checkpoint(path: &Path) -> Result<TensorStore> {
     let map: HashMap<String, Tensor> = if is_st {
         let bytes = std::fs::read(path).map_err(crate::error::io_err(path))?;
         candle_core::safetensors::load_buffer(&bytes, &Device::Cpu).map_err(|e| {
-            EncoderError::Json {
+            EncoderError::BadFile {
                 path: path.to_path_buf(),
                 msg: format!("not a readable safetensors file: {e}"),
             }
         })?
     } else {
         candle_core::pickle::read_all(path)
-            .map_err(|e| EncoderError::Json {
+            .map_err(|e| EncoderError::BadFile {
                 path: path.to_path_buf(),
                 msg: format!(
                     "cannot read this PyTorch checkpoint ({e}); convert it to model.safetensors"

@@ -180,13 +180,20 @@ pub fn geom_from_meta(
         .get("aabb_min")
         .map(|s| s.split(' ').filter_map(|v| v.parse().ok()).collect())
         .unwrap_or_default();
-    if min.len() != 3 {
-        return Err(bad("metadata `aabb_min` malformed"));
+    if min.len() != 3 || !min.iter().all(|v| v.is_finite()) {
+        return Err(bad(
+            "metadata `aabb_min` malformed (three finite numbers expected)",
+        ));
     }
     let voxel: f32 = meta
         .get("voxel")
         .and_then(|v| v.parse().ok())
         .ok_or_else(|| bad("metadata `voxel` missing or malformed"))?;
+    if !(voxel.is_finite() && voxel > 0.0) {
+        return Err(bad(&format!(
+            "metadata `voxel` = {voxel}: a positive, finite grid spacing expected"
+        )));
+    }
     let minv = Vec3::new(min[0], min[1], min[2]);
     let max = minv
         + Vec3::new(
@@ -279,5 +286,31 @@ mod tests {
             Err(e) => e.to_string(),
         };
         assert!(e.contains("bad.safetensors"), "{e}");
+    }
+
+    #[test]
+    fn grid_spacing_must_be_positive_and_finite() {
+        let meta = |voxel: &str, min: &str| -> HashMap<String, String> {
+            [("voxel", voxel), ("aabb_min", min)]
+                .into_iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect()
+        };
+        let p = Path::new("rgb.safetensors");
+        let g = geom_from_meta(&meta("0.25", "-0.5 -0.5 -0.5"), [5, 5, 5], p).expect("good");
+        assert_eq!(g.aabb.max, Vec3::splat(0.5));
+        for (v, min, needle) in [
+            ("0", "0 0 0", "`voxel` = 0"),
+            ("-0.1", "0 0 0", "`voxel` = -0.1"),
+            ("NaN", "0 0 0", "`voxel` = NaN"),
+            ("inf", "0 0 0", "`voxel` = inf"),
+            ("0.1", "0 NaN 0", "`aabb_min` malformed"),
+        ] {
+            let e = geom_from_meta(&meta(v, min), [5, 5, 5], p)
+                .map(|_| ())
+                .expect_err(needle)
+                .to_string();
+            assert!(e.contains(needle) && e.contains("rgb.safetensors"), "{e}");
+        }
     }
 }

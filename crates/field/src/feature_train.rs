@@ -69,6 +69,8 @@ pub struct FeatureConfig {
     pub adam_eps: f32,
     /// Seconds between checkpoints.
     pub checkpoint_every_s: f64,
+    /// Steps between status lines (and lines of the run's `feature_log.jsonl`).
+    pub log_every: u64,
 }
 
 impl Default for FeatureConfig {
@@ -94,6 +96,7 @@ impl Default for FeatureConfig {
             adam_beta2: 0.99,
             adam_eps: 1e-8,
             checkpoint_every_s: 60.0,
+            log_every: 50,
         }
     }
 }

@@ -49,8 +49,10 @@ pub struct CaptureConfig {
     pub min_rotation_deg: f64,
     /// Stop after this many kept frames (0: no limit).
     pub max_frames: usize,
-    /// Scene box in the base frame `[[x, y, z], [x, y, z]]`; default: a cube around the
-    /// point nearest to every optical axis, 0.375 x the mean camera distance in half size.
+    /// Scene box in the base frame `[[x, y, z], [x, y, z]]` (the workspace: the fields are
+    /// trained inside it); default: a cube around the point nearest to every optical axis,
+    /// 0.375 x the mean camera distance in half size. A wrist camera close to the table sees
+    /// the table far beyond that cube: give the workspace (`clipgrasp capture --scene-box`).
     pub scene_aabb: Option<[[f32; 3]; 2]>,
 }
 
@@ -203,6 +205,13 @@ impl Capture {
                 cfg.time_offset_s,
                 cfg.blur_ratio
             ));
+        }
+        if let Some([lo, hi]) = cfg.scene_aabb {
+            if !(0..3).all(|i| lo[i].is_finite() && hi[i].is_finite() && lo[i] < hi[i]) {
+                return Err(invalid!(
+                    "scene box {lo:?}..{hi:?}: every min must be finite and below its max"
+                ));
+            }
         }
         if out.join("transforms.json").exists() {
             return Err(invalid!(

@@ -440,7 +440,9 @@ pub(crate) fn build_run(a: &DemoOptions, st: &mut Stages) -> Result<BuiltRun> {
                     max_steps: a.rgb_steps,
                     seed: Some(a.scene.seed),
                     config: a.rgb_config.clone(),
-                    resume: run_dir.join("rgb.safetensors").exists(),
+                    // Continues a run killed in this stage; starts afresh when nothing is
+                    // there yet.
+                    resume: true,
                 },
                 ..RgbOptions::default()
             },
@@ -462,7 +464,7 @@ pub(crate) fn build_run(a: &DemoOptions, st: &mut Stages) -> Result<BuiltRun> {
                 budget: Budget {
                     max_steps: Some(a.feature_steps),
                     seed: Some(a.scene.seed),
-                    resume: run_dir.join(clipgrasp_field::FEATURE_CONFIG).exists(),
+                    resume: true,
                     ..Budget::default()
                 },
                 ..FeatureOptions::default()

@@ -95,6 +95,19 @@ struct LogLine {
     occupied: f32,
 }
 
+/// The feature field's training log in its run folder (one [`FeatureLogLine`] per status line).
+pub const FEATURE_LOG: &str = "feature_log.jsonl";
+
+/// One line of [`FEATURE_LOG`].
+#[derive(Serialize)]
+struct FeatureLogLine {
+    step: u64,
+    train_seconds: f64,
+    mse: f64,
+    rays_per_s: f64,
+    occupied: f32,
+}
+
 /// Estimated seconds left at schedule progress `p` after `secs` seconds.
 fn eta(secs: f64, p: f64) -> f64 {
     if p > 0.0 {
@@ -108,7 +121,9 @@ fn eta(secs: f64, p: f64) -> f64 {
 fn rgb_run_config(o: &RgbOptions) -> Result<RunConfig> {
     let b = &o.budget;
     let apply = |rgb: &mut RgbConfig| b.apply(&mut rgb.max_seconds, &mut rgb.max_steps, u64::MAX);
-    if b.resume {
+    // A run killed before it wrote its config left nothing to resume: `--resume` then starts
+    // it afresh (from the same flags), so rerunning one command always works.
+    if b.resume && (o.out.join(RUN_CONFIG).exists() || o.data.is_none()) {
         let mut c = read_run_config(&o.out)?;
         if let Some(d) = &o.data {
             let d = absolute(d)?;
@@ -177,21 +192,28 @@ pub fn train_rgb(o: &RgbOptions, progress: &dyn Progress) -> Result<TrainOutcome
     write_json_atomic(&o.out.join(RUN_CONFIG), &run_cfg)?;
     let data = TrainImages::new(images);
     let field = o.out.join("rgb.safetensors");
-    let (mut t, resumed_from) = if o.budget.resume && field.exists() {
+    let log_path = o.out.join("train_log.jsonl");
+    let (mut t, resumed_from, mut log) = if o.budget.resume && field.exists() {
         let t = Trainer::resume(run_cfg.rgb.clone(), data, run_cfg.scene_aabb, &o.out)?;
         progress.log(&format!(
             "resumed from step {} ({:.1}s trained)",
             t.state.step, t.state.train_seconds
         ));
         let step = t.state.step;
-        (t, Some(step))
+        (t, Some(step), JsonLog::resume(log_path, "step", step)?)
     } else {
+        if o.budget.resume {
+            progress.log(&format!(
+                "nothing to resume in {} (no checkpoint yet): starting a new run",
+                o.out.display()
+            ));
+        }
         (
             Trainer::new(run_cfg.rgb.clone(), data, run_cfg.scene_aabb)?,
             None,
+            JsonLog::create(log_path)?,
         )
     };
-    let mut log = JsonLog::open(o.out.join("train_log.jsonl"))?;
     let mse = run_steps(&mut t, &o.out, "radiance field", progress, |t, w| {
         let psnr = clipgrasp_field::metrics::psnr_from_mse(w.mse);
         let line = LogLine {
@@ -273,7 +295,7 @@ impl Steps for FeatureTrainer<'_> {
         (self.state.step, self.state.train_seconds)
     }
     fn log_every(&self) -> u64 {
-        50
+        self.cfg.log_every.max(1)
     }
     fn checkpoint_every_s(&self) -> f64 {
         self.cfg.checkpoint_every_s
@@ -365,7 +387,8 @@ pub fn train_feature(o: &FeatureOptions, progress: &dyn Progress) -> Result<Trai
     let rgb_dir = o.rgb.clone().unwrap_or_else(|| o.out.clone());
     let rgb = open_rgb(&rgb_dir)?;
     let b = &o.budget;
-    let prior = if b.resume {
+    // A run killed before it wrote its config left nothing to resume: start it afresh.
+    let prior = if b.resume && o.out.join(FEATURE_CONFIG).exists() {
         Some(read_feature_config(&o.out)?)
     } else {
         if o.out.join(FEATURE_CONFIG).exists() {
@@ -590,18 +613,26 @@ pub fn train_feature(o: &FeatureOptions, progress: &dyn Progress) -> Result<Trai
         feature: cfg.clone(),
     };
     create_dir(&o.out)?;
-    let (mut t, resumed_from) = if resuming {
+    let log_path = o.out.join(FEATURE_LOG);
+    let (mut t, resumed_from, mut log) = if resuming {
         let t = FeatureTrainer::resume(cfg.clone(), frozen, targets, &o.out)?;
         progress.log(&format!(
             "resumed from step {} ({:.1}s trained)",
             t.state.step, t.state.train_seconds
         ));
         let step = t.state.step;
-        (t, Some(step))
+        (t, Some(step), JsonLog::resume(log_path, "step", step)?)
     } else {
+        if b.resume {
+            progress.log(&format!(
+                "nothing to resume in {} (no checkpoint yet): starting a new feature field",
+                o.out.display()
+            ));
+        }
         (
             FeatureTrainer::new(cfg.clone(), frozen, targets, pcas)?,
             None,
+            JsonLog::create(log_path)?,
         )
     };
     write_json_atomic(&o.out.join(FEATURE_CONFIG), &run_cfg)?;
@@ -616,6 +647,13 @@ pub fn train_feature(o: &FeatureOptions, progress: &dyn Progress) -> Result<Trai
         cfg.train_opacity
     ));
     let mse = run_steps(&mut t, &o.out, "feature field", progress, |t, w| {
+        log.append(&FeatureLogLine {
+            step: t.state.step,
+            train_seconds: t.state.train_seconds,
+            mse: w.mse,
+            rays_per_s: w.rays_per_s,
+            occupied: t.occupancy().fill_ratio(),
+        })?;
         Ok(format!(
             "step {}  {:.0} rays/s  mse {:.2e}  occupied {:.3}  eta {:.0}s",
             t.state.step,

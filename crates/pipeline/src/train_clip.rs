@@ -91,9 +91,24 @@ pub fn train_clip(o: &TrainClipOptions, progress: &dyn Progress) -> Result<Train
     let out = &o.out;
     let ckpt = out.join("checkpoint");
     let has_ckpt = ckpt.join("state.json").is_file();
+    // A run killed before its first checkpoint left at most its log (or an empty checkpoint
+    // folder): `--resume` starts it afresh, so rerunning one command always works. A folder
+    // holding anything else is not ours to restart.
+    let resume = o.resume && has_ckpt;
     if o.resume && !has_ckpt {
-        return Err(invalid!(
-            "--resume: {} has no checkpoint/state.json",
+        let foreign = std::fs::read_dir(out).ok().and_then(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .find(|n| n != "train_log.jsonl" && n != "checkpoint")
+        });
+        if let Some(f) = foreign {
+            return Err(invalid!(
+                "--resume: {} has no checkpoint/state.json (but holds {f}); choose a new --out",
+                out.display()
+            ));
+        }
+        progress.log(&format!(
+            "nothing to resume in {} (no checkpoint yet): starting a new run",
             out.display()
         ));
     }
@@ -113,7 +128,7 @@ pub fn train_clip(o: &TrainClipOptions, progress: &dyn Progress) -> Result<Train
         }
     }
     create_dir(out)?;
-    let mut trainer = if o.resume {
+    let mut trainer = if resume {
         Trainer::resume(&ckpt, cfg.clone())?
     } else {
         Trainer::new(cfg.clone())?
@@ -142,7 +157,13 @@ pub fn train_clip(o: &TrainClipOptions, progress: &dyn Progress) -> Result<Train
         trainer.step,
         cfg.steps
     ));
-    let mut log = JsonLog::open(out.join("train_log.jsonl"))?;
+    // `step` in the log is the 0-based index of the step taken: a run resumed at step n
+    // keeps the lines of steps 0..n.
+    let log_path = out.join("train_log.jsonl");
+    let mut log = match trainer.step.checked_sub(1) {
+        Some(last) if resume => JsonLog::resume(log_path, "step", last as u64)?,
+        _ => JsonLog::create(log_path)?,
+    };
     progress.begin("training", cfg.steps as u64, "steps");
     progress.set_position(trainer.step as u64);
     let start = Instant::now();

@@ -1,4 +1,5 @@
-//! The rosrust side of the node: connection, publishers, messages.
+//! The rosrust side of the node: connection, publishers, messages, and the watchdog that
+//! registers the node's topics again with a restarted master.
 
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -14,8 +15,7 @@ use crate::{RosError, RosOptions};
 const BASE_FRAME: &str = "panda_link0";
 
 pub(crate) fn connect(args: &RosOptions) -> Result<(), RosError> {
-    let master = std::env::var("ROS_MASTER_URI")
-        .unwrap_or_else(|_| "http://localhost:11311 (default)".into());
+    let master = master_uri();
     let start = Instant::now();
     loop {
         match rosrust::try_init_with_options(&args.name, true) {
@@ -207,44 +207,232 @@ fn markers_msg(
     visualization_msgs::MarkerArray { markers }
 }
 
+/// How often the serve loop asks the master whether it still knows this node. A master that
+/// went away and came back (a restarted `roscore`) knows nothing of our topics; within one
+/// period of its return the node registers them again, with no reload of its state.
+const WATCHDOG_PERIOD: Duration = Duration::from_secs(1);
+
+/// How long the serve loop waits for a query before it looks at the watchdog again.
+const POLL: Duration = Duration::from_millis(200);
+
+const QUERY_TOPIC: &str = "/clipgrasp/query";
+const POSE_TOPIC: &str = "/clipgrasp/grasp_pose";
+const TRAJECTORY_TOPIC: &str = "/clipgrasp/trajectory";
+const MARKERS_TOPIC: &str = "/clipgrasp/markers";
+const STATUS_TOPIC: &str = "/clipgrasp/status";
+
+/// The master the node talks to, as `ROS_MASTER_URI` names it.
+fn master_uri() -> String {
+    std::env::var("ROS_MASTER_URI").unwrap_or_else(|_| "http://localhost:11311 (default)".into())
+}
+
+/// What the latched topics carry now: republished when the node registers again.
+struct Latched {
+    status: String,
+    answer: Option<(
+        geometry_msgs::PoseStamped,
+        trajectory_msgs::JointTrajectory,
+        visualization_msgs::MarkerArray,
+    )>,
+}
+
+/// The node's publishers (all latched) and its query subscriber, registered with the master
+/// together. Dropping them unregisters them.
+struct Endpoints {
+    pose: rosrust::Publisher<geometry_msgs::PoseStamped>,
+    trajectory: rosrust::Publisher<trajectory_msgs::JointTrajectory>,
+    markers: rosrust::Publisher<visualization_msgs::MarkerArray>,
+    status: rosrust::Publisher<std_msgs::String>,
+    _query: rosrust::Subscriber,
+}
+
+impl Endpoints {
+    /// Creates (and so registers) the four publishers and the subscriber, whose queries go to
+    /// `tx`. What was created before an error is dropped, and so unregistered, again.
+    fn register(tx: &mpsc::Sender<String>) -> Result<Endpoints, RosError> {
+        let ros = |topic: &str| {
+            let topic = topic.to_string();
+            move |e: rosrust::error::Error| RosError::Ros(format!("{topic}: {e}"))
+        };
+        let mut pose = rosrust::publish(POSE_TOPIC, 10).map_err(ros(POSE_TOPIC))?;
+        let mut trajectory =
+            rosrust::publish(TRAJECTORY_TOPIC, 10).map_err(ros(TRAJECTORY_TOPIC))?;
+        let mut markers = rosrust::publish(MARKERS_TOPIC, 10).map_err(ros(MARKERS_TOPIC))?;
+        let mut status = rosrust::publish(STATUS_TOPIC, 10).map_err(ros(STATUS_TOPIC))?;
+        pose.set_latching(true);
+        trajectory.set_latching(true);
+        markers.set_latching(true);
+        status.set_latching(true);
+        let tx = tx.clone();
+        let query = rosrust::subscribe(QUERY_TOPIC, 10, move |m: std_msgs::String| {
+            // The receiver only goes away when the node shuts down.
+            let _ = tx.send(m.data);
+        })
+        .map_err(ros(QUERY_TOPIC))?;
+        Ok(Endpoints {
+            pose,
+            trajectory,
+            markers,
+            status,
+            _query: query,
+        })
+    }
+
+    fn send_status(&self, text: &str) {
+        if let Err(e) = self.status.send(std_msgs::String { data: text.into() }) {
+            tracing::warn!("cannot publish {STATUS_TOPIC}: {e}");
+        }
+    }
+
+    fn send_answer(&self, latched: &Latched) -> rosrust::error::Result<()> {
+        match &latched.answer {
+            Some((pose, trajectory, markers)) => self
+                .pose
+                .send(pose.clone())
+                .and_then(|()| self.trajectory.send(trajectory.clone()))
+                .and_then(|()| self.markers.send(markers.clone())),
+            None => Ok(()),
+        }
+    }
+
+    /// Publishes what the latched topics carried before, after a re-registration.
+    fn republish(&self, latched: &Latched) {
+        if let Err(e) = self.send_answer(latched) {
+            tracing::warn!("cannot republish the last answer: {e}");
+        }
+        self.send_status(&latched.status);
+    }
+}
+
+/// Whether the master lists `me` as the subscriber of the query topic and the publisher of
+/// the four others (a restarted master lists none of them).
+fn registered(state: &rosrust::api::SystemState, me: &str) -> bool {
+    let by_topic = |topics: &[(&str, &[String])], topic: &str| {
+        topics
+            .iter()
+            .any(|(name, nodes)| *name == topic && nodes.iter().any(|n| n == me))
+    };
+    let subscribers: Vec<(&str, &[String])> = state
+        .subscribers
+        .iter()
+        .map(|t| (t.name.as_str(), t.connections.as_slice()))
+        .collect();
+    let publishers: Vec<(&str, &[String])> = state
+        .publishers
+        .iter()
+        .map(|t| (t.name.as_str(), t.connections.as_slice()))
+        .collect();
+    by_topic(&subscribers, QUERY_TOPIC)
+        && [POSE_TOPIC, TRAJECTORY_TOPIC, MARKERS_TOPIC, STATUS_TOPIC]
+            .iter()
+            .all(|t| by_topic(&publishers, t))
+}
+
+/// Watches the master: says once when it went away, registers the endpoints again when it
+/// answers without knowing them. Never fails: what goes wrong is logged and tried again.
+struct Watchdog {
+    master: String,
+    me: String,
+    gone: bool,
+    failures: usize,
+    next: Instant,
+}
+
+impl Watchdog {
+    fn new(master: String) -> Watchdog {
+        Watchdog {
+            master,
+            me: rosrust::name(),
+            gone: false,
+            failures: 0,
+            next: Instant::now() + WATCHDOG_PERIOD,
+        }
+    }
+
+    fn due(&self) -> bool {
+        Instant::now() >= self.next
+    }
+
+    fn tick(
+        &mut self,
+        endpoints: &mut Option<Endpoints>,
+        tx: &mpsc::Sender<String>,
+        latched: &Latched,
+    ) {
+        self.next = Instant::now() + WATCHDOG_PERIOD;
+        let master = &self.master;
+        let state = match rosrust::state() {
+            Ok(s) => s,
+            Err(e) => {
+                if !self.gone {
+                    tracing::warn!(
+                        "ROS master at {master} went away ({e}); keeping state, waiting for it"
+                    );
+                    self.gone = true;
+                }
+                return;
+            }
+        };
+        if self.gone {
+            tracing::info!("ROS master at {master} answers again");
+            self.gone = false;
+        }
+        if endpoints.is_some() && registered(&state, &self.me) {
+            return;
+        }
+        // Drop the old endpoints first: the new ones share their topics in rosrust, and the
+        // old ones' unregistering would take the new ones' registration with it.
+        *endpoints = None;
+        match Endpoints::register(tx) {
+            Ok(e) => {
+                e.republish(latched);
+                *endpoints = Some(e);
+                tracing::info!("re-registered with the ROS master at {master}");
+                self.failures = 0;
+            }
+            Err(e) => {
+                self.failures += 1;
+                if self.failures == 1 {
+                    tracing::warn!(
+                        "cannot re-register with the ROS master at {master} ({e}); retrying every {:.0} s",
+                        WATCHDOG_PERIOD.as_secs_f64()
+                    );
+                } else {
+                    tracing::debug!("re-registering failed again ({e})");
+                }
+            }
+        }
+    }
+}
+
 pub(crate) fn serve(args: &RosOptions, node: &Node) -> Result<usize, RosError> {
     connect(args)?;
-    let ros = |e: rosrust::error::Error| RosError::Ros(e.to_string());
-    let mut pose_pub =
-        rosrust::publish::<geometry_msgs::PoseStamped>("/clipgrasp/grasp_pose", 10).map_err(ros)?;
-    let mut traj_pub =
-        rosrust::publish::<trajectory_msgs::JointTrajectory>("/clipgrasp/trajectory", 10)
-            .map_err(ros)?;
-    let mut marker_pub =
-        rosrust::publish::<visualization_msgs::MarkerArray>("/clipgrasp/markers", 10)
-            .map_err(ros)?;
-    let mut status_pub =
-        rosrust::publish::<std_msgs::String>("/clipgrasp/status", 10).map_err(ros)?;
-    pose_pub.set_latching(true);
-    traj_pub.set_latching(true);
-    status_pub.set_latching(true);
-    marker_pub.set_latching(true);
     let (tx, rx) = mpsc::channel::<String>();
-    let _sub = rosrust::subscribe("/clipgrasp/query", 10, move |m: std_msgs::String| {
-        // The receiver only goes away when the node shuts down.
-        let _ = tx.send(m.data);
-    })
-    .map_err(ros)?;
-    let send_status = |text: String| {
-        if let Err(e) = status_pub.send(std_msgs::String { data: text }) {
-            tracing::warn!("cannot publish /clipgrasp/status: {e}");
-        }
+    let mut latched = Latched {
+        status: "ok: ready".into(),
+        answer: None,
     };
-    send_status("ok: ready".into());
+    let first = Endpoints::register(&tx)?;
+    first.send_status(&latched.status);
+    let mut endpoints = Some(first);
+    let mut watchdog = Watchdog::new(master_uri());
     tracing::info!(
-        "serving /clipgrasp/query (grounding: {}, geometry: {})",
+        "serving {QUERY_TOPIC} (grounding: {}, geometry: {})",
         node.grounder.describe(),
         node.geometry.source()
     );
     let mut answered = 0usize;
     let mut seq = 0u32;
     while rosrust::is_ok() {
-        let data = match rx.recv_timeout(Duration::from_millis(200)) {
+        if watchdog.due() {
+            watchdog.tick(&mut endpoints, &tx, &latched);
+        }
+        let Some(ends) = &endpoints else {
+            // Not registered (a re-registration failed): queries wait in the channel.
+            std::thread::sleep(POLL);
+            continue;
+        };
+        let data = match rx.recv_timeout(POLL) {
             Ok(d) => d,
             Err(mpsc::RecvTimeoutError::Timeout) => continue,
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
@@ -255,26 +443,28 @@ pub(crate) fn serve(args: &RosOptions, node: &Node) -> Result<usize, RosError> {
                 seq = seq.wrapping_add(1);
                 let h = header(rosrust::now(), seq);
                 let g = &a.plan.grasps[a.plan.chosen];
-                let sent = pose_pub
-                    .send(geometry_msgs::PoseStamped {
+                latched.answer = Some((
+                    geometry_msgs::PoseStamped {
                         header: h.clone(),
                         pose: pose_msg(&g.base_from_tcp),
-                    })
-                    .and_then(|()| traj_pub.send(trajectory_msg(&a, h.clone())))
-                    .and_then(|()| marker_pub.send(markers_msg(&a, &node.calib, &h)));
-                match sent {
+                    },
+                    trajectory_msg(&a, h.clone()),
+                    markers_msg(&a, &node.calib, &h),
+                ));
+                match ends.send_answer(&latched) {
                     Ok(()) => {
                         tracing::info!("{}: {}", a.target, a.summary);
-                        send_status(a.summary);
+                        latched.status = a.summary;
                     }
-                    Err(e) => send_status(format!("error: publishing failed: {e}")),
+                    Err(e) => latched.status = format!("error: publishing failed: {e}"),
                 }
             }
             Err(e) => {
                 tracing::warn!("query {data:?}: {e}");
-                send_status(format!("error: {e}"));
+                latched.status = format!("error: {e}");
             }
         }
+        ends.send_status(&latched.status);
         answered += 1;
         if args.max_queries > 0 && answered >= args.max_queries {
             // Give latched subscribers a moment to receive the last messages.

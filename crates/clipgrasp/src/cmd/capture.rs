@@ -54,6 +54,10 @@ pub struct CaptureArgs {
     /// Largest gap to the joint states an image is interpolated between (s).
     #[arg(long)]
     pub max_joint_gap: Option<f64>,
+    /// Scene box in the base frame, `X0 Y0 Z0 X1 Y1 Z1` (metres): the workspace the fields
+    /// are trained in (default: a cube around where the cameras look).
+    #[arg(long, num_args = 6, value_names = ["X0", "Y0", "Z0", "X1", "Y1", "Z1"], allow_negative_numbers = true)]
+    pub scene_box: Option<Vec<f32>>,
     /// Fail when no joint state came this long after the first image (s).
     #[arg(long, default_value_t = 5.0)]
     pub joint_timeout: f64,
@@ -80,6 +84,9 @@ pub fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
     }
     if a.frames > 0 {
         cfg.max_frames = a.frames;
+    }
+    if let Some(b) = &a.scene_box {
+        cfg.scene_aabb = Some([[b[0], b[1], b[2]], [b[3], b[4], b[5]]]);
     }
     let cap = Capture::new(&a.out, hand_eye, cfg)?;
     let opts = CaptureOptions {

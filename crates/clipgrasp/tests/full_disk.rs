@@ -1,0 +1,312 @@
+//! A full disk (issue 19): the run folder lives on a small tmpfs, filled up while a stage
+//! runs. The stage stops with one error line naming the file it could not write (exit 2, no
+//! panic), what it wrote before stays intact and usable, no temp file is left behind, and once
+//! space is back the same command with `--resume` (training) or as is (encode) finishes, with
+//! the result of a run that never hit the wall.
+//!
+//! Mounting a tmpfs needs root (or CAP_SYS_ADMIN); where `mount` fails the tests say so on
+//! stderr and pass without checking anything. CI runs as root.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::safetensors_parts;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_clipgrasp"))
+}
+
+fn model() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/clipgrasp-tiny")
+}
+
+/// A tmpfs of `mb` MiB mounted on a fresh folder, unmounted on drop.
+struct SmallDisk {
+    dir: tempfile::TempDir,
+}
+
+impl SmallDisk {
+    fn mount(mb: u32) -> Option<SmallDisk> {
+        let dir = tempfile::tempdir().expect("tmp");
+        let o = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={mb}m"), "tmpfs"])
+            .arg(dir.path())
+            .output();
+        match o {
+            Ok(o) if o.status.success() => Some(SmallDisk { dir }),
+            Ok(o) => {
+                eprintln!(
+                    "full_disk: SKIPPED, cannot mount a tmpfs here ({}); run as root",
+                    String::from_utf8_lossy(&o.stderr).trim()
+                );
+                None
+            }
+            Err(e) => {
+                eprintln!("full_disk: SKIPPED, no mount command ({e})");
+                None
+            }
+        }
+    }
+
+    fn path(&self) -> &Path {
+        self.dir.path()
+    }
+
+    /// Writes a filler file until the disk is full.
+    fn fill(&self) -> PathBuf {
+        use std::io::Write;
+        let p = self.path().join("filler");
+        let mut f = std::fs::File::create(&p).expect("filler");
+        let block = vec![0u8; 64 * 1024];
+        while f.write_all(&block).is_ok() {}
+        // The last partial block may have gone in byte by byte.
+        while f.write_all(&[0u8]).is_ok() {}
+        let _ = f.sync_all();
+        p
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(self.dir.path()).status();
+    }
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn ok(o: Output) -> String {
+    let e = stderr(&o);
+    assert!(o.status.success(), "{e}");
+    e
+}
+
+/// Exit 2, one `error:` line that names `file` and says the disk is full, no panic.
+fn assert_disk_full(o: &Output, file: &str) {
+    let e = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+    let lines: Vec<&str> = e.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(lines.len(), 1, "one error line: {e}");
+    assert!(
+        lines[0].contains(file),
+        "{file} not named in {:?}",
+        lines[0]
+    );
+    assert!(
+        lines[0].contains("No space left on device"),
+        "cause not given: {:?}",
+        lines[0]
+    );
+    eprintln!("full disk: {}", lines[0]);
+}
+
+/// No `*.tmp` file anywhere under `dir`.
+fn assert_no_temp(dir: &Path) {
+    for e in std::fs::read_dir(dir).expect("dir").flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            assert_no_temp(&p);
+        } else {
+            assert!(
+                !p.to_string_lossy().ends_with(".tmp"),
+                "{} left behind",
+                p.display()
+            );
+        }
+    }
+}
+
+fn scene(dir: &Path) -> PathBuf {
+    let s = dir.join("scene");
+    ok(bin()
+        .args([
+            "synth",
+            "--seed",
+            "4",
+            "--objects",
+            "3",
+            "--views",
+            "16",
+            "--size",
+            "96",
+        ])
+        .arg("--out")
+        .arg(&s)
+        .output()
+        .expect("synth"));
+    s
+}
+
+fn wait_for(child: &mut Child, p: &Path, what: &str) {
+    let start = Instant::now();
+    while !p.exists() {
+        if let Some(s) = child.try_wait().expect("try_wait") {
+            panic!("{what}: exited ({s}) before {} appeared", p.display());
+        }
+        assert!(start.elapsed() < Duration::from_secs(120), "no {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn training_on_a_full_disk_stops_cleanly_and_resumes() {
+    let Some(disk) = SmallDisk::mount(48) else {
+        return;
+    };
+    let d = tempfile::tempdir().expect("tmp");
+    let s = scene(d.path());
+    let cfg = d.path().join("rgb.json");
+    std::fs::write(&cfg, r#"{"checkpoint_every_s": 0.3, "log_every": 5}"#).expect("cfg");
+    let run = disk.path().join("run");
+    let train_into = |out: &Path, resume: bool| {
+        let mut c = bin();
+        c.args([
+            "train",
+            "rgb",
+            "--max-steps",
+            "200",
+            "--seed",
+            "3",
+            "--data",
+        ])
+        .arg(s.join("transforms_train.json"))
+        .arg("--out")
+        .arg(out)
+        .arg("--config")
+        .arg(&cfg);
+        if resume {
+            c.arg("--resume");
+        }
+        c
+    };
+    let train = |resume: bool| train_into(&run, resume);
+    // The reference: the same run on a roomy disk.
+    let roomy = d.path().join("roomy");
+    ok(train_into(&roomy, false).output().expect("train"));
+    // Start, wait for the first checkpoint, then fill the disk under the running training.
+    let mut child = train(false)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    wait_for(
+        &mut child,
+        &run.join("rgb_optim.safetensors"),
+        "first checkpoint",
+    );
+    let filler = disk.fill();
+    let o = child.wait_with_output().expect("wait");
+    let e = stderr(&o);
+    // It fails at the next write: a checkpoint, or a line of the training log.
+    let named = [
+        "rgb.safetensors",
+        "rgb_optim.safetensors",
+        "train_log.jsonl",
+    ]
+    .into_iter()
+    .find(|f| e.contains(&format!("{}: No space", run.join(f).display())))
+    .unwrap_or_else(|| panic!("no file of the run named: {e}"));
+    assert_disk_full(&o, named);
+    assert_no_temp(disk.path());
+    // The last checkpoint is intact: it evaluates (results written off the full disk).
+    let eval = d.path().join("eval.json");
+    ok(bin()
+        .args(["eval", "rgb", "--run"])
+        .arg(&run)
+        .arg("--transforms")
+        .arg(s.join("transforms_test.json"))
+        .arg("--out")
+        .arg(&eval)
+        .output()
+        .expect("eval"));
+    // Space back: the same command with --resume finishes the run.
+    std::fs::remove_file(filler).expect("rm filler");
+    let e = ok(train(true).output().expect("resume"));
+    assert!(e.contains("resumed from step "), "{e}");
+    let psnr = |run: &Path, out: &Path| -> f64 {
+        ok(bin()
+            .args(["eval", "rgb", "--run"])
+            .arg(run)
+            .arg("--transforms")
+            .arg(s.join("transforms_test.json"))
+            .arg("--out")
+            .arg(out)
+            .output()
+            .expect("eval"));
+        let v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out).expect("eval json")).expect("json");
+        assert_eq!(v["step"].as_u64(), Some(200));
+        v["mean_psnr"].as_f64().expect("psnr")
+    };
+    let (a, b) = (
+        psnr(&roomy, &d.path().join("a.json")),
+        psnr(&run, &d.path().join("b.json")),
+    );
+    eprintln!("full disk: held-out PSNR {b:.2} dB after the full disk, {a:.2} dB without");
+    assert!((a - b).abs() < 1.0, "{a} vs {b}");
+}
+
+#[test]
+fn encoding_on_a_full_disk_stops_cleanly_and_completes() {
+    let Some(disk) = SmallDisk::mount(8) else {
+        return;
+    };
+    let d = tempfile::tempdir().expect("tmp");
+    let s = scene(d.path());
+    let encode = |out: &Path| {
+        let mut c = bin();
+        c.arg("encode")
+            .arg("--data")
+            .arg(s.join("transforms.json"))
+            .arg("--model")
+            .arg(model())
+            .arg("--out")
+            .arg(out);
+        c
+    };
+    let roomy = d.path().join("roomy");
+    ok(encode(&roomy).output().expect("encode"));
+    // A disk that holds about half of the maps.
+    let feats = disk.path().join("feats");
+    let total: u64 = std::fs::read_dir(&roomy)
+        .expect("dir")
+        .flatten()
+        .map(|e| e.metadata().map_or(0, |m| m.len()))
+        .sum();
+    let filler = disk.fill();
+    let f = std::fs::OpenOptions::new()
+        .write(true)
+        .open(&filler)
+        .expect("filler");
+    let len = f.metadata().expect("meta").len();
+    f.set_len(len.saturating_sub(total / 2))
+        .expect("shrink filler");
+    drop(f);
+    let o = encode(&feats).output().expect("encode");
+    assert_disk_full(&o, &feats.display().to_string());
+    assert_no_temp(disk.path());
+    let written = std::fs::read_dir(&feats).expect("dir").count();
+    assert!(written > 0, "some maps fit");
+    // Space back: the same command encodes the rest and matches the roomy encoding.
+    std::fs::remove_file(filler).expect("rm filler");
+    let e = ok(encode(&feats).output().expect("encode"));
+    assert!(
+        e.contains(&format!("{written} cached")),
+        "{written} cached: {e}"
+    );
+    for entry in std::fs::read_dir(&roomy).expect("dir").flatten() {
+        let name = entry.file_name();
+        if name == "index.json" {
+            continue;
+        }
+        assert!(
+            safetensors_parts(&entry.path()) == safetensors_parts(&feats.join(&name)),
+            "{name:?} differs"
+        );
+    }
+}
