@@ -136,6 +136,50 @@ fn encode_window_and_dense_with_cache_and_heatmap() {
     assert_eq!(fm.meta["mode"], "window");
     let second = run("window");
     assert!(second.contains("2 cached, 0 to encode"), "{second}");
+
+    // New weights in the same model folder are not taken for the old ones: the maps are
+    // encoded again (the cache key holds the weights' sha256, and so does index.json).
+    let copy = d.join("model-copy");
+    std::fs::create_dir_all(&copy).unwrap();
+    for e in std::fs::read_dir(model()).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), copy.join(e.file_name())).unwrap();
+    }
+    let out2 = d.join("feat-copy");
+    let encode_copy = || {
+        let o = bin()
+            .args([
+                "encode", "--mode", "window", "--stride", "16", "--window", "24",
+            ])
+            .arg("--model")
+            .arg(&copy)
+            .arg("--data")
+            .arg(&data)
+            .arg("--out")
+            .arg(&out2)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let index: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out2.join("index.json")).unwrap())
+                .unwrap();
+        (String::from_utf8_lossy(&o.stderr).to_string(), index)
+    };
+    let (log, before) = encode_copy();
+    assert!(log.contains("0 cached, 2 to encode"), "{log}");
+    let (log, _) = encode_copy();
+    assert!(log.contains("2 cached, 0 to encode"), "{log}");
+    // Nudge the lowest mantissa byte of the weights file's last value.
+    let weights = copy.join("model.safetensors");
+    let mut bytes = std::fs::read(&weights).unwrap();
+    let at = bytes.len() - 4;
+    bytes[at] ^= 1;
+    std::fs::write(&weights, bytes).unwrap();
+    let (log, after) = encode_copy();
+    assert!(log.contains("0 cached, 2 to encode"), "{log}");
+    assert!(before["model_sha256"].is_string(), "{before}");
+    assert_ne!(before["model_sha256"], after["model_sha256"]);
+    assert_eq!(before["model"], after["model"]);
     run("dense");
     let index: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("index.json")).unwrap()).unwrap();

@@ -106,6 +106,12 @@ fn imports_a_text_model_with_a_split() {
         serde_json::from_slice(&std::fs::read(out.join("import.json")).expect("read"))
             .expect("json");
     assert_eq!(rec["centre"], "optical_axes");
+    // No 3D points: the turn about +Z is left alone, and the record says why.
+    assert!(rec["canonical_yaw_deg"].is_null(), "{rec}");
+    assert!(
+        rec["yaw_note"].as_str().is_some_and(|n| !n.is_empty()),
+        "{rec}"
+    );
     assert!(out.join("calibration.json").is_file());
 
     // Importing again into the same folder is allowed (an earlier import).

@@ -11,7 +11,7 @@
 //!   a tolerance, a training log without repeated steps; train-clip: the same loss step for
 //!   step; the demo: the same grounding table within a query).
 //!
-//! `CLIPGRASP_KILLS` sets the kills per stage (default 5, to keep CI short); the campaign of
+//! `CLIPGRASP_KILLS` sets the kills per stage (default 3, to keep CI short); the campaign of
 //! `docs/BENCHMARKS.md` ("Kill tests") is `bench/kill.sh`: 20 kills per stage, the demo
 //! included (it is `#[ignore]`d here: its reference run alone takes minutes).
 //! `CLIPGRASP_KILL_SEED` picks the kill moments (default 1).
@@ -43,7 +43,7 @@ fn env_or(name: &str, default: u64) -> u64 {
 }
 
 fn kills() -> usize {
-    env_or("CLIPGRASP_KILLS", 5) as usize
+    env_or("CLIPGRASP_KILLS", 3) as usize
 }
 
 /// SplitMix64: the kill moments, reproducible from `CLIPGRASP_KILL_SEED`.

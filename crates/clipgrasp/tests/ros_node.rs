@@ -785,29 +785,32 @@ fn closed_loop(d: &Path, bin: &str) {
         &best,
         &gt_box_in_base(&gt, "mug"),
     );
-    run_ok(
-        bin,
-        d,
-        &[
-            "grasp",
-            "the purple bottle",
-            "--run",
-            "run",
-            "--calib",
-            "cap/calibration.json",
-            "--out",
-            "grasp.json",
-        ],
-    );
-    let g = read_json(&d.join("grasp.json"));
-    let chosen = &g["grasps"][g["chosen"].as_u64().expect("chosen") as usize];
-    let p: [f64; 3] =
-        std::array::from_fn(|i| chosen["base"]["position"][i].as_f64().expect("position"));
-    assert_in_box(
-        "\"the purple bottle\" grasped",
-        &p,
-        &gt_box_in_base(&gt, "bottle"),
-    );
+    for (text, class) in [("the red mug", "mug"), ("the purple bottle", "bottle")] {
+        let out = format!("grasp_{class}.json");
+        run_ok(
+            bin,
+            d,
+            &[
+                "grasp",
+                text,
+                "--run",
+                "run",
+                "--calib",
+                "cap/calibration.json",
+                "--out",
+                &out,
+            ],
+        );
+        let g = read_json(&d.join(&out));
+        let chosen = &g["grasps"][g["chosen"].as_u64().expect("chosen") as usize];
+        let p: [f64; 3] =
+            std::array::from_fn(|i| chosen["base"]["position"][i].as_f64().expect("position"));
+        assert_in_box(
+            &format!("{text:?} grasped"),
+            &p,
+            &gt_box_in_base(&gt, class),
+        );
+    }
 }
 
 fn read_json(p: &Path) -> serde_json::Value {

@@ -15,9 +15,13 @@
 //!
 //! The import ([`import_colmap`]) can normalise the scene as NeRF pipelines do (nerfstudio's
 //! `auto_orient_and_center_poses`, instant-ngp's focus point): centre at the point nearest to
-//! every optical axis, +Z along the mean camera up, scaled to a mean camera distance. The
-//! similarity it applies is returned as `world_from_nerf`, so groundings made in the run's frame
-//! map back to the model's frame (in metres when the model's scale is known).
+//! every optical axis, +Z along the mean camera up, scaled to a mean camera distance. When the
+//! model has 3D points (at least 100 after trimming) whose horizontal spread has a clear major
+//! axis, the turn about +Z is fixed too: that axis along +X, its sign towards the longer tail
+//! (the third moment), so the same scene in any COLMAP frame lands in the same normalised frame
+//! and a boxy scene lies along the voxel grid's axes. The similarity it applies is returned as
+//! `world_from_nerf`, so groundings made in the run's frame map back to the model's frame (in
+//! metres when the model's scale is known).
 
 use std::path::{Path, PathBuf};
 
@@ -807,14 +811,21 @@ fn parse_points_bin(path: &Path, bytes: &[u8]) -> Result<Vec<ColmapPoint>> {
 #[serde(default, deny_unknown_fields)]
 pub struct ColmapImportConfig {
     /// Re-centre the scene at the point nearest to every optical axis, turn the mean camera
-    /// up to +Z and scale to `camera_distance` (as NeRF pipelines normalise). `false` keeps
-    /// the model's frame (only `metres_per_unit` is applied).
+    /// up to +Z (and, with `canonical_yaw`, the 3D points' major horizontal axis to +X) and
+    /// scale to `camera_distance` (as NeRF pipelines normalise). `false` keeps the model's
+    /// frame (only `metres_per_unit` is applied).
     pub normalize: bool,
     /// Mean camera distance to the scene centre after normalising (NeRF-Synthetic: ~4).
     pub camera_distance: f64,
     /// Half size of the scene box as a fraction of the mean camera distance, used when the
     /// model has too few 3D points to bound the scene (NeRF-Synthetic: 1.5 / 4).
     pub aabb_fraction: f64,
+    /// Margin added on each side of the 3D points' 2-98 % range for the scene box, as a
+    /// fraction of the range's size per axis. Generous because the box is a bound, not a fit:
+    /// a sparse cloud misses thin and textureless parts (and the trimming cuts real
+    /// extremities), and the coarse stage of training finds the occupied region inside the
+    /// box itself; a tight box (0.1) cost about 1 dB on the lego views (`docs/BENCHMARKS.md`).
+    pub aabb_points_margin: f64,
     /// Metres per unit of the COLMAP model, when known (a measured distance divided by the
     /// same distance in the model): `world_from_nerf` is then in metres.
     pub metres_per_unit: f64,
@@ -824,6 +835,13 @@ pub struct ColmapImportConfig {
     /// Skip images missing from the image folder (each named in the report) instead of
     /// failing.
     pub skip_missing: bool,
+    /// When normalising, also fix the turn about +Z from the 3D points: the major principal
+    /// axis of their horizontal spread goes along +X (see [`ColmapImport::canonical_yaw_deg`];
+    /// needs at least 100 points after trimming the outer 2 % of heights at each end and
+    /// the outer 4 % of horizontal distances, and a minor / major eigenvalue below 0.9, else
+    /// skipped). `false` leaves the turn that aligning the up gives (arbitrary, as
+    /// the model's frame is).
+    pub canonical_yaw: bool,
 }
 
 impl Default for ColmapImportConfig {
@@ -832,9 +850,11 @@ impl Default for ColmapImportConfig {
             normalize: true,
             camera_distance: 4.0,
             aabb_fraction: 0.375,
+            aabb_points_margin: 0.5,
             metres_per_unit: 1.0,
             test_every: 0,
             skip_missing: false,
+            canonical_yaw: true,
         }
     }
 }
@@ -898,11 +918,133 @@ pub struct ColmapImport {
     pub up_agreement: f64,
     /// Number of 3D points the scene box was computed from (0: from the cameras).
     pub box_points: usize,
+    /// The turn about +Z (degrees, after turning the mean camera up to +Z) that put the major
+    /// principal axis of the 3D points' horizontal spread along +X; `None` when the turn was
+    /// left as the up alignment gives it (too few points, no clear major axis, not
+    /// normalised or `canonical_yaw = false`; `yaw_note` says which).
+    pub canonical_yaw_deg: Option<f64>,
+    /// How the turn about +Z was chosen, in words.
+    pub yaw_note: String,
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
     let i = ((sorted.len() - 1) as f64 * q).round() as usize;
     sorted[i.min(sorted.len() - 1)]
+}
+
+/// The 3D points a canonical yaw needs at least (after trimming, see `yaw_points`).
+const YAW_MIN_POINTS: usize = 100;
+/// Horizontal spreads closer than this (minor / major eigenvalue) have no clear major axis:
+/// the yaw is left alone.
+const YAW_MAX_EIGEN_RATIO: f64 = 0.9;
+
+/// The points (turned up -> +Z, relative to the scene centre) the yaw is computed from:
+/// heights within their 2-98 % range and horizontal distances from the centre's vertical up
+/// to their 96th percentile. Unlike the scene box's per-axis range this trimming does not
+/// depend on the turn about +Z the points arrive with, so neither does the yaw.
+fn yaw_points(pts: &[DVec3]) -> Vec<DVec3> {
+    if pts.is_empty() {
+        return Vec::new();
+    }
+    let mut z: Vec<f64> = pts.iter().map(|p| p.z).collect();
+    z.sort_by(f64::total_cmp);
+    let (z0, z1) = (percentile(&z, 0.02), percentile(&z, 0.98));
+    let mut r: Vec<f64> = pts.iter().map(|p| p.truncate().length()).collect();
+    r.sort_by(f64::total_cmp);
+    let r1 = percentile(&r, 0.96);
+    pts.iter()
+        .copied()
+        .filter(|p| p.z >= z0 && p.z <= z1 && p.truncate().length() <= r1)
+        .collect()
+}
+
+/// The turn about +Z (radians) that puts the major principal axis of the horizontal (x, y)
+/// spread of `points` (already turned up -> +Z, relative to the scene centre; trimmed by
+/// `yaw_points`) along +X, with a note saying how it was chosen; `Err(note)` when there are
+/// fewer than [`YAW_MIN_POINTS`] points or the two horizontal eigenvalues are within
+/// [`YAW_MAX_EIGEN_RATIO`] of each other. The axis's sign: the points' third moment along +X
+/// is positive (the longer tail towards +X); when the set is nearly symmetric (|skewness| <
+/// 0.05), the mean camera centre (`cameras`, same frame) lies towards +X; when that is at the
+/// centre too, the axis as computed.
+fn canonical_yaw(
+    points: &[DVec3],
+    cameras: &[DVec3],
+) -> std::result::Result<(f64, String), String> {
+    let pts = yaw_points(points);
+    if pts.len() < YAW_MIN_POINTS {
+        return Err(format!(
+            "{} 3D points after trimming ({YAW_MIN_POINTS} needed): the turn about +Z left as the up alignment gives it",
+            pts.len()
+        ));
+    }
+    let n = pts.len() as f64;
+    let (mx, my) = (
+        pts.iter().map(|p| p.x).sum::<f64>() / n,
+        pts.iter().map(|p| p.y).sum::<f64>() / n,
+    );
+    let (mut cxx, mut cyy, mut cxy) = (0.0, 0.0, 0.0);
+    for p in &pts {
+        let (dx, dy) = (p.x - mx, p.y - my);
+        cxx += dx * dx;
+        cyy += dy * dy;
+        cxy += dx * dy;
+    }
+    let (cxx, cyy, cxy) = (cxx / n, cyy / n, cxy / n);
+    let half_tr = 0.5 * (cxx + cyy);
+    let disc = (0.25 * (cxx - cyy).powi(2) + cxy * cxy).sqrt();
+    let (major, minor) = (half_tr + disc, half_tr - disc);
+    let ratio = if major > 0.0 { minor / major } else { 1.0 };
+    if !(major > 0.0 && ratio < YAW_MAX_EIGEN_RATIO) {
+        return Err(format!(
+            "{} 3D points spread about evenly horizontally (minor / major eigenvalue {ratio:.3} >= {YAW_MAX_EIGEN_RATIO}): the turn about +Z left as the up alignment gives it",
+            pts.len()
+        ));
+    }
+    let mut theta = 0.5 * (2.0 * cxy).atan2(cxx - cyy);
+    let axis = DVec3::new(theta.cos(), theta.sin(), 0.0);
+    let m3 = pts
+        .iter()
+        .map(|p| ((p.x - mx) * axis.x + (p.y - my) * axis.y).powi(3))
+        .sum::<f64>()
+        / n;
+    let skew = m3 / major.powf(1.5);
+    let nc = cameras.len().max(1) as f64;
+    let cam = cameras.iter().map(|c| c.dot(axis)).sum::<f64>() / nc;
+    let cam_dist = cameras.iter().map(|c| c.length()).sum::<f64>() / nc;
+    let (flip, by) = if skew.abs() >= 0.05 {
+        (
+            skew < 0.0,
+            format!("third moment (skewness {:.3})", skew.abs()),
+        )
+    } else if cam.abs() > 1e-6 * cam_dist {
+        (
+            cam < 0.0,
+            format!("mean camera centre (skewness {:.3} too small)", skew.abs()),
+        )
+    } else {
+        (
+            false,
+            "as computed (symmetric points, centred cameras)".to_string(),
+        )
+    };
+    if flip {
+        theta += std::f64::consts::PI;
+    }
+    // Turn by -theta so that the axis lands on +X; in (-180, 180] degrees.
+    let mut yaw = -theta;
+    if yaw <= -std::f64::consts::PI {
+        yaw += std::f64::consts::TAU;
+    } else if yaw > std::f64::consts::PI {
+        yaw -= std::f64::consts::TAU;
+    }
+    Ok((
+        yaw,
+        format!(
+            "major horizontal axis of {} 3D points along +X (minor / major eigenvalue {ratio:.3}; sign from the {by}); turned {:.2} degrees about +Z",
+            pts.len(),
+            yaw.to_degrees()
+        ),
+    ))
 }
 
 /// The point nearest to every optical axis (`(centre, unit direction)` per camera) by least
@@ -963,6 +1105,12 @@ pub fn import_colmap(
         return Err(cfg_err(format!(
             "aabb_fraction {} must be positive",
             cfg.aabb_fraction
+        )));
+    }
+    if !(cfg.aabb_points_margin.is_finite() && cfg.aabb_points_margin >= 0.0) {
+        return Err(cfg_err(format!(
+            "aabb_points_margin {} must be zero or positive",
+            cfg.aabb_points_margin
         )));
     }
     if !images.is_dir() {
@@ -1081,6 +1229,29 @@ pub fn import_colmap(
     } else {
         (DQuat::IDENTITY, DVec3::ZERO, 1.0, CentreSource::None)
     };
+    // The turn about +Z: from the points' horizontal principal axes when they have one.
+    let (rot, canonical_yaw_deg, yaw_note) = if !cfg.normalize {
+        (rot, None, "not normalised: the model's frame".to_string())
+    } else if !cfg.canonical_yaw {
+        (
+            rot,
+            None,
+            "canonical_yaw = false: the turn about +Z left as the up alignment gives it"
+                .to_string(),
+        )
+    } else {
+        let up_m = DMat3::from_quat(rot);
+        let upright: Vec<DVec3> = points.iter().map(|&p| up_m * (p - centre)).collect();
+        let cams: Vec<DVec3> = posed.iter().map(|p| up_m * (p.centre - centre)).collect();
+        match canonical_yaw(&upright, &cams) {
+            Ok((yaw, note)) => (
+                DQuat::from_rotation_z(yaw) * rot,
+                Some(yaw.to_degrees()),
+                note,
+            ),
+            Err(note) => (rot, None, note),
+        }
+    };
     let rot_m = DMat3::from_quat(rot);
     let to_nerf = |x: DVec3| scale * (rot_m * (x - centre));
     let up_agreement = posed
@@ -1118,7 +1289,8 @@ pub fn import_colmap(
         })
         .collect();
 
-    // Scene box: the 2-98 % range of the 3D points, 10 % margin, within the camera distance;
+    // Scene box: the 2-98 % range of the 3D points (in the final frame, after the yaw) plus
+    // `aabb_points_margin` of it on each side, within the camera distance;
     // else a cube around the centre.
     let mean_dist_nerf = frames
         .iter()
@@ -1142,7 +1314,7 @@ pub fn import_colmap(
         let (r0, r1, r2) = (range(0), range(1), range(2));
         let lo = DVec3::new(r0.0, r1.0, r2.0);
         let hi = DVec3::new(r0.1, r1.1, r2.1);
-        let margin = (hi - lo) * 0.1;
+        let margin = (hi - lo) * cfg.aabb_points_margin;
         let limit = DVec3::splat(mean_dist_nerf);
         let lo = (lo - margin).max(centre_nerf - limit);
         let hi = (hi + margin).min(centre_nerf + limit);
@@ -1173,6 +1345,8 @@ pub fn import_colmap(
         centre: centre_source,
         up_agreement,
         box_points,
+        canonical_yaw_deg,
+        yaw_note,
     })
 }
 

@@ -265,7 +265,18 @@ fn points_bound_the_scene_box() {
     .expect("import");
     assert_eq!(imp.box_points, 242);
     let size = imp.scene_aabb.size();
-    // 2-98 % range plus 10 % on each side: about 1.2 x 0.72 x 0.48 (the outliers cut off).
+    // 2-98 % range (the outliers cut off) plus half of it on each side: about 2 x 1.2 x 0.8.
+    assert!((size.x - 2.0).abs() < 0.08, "{size}");
+    assert!((size.y - 1.2).abs() < 0.08, "{size}");
+    assert!((size.z - 0.8).abs() < 0.08, "{size}");
+    // A tighter margin: 10 % on each side, about 1.2 x 0.72 x 0.48.
+    let tight = ColmapImportConfig {
+        aabb_points_margin: 0.1,
+        ..Default::default()
+    };
+    let imp =
+        import_colmap(&model, dir.path(), &dir.path().join("images"), &tight).expect("import");
+    let size = imp.scene_aabb.size();
     assert!((size.x - 1.2).abs() < 0.05, "{size}");
     assert!((size.y - 0.72).abs() < 0.05, "{size}");
     assert!((size.z - 0.48).abs() < 0.05, "{size}");
@@ -391,4 +402,225 @@ fn bad_models_and_images_get_clear_errors() {
             assert!(ColmapModel::read(&bin).is_err(), "{name} cut at {cut}");
         }
     }
+}
+
+/// Deterministic uniform numbers in (0, 1) (xorshift64*).
+struct Rng(u64);
+
+impl Rng {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        let v = self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11;
+        (v as f64 + 0.5) / (1u64 << 53) as f64
+    }
+
+    fn normal(&mut self) -> f64 {
+        let (a, b) = (self.uniform(), self.uniform());
+        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+    }
+}
+
+/// The major horizontal axis of the truth-frame points used below.
+fn elongated_axis() -> DVec3 {
+    let a = 35f64.to_radians();
+    DVec3::new(a.cos(), a.sin(), 0.0)
+}
+
+/// 2000 points in the true frame, long along `elongated_axis()` (a skewed spread: the longer
+/// tail towards +axis), 0.3 across, 0.2 high.
+fn elongated_points() -> Vec<DVec3> {
+    let (u, v) = (elongated_axis(), DVec3::Z.cross(elongated_axis()));
+    let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+    (0..2000)
+        .map(|_| {
+            let along = 0.6 * (-rng.uniform().ln() - 1.0) + 0.3 * rng.normal();
+            along * u + 0.3 * rng.normal() * v + DVec3::Z * 0.2 * rng.normal()
+        })
+        .collect()
+}
+
+fn with_points(frames: &[(String, Camera)], pts: &[DVec3]) -> ColmapModel {
+    let mut model = ColmapModel::from_cameras(frames);
+    model.points = pts
+        .iter()
+        .enumerate()
+        .map(|(i, p)| ColmapPoint {
+            id: i as u64 + 1,
+            xyz: p.to_array(),
+            rgb: [0; 3],
+            error: 1.0,
+        })
+        .collect();
+    model
+}
+
+/// `nerf_from_world`: the inverse of the import's `world_from_nerf`.
+fn to_nerf(imp: &clipgrasp_data::ColmapImport, p: DVec3) -> DVec3 {
+    let w = imp.world_from_nerf;
+    let [x, y, z, s] = w.rotation_xyzw;
+    DQuat::from_xyzw(x, y, z, s).conjugate() * (p - DVec3::from(w.translation)) / w.scale
+}
+
+/// The scene box rule: per-axis 2-98 % range (nearest rank), the default margin on each side.
+fn box_of(pts: &[DVec3]) -> (DVec3, DVec3) {
+    let pick = |k: usize, q: f64| {
+        let mut v: Vec<f64> = pts.iter().map(|p| p[k]).collect();
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * q).round() as usize]
+    };
+    let lo = DVec3::new(pick(0, 0.02), pick(1, 0.02), pick(2, 0.02));
+    let hi = DVec3::new(pick(0, 0.98), pick(1, 0.98), pick(2, 0.98));
+    let m = (hi - lo) * ColmapImportConfig::default().aabb_points_margin;
+    (lo - m, hi + m)
+}
+
+#[test]
+fn yaw_puts_the_points_major_axis_along_x() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let truth = ring();
+    let sim = arbitrary();
+    let frames = to_model(&truth, &sim);
+    write_images(&dir.path().join("images"), &frames);
+    let pts: Vec<DVec3> = elongated_points().iter().map(|&p| sim.point(p)).collect();
+    let model = with_points(&frames, &pts);
+    let imp = import_colmap(
+        &model,
+        dir.path(),
+        &dir.path().join("images"),
+        &ColmapImportConfig::default(),
+    )
+    .expect("import");
+    assert!(imp.canonical_yaw_deg.is_some(), "{}", imp.yaw_note);
+    assert!(imp.yaw_note.contains("third moment"), "{}", imp.yaw_note);
+    // The true long axis, seen in the imported frame, is +X (its longer tail on +X's side).
+    let axis = to_nerf(&imp, sim.point(elongated_axis())) - to_nerf(&imp, sim.point(DVec3::ZERO));
+    let axis = axis.normalize();
+    assert!(
+        axis.dot(DVec3::X) > 2f64.to_radians().cos(),
+        "major axis {axis} ({})",
+        imp.yaw_note
+    );
+    // Still +Z up (the ring's mean up is the true +Z) and world_from_nerf maps back.
+    for (f, (_, model_cam)) in imp.frames.iter().zip(&frames) {
+        let o = f.camera.origin().as_dvec3();
+        assert!((o.z / 4.0 - 0.5).abs() < 1e-4, "elevation: {o}");
+        let back = imp.world_from_nerf.point(o);
+        assert!(
+            (back - model_cam.origin().as_dvec3()).length() < 1e-4,
+            "{back} vs {}",
+            model_cam.origin()
+        );
+    }
+    // The scene box is the box of the points turned into the imported frame.
+    assert_eq!(imp.box_points, pts.len());
+    let nerf: Vec<DVec3> = pts.iter().map(|&p| to_nerf(&imp, p)).collect();
+    let (lo, hi) = box_of(&nerf);
+    assert!(
+        (imp.scene_aabb.min.as_dvec3() - lo).abs().max_element() < 1e-4
+            && (imp.scene_aabb.max.as_dvec3() - hi).abs().max_element() < 1e-4,
+        "{:?} vs {lo}..{hi}",
+        imp.scene_aabb
+    );
+    let size = imp.scene_aabb.size();
+    assert!(size.x > 2.0 * size.y, "long along +X: {size}");
+
+    // The same scene given in its own (true) frame imports to the same cameras and box.
+    let own = with_points(&truth, &elongated_points());
+    let imp2 = import_colmap(
+        &own,
+        dir.path(),
+        &dir.path().join("images"),
+        &ColmapImportConfig::default(),
+    )
+    .expect("import");
+    for (a, b) in imp.frames.iter().zip(&imp2.frames) {
+        assert_same_camera(&a.camera, &b.camera, 1e-3);
+    }
+    assert!((imp.scene_aabb.min - imp2.scene_aabb.min).length() < 1e-3);
+    assert!((imp.scene_aabb.max - imp2.scene_aabb.max).length() < 1e-3);
+}
+
+#[test]
+fn yaw_is_left_alone_without_a_clear_axis_or_enough_points() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let sim = arbitrary();
+    let frames = to_model(&ring(), &sim);
+    write_images(&dir.path().join("images"), &frames);
+    let keep = ColmapImportConfig {
+        canonical_yaw: false,
+        ..Default::default()
+    };
+    let plain = import_colmap(
+        &ColmapModel::from_cameras(&frames),
+        dir.path(),
+        &dir.path().join("images"),
+        &keep,
+    )
+    .expect("import");
+    assert_eq!(plain.canonical_yaw_deg, None);
+    assert!(
+        plain.yaw_note.contains("canonical_yaw = false"),
+        "{}",
+        plain.yaw_note
+    );
+    let import = |pts: &[DVec3]| {
+        let m = with_points(&frames, pts);
+        import_colmap(
+            &m,
+            dir.path(),
+            &dir.path().join("images"),
+            &ColmapImportConfig::default(),
+        )
+        .expect("import")
+    };
+    let same_turn = |imp: &clipgrasp_data::ColmapImport| {
+        for (a, b) in imp.frames.iter().zip(&plain.frames) {
+            assert_same_camera(&a.camera, &b.camera, 1e-5);
+        }
+    };
+
+    // A disc: random points in groups of four turned by 90 degrees about the vertical
+    // (four-fold symmetric, so the horizontal spread is isotropic), 0.4 high.
+    let mut rng = Rng(7);
+    let disc: Vec<DVec3> = (0..150)
+        .flat_map(|_| {
+            let (r, a0, z) = (
+                rng.uniform().sqrt(),
+                rng.uniform() * 6.3,
+                0.4 * rng.uniform() - 0.2,
+            );
+            (0..4).map(move |k| {
+                let a = a0 + k as f64 * std::f64::consts::FRAC_PI_2;
+                DVec3::new(r * a.cos(), r * a.sin(), z)
+            })
+        })
+        .map(|p| sim.point(p))
+        .collect();
+    let imp = import(&disc);
+    assert_eq!(imp.canonical_yaw_deg, None, "{}", imp.yaw_note);
+    assert!(imp.yaw_note.contains("evenly"), "{}", imp.yaw_note);
+    same_turn(&imp);
+    assert_eq!(
+        imp.box_points,
+        disc.len(),
+        "the box still comes from the points"
+    );
+
+    // An elongated set, but too few points.
+    let few: Vec<DVec3> = elongated_points()
+        .into_iter()
+        .take(90)
+        .map(|p| sim.point(p))
+        .collect();
+    let imp = import(&few);
+    assert_eq!(imp.canonical_yaw_deg, None, "{}", imp.yaw_note);
+    assert!(imp.yaw_note.contains("100 needed"), "{}", imp.yaw_note);
+    same_turn(&imp);
+
+    // No points at all: today's behaviour.
+    let imp = import(&[]);
+    assert_eq!(imp.canonical_yaw_deg, None);
+    same_turn(&imp);
 }

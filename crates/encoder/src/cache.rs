@@ -48,6 +48,9 @@ pub struct FeatureIndex {
     pub format: String,
     /// The encoder's model id (a folder's canonical path or a hub id).
     pub model: String,
+    /// sha256 of its weights file (see `Clip::weights_sha256`; absent in older indexes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_sha256: Option<String>,
     /// `window`, `dense` or `oracle`.
     pub mode: String,
     /// The mode's settings ([`crate::WindowParams`], [`crate::DenseParams`] or the oracle's
@@ -381,6 +384,7 @@ mod tests {
         let index = FeatureIndex {
             format: FORMAT.into(),
             model: "m".into(),
+            model_sha256: None,
             mode: "window".into(),
             settings: serde_json::json!({"window": 40}),
             dim: 4,

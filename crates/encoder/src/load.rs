@@ -26,6 +26,10 @@ pub struct Clip {
     pub preprocess: Preprocess,
     /// The id or folder it was loaded from (recorded in caches).
     pub model_id: String,
+    /// sha256 of the weights file (`None` for an in-memory model): with `model_id` it keys
+    /// the feature cache, so that new weights in the same folder are not mistaken for the
+    /// old ones.
+    pub weights_sha256: Option<String>,
     /// Words of the training texts (`training_words.json`, models trained by
     /// `clipgrasp train-clip`); `None` for models without one (real CLIP). See
     /// [`crate::vocab::unknown_words_in`].
@@ -98,7 +102,11 @@ impl Clip {
             )));
         }
         let cfg = ClipConfig::from_file(&cfg_path)?;
-        let store = read_checkpoint(&weights_in(dir)?)?;
+        let weights = weights_in(dir)?;
+        let weights_sha256 = Some(crate::cache::sha256_hex(
+            &std::fs::read(&weights).map_err(crate::error::io_err(&weights))?,
+        ));
+        let store = read_checkpoint(&weights)?;
         let model = ClipModel::from_store(cfg, &store)?;
         let tokenizer = ClipTokenizer::from_model_dir(dir)?;
         if tokenizer.vocab_size() > model.text.vocab_size {
@@ -115,6 +123,7 @@ impl Clip {
             tokenizer,
             preprocess,
             model_id: model_id.to_string(),
+            weights_sha256,
             training_words,
         })
     }
@@ -127,6 +136,7 @@ impl Clip {
             tokenizer: ClipTokenizer::bundled()?,
             preprocess,
             model_id: model_id.to_string(),
+            weights_sha256: None,
             training_words: None,
         })
     }

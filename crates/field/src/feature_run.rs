@@ -36,6 +36,9 @@ pub struct FeatureRunConfig {
     pub features: PathBuf,
     /// Encoder model id or folder (text queries must be embedded with the same model).
     pub model: String,
+    /// sha256 of that model's weights when the features were encoded (absent in older runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_sha256: Option<String>,
     /// Encoder mode of the feature maps (`window`, `dense`, `oracle`).
     pub encoder_mode: String,
     /// Dimension of the CLIP features before compression.

@@ -321,6 +321,7 @@ fn feature_index_value(levels: bool) -> serde_json::Value {
     let index = clipgrasp_encoder::FeatureIndex {
         format: clipgrasp_encoder::FEATURE_FORMAT.into(),
         model: "models/clipgrasp-tiny".into(),
+        model_sha256: None,
         mode: "window".into(),
         settings: json!({"window": 40, "stride": 8, "scales": [1.0, 2.0]}),
         dim: 8,

@@ -201,6 +201,15 @@ pub struct GraspConfig {
     pub max_seed_points: usize,
     /// Approach directions sampled around each closing axis.
     pub approaches: usize,
+    /// Closing directions tilted from a contact's inward normal by half the friction cone,
+    /// tried besides the normal itself (and its horizontal part on side faces): 0 tries the
+    /// normal only.
+    pub closing_tilts: usize,
+    /// When fewer target points than `max_seed_points` arrive, the surface of the scene within
+    /// this distance of them (m) joins the target (see [`densify_target`]); 0 turns it off.
+    pub densify_radius: f64,
+    /// Lattice spacing of that surface (m).
+    pub densify_spacing: f64,
     /// Friction coefficient of the contacts (cone half-angle `atan(mu)`).
     pub friction: f64,
     /// Minimum object width between the contacts (m).
@@ -265,6 +274,9 @@ impl Default for GraspConfig {
             top_k: 5,
             max_seed_points: 400,
             approaches: 12,
+            closing_tilts: 4,
+            densify_radius: 0.01,
+            densify_spacing: 0.004,
             friction: 0.5,
             min_width: 0.004,
             opening_margin: 0.02,
@@ -485,8 +497,18 @@ fn candidates_from(
         return;
     }
     let a = -n1.normalize();
-    // March inside the solid along a until it is left: the far contact.
+    // March inside the solid along a until it is left: the far contact. A surface known to a
+    // voxel has noisy normals, and its chord along one of them may run into the table or
+    // past the hand's opening: the other closing directions (see `closing_directions`) give
+    // the same contact more chances; `push_pair` still checks both friction cones.
     let table = scene.table();
+    for (k, a) in closing_directions(&a, cfg).into_iter().enumerate() {
+        if k > 0 {
+            if let March::Exit(p2) = march_through(scene, table.as_ref(), p1, &a, cfg) {
+                push_pair(scene, p1, &p2, relevancy, cfg, out);
+            }
+        }
+    }
     match march_through(scene, table.as_ref(), p1, &a, cfg) {
         March::Exit(p2) => push_pair(scene, p1, &p2, relevancy, cfg, out),
         March::Table(depth) => {
@@ -512,6 +534,29 @@ fn candidates_from(
         }
         March::Nothing => {}
     }
+}
+
+/// The closing directions tried from one contact whose inward normal is `a` (unit): `a`
+/// itself first, then, for a side face (`a` within 45 degrees of horizontal), `a` made
+/// horizontal (an upright object is held across, and the approach from above stays free),
+/// then `cfg.closing_tilts` directions tilted from `a` by half the friction cone.
+fn closing_directions(a: &Vector3<f64>, cfg: &GraspConfig) -> Vec<Vector3<f64>> {
+    let mut dirs = vec![*a];
+    let flat = Vector3::new(a.x, a.y, 0.0);
+    if a.z.abs() < std::f64::consts::FRAC_1_SQRT_2 && flat.norm() > 1e-6 {
+        let flat = flat.normalize();
+        if flat.dot(a) < 1.0 - 1e-6 {
+            dirs.push(flat);
+        }
+    }
+    let tilt = 0.5 * cfg.friction.atan();
+    let (u, v) = perpendicular_basis(a);
+    for i in 0..cfg.closing_tilts {
+        let th = i as f64 / cfg.closing_tilts as f64 * std::f64::consts::TAU;
+        let off = u * th.cos() + v * th.sin();
+        dirs.push((a * tilt.cos() + off * tilt.sin()).normalize());
+    }
+    dirs
 }
 
 /// Two unit vectors perpendicular to the unit vector `a` and to each other.
@@ -701,6 +746,13 @@ pub fn plan_grasps(
     if target.is_empty() {
         return Err(GraspError::NoTargetPoints);
     }
+    let dense;
+    let target = if target.len() < cfg.max_seed_points && cfg.densify_radius > 0.0 {
+        dense = densify_target(scene, target, cfg);
+        &dense[..]
+    } else {
+        target
+    };
     let (rmin, rmax) = target
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| {
@@ -892,10 +944,233 @@ pub fn plan_grasps(
     Ok(grasps)
 }
 
+/// `target` plus the surface points of `scene` (occupied, with a free neighbour one
+/// `cfg.densify_spacing` away) on a lattice of that spacing within `cfg.densify_radius` of a
+/// target point, each with the relevancy of its nearest target point. (Keeping the lattice
+/// inside the target's bounding box instead lost one part grasp of 12 and the red mug on one
+/// of three captured fields: `clipgrasp bench grasp`, docs/BENCHMARKS.md.) A grounding sampled
+/// sparsely (a few dozen points) then seeds contact pairs all over its surface.
+pub fn densify_target(
+    scene: &dyn SceneGeometry,
+    target: &[TargetPoint],
+    cfg: &GraspConfig,
+) -> Vec<TargetPoint> {
+    let (h, r) = (cfg.densify_spacing, cfg.densify_radius);
+    let usable = |v: f64| v.is_finite() && v > 0.0;
+    if target.is_empty() || !usable(h) || !usable(r) {
+        return target.to_vec();
+    }
+    let (mut lo, mut hi) = (target[0].position, target[0].position);
+    for t in target {
+        for k in 0..3 {
+            lo[k] = lo[k].min(t.position[k] - r);
+            hi[k] = hi[k].max(t.position[k] + r);
+        }
+    }
+    let n: [usize; 3] = std::array::from_fn(|k| ((hi[k] - lo[k]) / h).floor() as usize + 1);
+    // Guard against a target spread over metres: at most about 2 million lattice points.
+    if n.iter().map(|&v| v as f64).product::<f64>() > 2.0e6 {
+        return target.to_vec();
+    }
+    let table = scene.table();
+    let solid = |p: &Point3<f64>| object_solid(scene, table.as_ref(), cfg.table_clearance, p);
+    let steps = [
+        Vector3::x() * h,
+        -Vector3::x() * h,
+        Vector3::y() * h,
+        -Vector3::y() * h,
+        Vector3::z() * h,
+        -Vector3::z() * h,
+    ];
+    let r2 = r * r;
+    let added: Vec<TargetPoint> = (0..n[0])
+        .into_par_iter()
+        .flat_map_iter(|i| {
+            let mut out = Vec::new();
+            for j in 0..n[1] {
+                for k in 0..n[2] {
+                    let p = lo + Vector3::new(i as f64, j as f64, k as f64) * h;
+                    let nearest = target
+                        .iter()
+                        .map(|t| ((t.position - p).norm_squared(), t.relevancy))
+                        .min_by(|a, b| a.0.total_cmp(&b.0));
+                    let Some((d2, relevancy)) = nearest else {
+                        continue;
+                    };
+                    if d2 > r2 || !solid(&p) || steps.iter().all(|s| solid(&(p + s))) {
+                        continue;
+                    }
+                    out.push(TargetPoint {
+                        position: p,
+                        relevancy,
+                    });
+                }
+            }
+            out
+        })
+        .collect();
+    let mut all = target.to_vec();
+    all.extend(added);
+    all
+}
+
+/// Half side of the cube around a grasp that [`held_object_bounds`] searches (m): the hand
+/// holds nothing wider than its 8 cm opening, and objects on a table are seldom taller.
+pub const HELD_OBJECT_REACH: f64 = 0.12;
+
+/// Bounds (world, min/max) of the solid the grasp `g` holds: the occupancy (table excluded)
+/// connected to its contacts on a lattice of `spacing` (6-neighbour flood fill), within
+/// [`HELD_OBJECT_REACH`] of the grasp centre. A grounding that covers a small patch of an
+/// object still lifts the whole object. `None` when no lattice point next to a contact is
+/// solid.
+pub fn held_object_bounds(
+    scene: &dyn SceneGeometry,
+    g: &Grasp,
+    spacing: f64,
+    table_clearance: f64,
+) -> Option<(Point3<f64>, Point3<f64>)> {
+    if !(spacing > 0.0 && spacing.is_finite()) {
+        return None;
+    }
+    let table = scene.table();
+    let centre = g.world_from_tcp.translation.vector;
+    let n = (HELD_OBJECT_REACH / spacing).ceil() as i64;
+    let side = (2 * n + 1) as usize;
+    let at = |i: i64, j: i64, k: i64| {
+        Point3::from(centre + Vector3::new(i as f64, j as f64, k as f64) * spacing)
+    };
+    let index = |i: i64, j: i64, k: i64| {
+        ((i + n) as usize * side + (j + n) as usize) * side + (k + n) as usize
+    };
+    let mut seen = vec![false; side * side * side];
+    let mut stack = Vec::new();
+    // Seeds: the solid lattice points within one step of each contact.
+    for c in &g.contacts {
+        let rel = (c.coords - centre) / spacing;
+        for di in -1..=1 {
+            for dj in -1..=1 {
+                for dk in -1..=1 {
+                    let (i, j, k) = (
+                        rel.x.round() as i64 + di,
+                        rel.y.round() as i64 + dj,
+                        rel.z.round() as i64 + dk,
+                    );
+                    if [i, j, k].iter().any(|v| v.abs() > n) || seen[index(i, j, k)] {
+                        continue;
+                    }
+                    if object_solid(scene, table.as_ref(), table_clearance, &at(i, j, k)) {
+                        seen[index(i, j, k)] = true;
+                        stack.push((i, j, k));
+                    }
+                }
+            }
+        }
+    }
+    if stack.is_empty() {
+        return None;
+    }
+    let (mut lo, mut hi) = ([n; 3], [-n; 3]);
+    while let Some((i, j, k)) = stack.pop() {
+        for (v, q) in [i, j, k].into_iter().enumerate() {
+            lo[v] = lo[v].min(q);
+            hi[v] = hi[v].max(q);
+        }
+        for (di, dj, dk) in [
+            (1, 0, 0),
+            (-1, 0, 0),
+            (0, 1, 0),
+            (0, -1, 0),
+            (0, 0, 1),
+            (0, 0, -1),
+        ] {
+            let (a, b, c) = (i + di, j + dj, k + dk);
+            if [a, b, c].iter().any(|v| v.abs() > n) || seen[index(a, b, c)] {
+                continue;
+            }
+            seen[index(a, b, c)] = true;
+            if object_solid(scene, table.as_ref(), table_clearance, &at(a, b, c)) {
+                stack.push((a, b, c));
+            }
+        }
+    }
+    Some((at(lo[0], lo[1], lo[2]), at(hi[0], hi[1], hi[2])))
+}
+
 /// Largest absolute joint difference.
 pub fn joint_distance(a: &Joints, b: &Joints) -> f64 {
     a.iter()
         .zip(b)
         .map(|(x, y)| (x - y).abs())
         .fold(0.0, f64::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Solid below z = 0, nothing else.
+    struct HalfSpace;
+    impl SceneGeometry for HalfSpace {
+        fn occupied(&self, p: &Point3<f64>) -> bool {
+            p.z < 0.0
+        }
+        fn surface_normal(&self, _p: &Point3<f64>) -> Option<Vector3<f64>> {
+            Some(Vector3::z())
+        }
+    }
+
+    #[test]
+    fn densify_adds_the_surface_layer_within_the_radius() {
+        let cfg = |r: f64| GraspConfig {
+            densify_radius: r,
+            densify_spacing: 0.004,
+            ..GraspConfig::default()
+        };
+        let target = [TargetPoint {
+            position: Point3::origin(),
+            relevancy: 0.7,
+        }];
+        // Lattice from -9 mm in steps of 4 mm: -9, -5, -1, 3, 7 mm per axis. Solid with a free
+        // neighbour: the layer z = -1 mm. Within 9 mm of the origin there: x^2 + y^2 <= 80
+        // mm^2 with x, y in {-5, -1, 3, 7} (not -9: 81 + 1 > 81), all 16 pairs but (7, 7): 15.
+        let d = densify_target(&HalfSpace, &target, &cfg(0.009));
+        assert_eq!(d.len(), 1 + 15);
+        for t in &d[1..] {
+            assert!((t.position.z + 0.001).abs() < 1e-12, "{:?}", t.position);
+            assert_eq!(t.relevancy, 0.7);
+        }
+        // Turned off: the target alone.
+        assert_eq!(densify_target(&HalfSpace, &target, &cfg(0.0)).len(), 1);
+    }
+
+    #[test]
+    fn closing_directions_are_the_normal_its_horizontal_part_and_tilts() {
+        let cfg = GraspConfig::default();
+        let tilt = 0.5 * cfg.friction.atan();
+        // A side face whose inward normal points 30 deg below the horizontal, along +x.
+        let a = Vector3::new(30f64.to_radians().cos(), 0.0, -30f64.to_radians().sin());
+        let d = closing_directions(&a, &cfg);
+        assert_eq!(d.len(), 2 + cfg.closing_tilts);
+        assert!((d[0] - a).norm() < 1e-12);
+        assert!((d[1] - Vector3::x()).norm() < 1e-12, "{:?}", d[1]);
+        for t in &d[2..] {
+            assert!((t.norm() - 1.0).abs() < 1e-12);
+            assert!((t.dot(&a).acos() - tilt).abs() < 1e-9);
+        }
+        // A top face (normal straight down): no horizontal part, the tilts only.
+        let down = -Vector3::z();
+        assert_eq!(closing_directions(&down, &cfg).len(), 1 + cfg.closing_tilts);
+        // Already horizontal: not repeated.
+        assert_eq!(
+            closing_directions(
+                &Vector3::y(),
+                &GraspConfig {
+                    closing_tilts: 0,
+                    ..cfg.clone()
+                }
+            )
+            .len(),
+            1
+        );
+    }
 }

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::field_scene::FieldGeometryConfig;
 use crate::frames::Calibration;
-use crate::grasp::{plan_grasps, Grasp, GraspConfig, GraspError, HandModel};
+use crate::grasp::{held_object_bounds, plan_grasps, Grasp, GraspConfig, GraspError, HandModel};
 use crate::motion::{plan_motion, Motion, MotionConfig, MotionError};
 use crate::panda::Q_READY;
 use crate::scene::{SceneGeometry, TargetPoint};
@@ -55,6 +55,9 @@ pub enum PickError {
     },
 }
 
+/// Lattice spacing of the held object's flood fill (m, see [`held_object_bounds`]).
+const HELD_OBJECT_SPACING: f64 = 0.004;
+
 /// Plan the pick of `target` (world frame) in `scene`, robot placed by `calib`.
 pub fn plan_pick(
     scene: &dyn SceneGeometry,
@@ -78,11 +81,19 @@ pub fn plan_pick(
     let mut skipped = Vec::new();
     let mut first_err = None;
     for (i, g) in grasps.iter().enumerate() {
-        // The region's box always holds the contacts.
-        let b = (
+        // The region's box always holds the contacts, and the solid connected to them (the
+        // whole object, when the grounding covers a patch of it).
+        let (mut blo, mut bhi) = (
             lo.inf(&g.contacts[0]).inf(&g.contacts[1]),
             hi.sup(&g.contacts[0]).sup(&g.contacts[1]),
         );
+        if let Some((olo, ohi)) =
+            held_object_bounds(scene, g, HELD_OBJECT_SPACING, cfg.grasp.table_clearance)
+        {
+            blo = blo.inf(&olo);
+            bhi = bhi.sup(&ohi);
+        }
+        let b = (blo, bhi);
         match plan_motion(
             scene,
             g,

@@ -189,11 +189,13 @@ fn antipodal_score_of_a_wedge_is_hand_computed() {
             })
         })
         .collect();
+    // Closing along the contact normal only (no tilted closing directions) first.
     let cfg = GraspConfig {
         arm: ArmModel {
             capsules: vec![],
             ..ArmModel::default()
         },
+        closing_tilts: 0,
         ..GraspConfig::default()
     };
     let grasps = plan_grasps(
@@ -231,6 +233,32 @@ fn antipodal_score_of_a_wedge_is_hand_computed() {
         "{:?}",
         r.map(|g| g.len())
     );
+    // With the closing directions tilted by half the cone (13.28 deg), the one tilted toward
+    // the far normal in the wedge's plane grips it: the near contact is 13.28 deg off the
+    // axis, the far one 30 - 13.28 = 16.72 deg, quality 1 - 16.72 / 26.57 = 0.3707. The
+    // tilts out of that plane are 32.6 deg off the far normal, beyond the cone.
+    let tilted = GraspConfig {
+        closing_tilts: 4,
+        ..cfg.clone()
+    };
+    let grasps = plan_grasps(
+        &steep,
+        &target,
+        &calib().world_from_base,
+        &HandModel::default(),
+        &tilted,
+    )
+    .expect("grasps on the steep wedge with tilted closing directions");
+    let cone = 0.5f64.atan();
+    let want = 1.0 - (30f64.to_radians() - 0.5 * cone) / cone;
+    assert!((want - 0.3707).abs() < 1e-3, "{want}");
+    for g in &grasps {
+        assert!(
+            (g.antipodal - want).abs() < 1e-9,
+            "{} vs {want}",
+            g.antipodal
+        );
+    }
 }
 
 #[test]

@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use clipgrasp_core::glam::Vec3;
 use clipgrasp_core::{write_atomic, write_json_atomic, Camera, Progress};
-use clipgrasp_encoder::{DenseParams, RegionParams, WindowParams};
+use clipgrasp_encoder::{DenseParams, FeatureIndex, RegionParams, WindowParams};
 use clipgrasp_field::{Opacity, RenderedView};
 use clipgrasp_grasp::nalgebra::Point3;
 use clipgrasp_grasp::{score_plan, Calibration, GraspCheck, PickConfig, PickPlanFile};
@@ -24,7 +24,7 @@ use clipgrasp_synth::{read_scene, view_camera, SceneGt, SynthConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::encode::{EncodeMode, EncodeOptions, Proposer};
-use crate::error::{create_dir, invalid, Result};
+use crate::error::{create_dir, invalid, PipelineError, Result};
 use crate::train::{Budget, FeatureOptions, RgbOptions};
 
 /// Settings of the demo.
@@ -358,6 +358,24 @@ pub struct BuiltRun {
     pub run: PathBuf,
 }
 
+/// The files of a run's feature field and its cached surface clouds (the radiance field's stay).
+fn remove_feature_field(run_dir: &Path) -> Result<()> {
+    let entries = std::fs::read_dir(run_dir).map_err(|cause| PipelineError::Read {
+        path: run_dir.to_path_buf(),
+        cause,
+    })?;
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if name.starts_with("feature") || name.starts_with("surface_") {
+            std::fs::remove_file(e.path()).map_err(|cause| PipelineError::Remove {
+                path: e.path(),
+                cause,
+            })?;
+        }
+    }
+    Ok(())
+}
+
 /// The demo's first four stages in `a.out`: the scene, the encoding, the radiance field and the
 /// feature field, each reused when its output is already there (so a second call costs
 /// seconds). Shared by the demo and `clipgrasp bench grasp`.
@@ -456,6 +474,20 @@ pub(crate) fn build_run(a: &DemoOptions, st: &mut Stages) -> Result<BuiltRun> {
         "training the feature field ({} steps)",
         a.feature_steps
     ));
+    let model_sha256 = FeatureIndex::read(&features)?.model_sha256;
+    match clipgrasp_field::open_feature(&run_dir) {
+        // Trained on features of other weights (a newer bundled model, another --model in
+        // the same folder): trained again, from scratch.
+        Ok(f) if f.config.model_sha256 != model_sha256 => {
+            progress.log(&format!(
+                "the feature field in {} was trained on features of other model weights: \
+                 training it again",
+                run_dir.display()
+            ));
+            remove_feature_field(&run_dir)?;
+        }
+        _ => {}
+    }
     if clipgrasp_field::open_feature(&run_dir).is_err() {
         crate::train::train_feature(
             &FeatureOptions {

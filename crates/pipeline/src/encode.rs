@@ -212,12 +212,18 @@ pub fn encode(o: &EncodeOptions, progress: &dyn Progress) -> Result<EncodeOutcom
     let clip = Clip::load(&o.model)?;
     create_dir(&o.out)?;
 
+    // The cache key names the weights too: new weights in the same folder (a newer bundled
+    // model written into a demo's folder) are encoded again.
+    let model_key = match &clip.weights_sha256 {
+        Some(h) => format!("{}@{h}", clip.model_id),
+        None => clip.model_id.clone(),
+    };
     // Hash every frame first: the progress bar counts only the work left.
     let mut todo = Vec::new();
     let mut index_frames = Vec::new();
     for (fp, p) in &frames {
         let sha = sha256_hex(&read(p)?);
-        let name = cache_file_name(&sha, &clip.model_id, o.mode.name(), &settings_s);
+        let name = cache_file_name(&sha, &model_key, o.mode.name(), &settings_s);
         let dst = o.out.join(&name);
         let done = dst.is_file()
             && load_feature_map(&dst)
@@ -303,6 +309,7 @@ pub fn encode(o: &EncodeOptions, progress: &dyn Progress) -> Result<EncodeOutcom
     let index = FeatureIndex {
         format: FEATURE_FORMAT.into(),
         model: clip.model_id.clone(),
+        model_sha256: clip.weights_sha256.clone(),
         mode: o.mode.name().into(),
         settings,
         dim: clip.model.dim(),
@@ -415,6 +422,7 @@ fn encode_oracle(o: &EncodeOptions, progress: &dyn Progress) -> Result<EncodeOut
     let index = FeatureIndex {
         format: FEATURE_FORMAT.into(),
         model: model_id,
+        model_sha256: clip.weights_sha256.clone(),
         mode: "oracle".into(),
         settings,
         dim,

@@ -52,6 +52,12 @@ pub enum PipelineError {
         path: PathBuf,
         cause: std::io::Error,
     },
+    /// A stale file that could not be removed.
+    #[error("cannot remove {}: {cause}", path.display())]
+    Remove {
+        path: PathBuf,
+        cause: std::io::Error,
+    },
     /// A folder that could not be created.
     #[error("cannot create {}: {cause}", path.display())]
     CreateDir {

@@ -56,6 +56,13 @@ pub struct ImportRecord {
     pub centre: CentreSource,
     /// Fraction of cameras whose up agrees with +Z within 60 degrees after the import.
     pub up_agreement: f64,
+    /// The turn about +Z (degrees) that put the 3D points' major horizontal axis along +X
+    /// (`None`: not normalised, `canonical_yaw = false`, or no clear axis).
+    #[serde(default)]
+    pub canonical_yaw_deg: Option<f64>,
+    /// How the turn about +Z was chosen, or why it was left alone.
+    #[serde(default)]
+    pub yaw_note: String,
     /// 3D points the scene box came from (0: a cube from the camera distance).
     pub box_points: usize,
     /// The scene box in the dataset's frame.
@@ -211,6 +218,8 @@ pub fn import_colmap_model(
         skipped: imported.skipped.clone(),
         centre: imported.centre,
         up_agreement: imported.up_agreement,
+        canonical_yaw_deg: imported.canonical_yaw_deg,
+        yaw_note: imported.yaw_note.clone(),
         box_points: imported.box_points,
         scene_aabb: [aabb.min.to_array(), aabb.max.to_array()],
         world_from_nerf: imported.world_from_nerf,

@@ -435,6 +435,19 @@ pub fn train_feature(o: &FeatureOptions, progress: &dyn Progress) -> Result<Trai
                 p.clip_dim
             ));
         }
+        if let (Some(was), Some(now)) = (&p.model_sha256, &index.model_sha256) {
+            if was != now {
+                return Err(invalid!(
+                    "{}: encoded with other weights of {} (sha256 {}) than the feature field in {} \
+                     was trained on ({}); train it into a new --out",
+                    o.features.display(),
+                    index.model,
+                    &now[..12.min(now.len())],
+                    o.out.display(),
+                    &was[..12.min(was.len())]
+                ));
+            }
+        }
     }
 
     // The radiance field must have been trained on these images.
@@ -605,6 +618,7 @@ pub fn train_feature(o: &FeatureOptions, progress: &dyn Progress) -> Result<Trai
         data: data.clone(),
         features: absolute(&o.features)?,
         model: index.model.clone(),
+        model_sha256: index.model_sha256.clone(),
         encoder_mode: index.mode.clone(),
         clip_dim: dim,
         image_sha256: shas,

@@ -85,7 +85,12 @@ fn demo_runs_every_stage_then_reuses_them() {
         serde_json::from_slice(&std::fs::read(o.out.join("demo.json")).expect("demo.json"))
             .expect("a DemoSummary");
     assert_eq!(&back, s);
-    let grasp = s.grasp.as_ref().expect("a grasp for the object query");
+    let grasp = s.grasp.as_ref().unwrap_or_else(|| {
+        panic!(
+            "a grasp for the object query {:?}: {:?}",
+            s.queries[0].query.text, s.grasp_error
+        )
+    });
     let plan = PickPlanFile::load(&grasp.file).expect("grasp.json");
     assert_eq!(plan.query, s.queries[0].query.text);
     assert!(

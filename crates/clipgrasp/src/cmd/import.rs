@@ -118,5 +118,6 @@ pub fn run(cmd: ImportCommand) -> anyhow::Result<()> {
         r.world_from_nerf.scale,
         o.calibration.display()
     );
+    println!("turn about +Z: {}", r.yaw_note);
     Ok(())
 }
