@@ -6,8 +6,8 @@ use std::path::Path;
 
 use clipgrasp_core::{Camera, Distortion};
 use clipgrasp_data::{
-    import_colmap, load_transforms, nerfstudio_transforms, CentreSource, ColmapImportConfig,
-    ColmapModel, ColmapPoint, ModelFormat,
+    import_colmap, load_transforms, nerfstudio_transforms, CentreSource, ColmapImport,
+    ColmapImportConfig, ColmapModel, ColmapPoint, ModelFormat,
 };
 use glam::{DMat3, DQuat, DVec3, Mat4, Vec3};
 
@@ -116,6 +116,17 @@ fn assert_same_camera(a: &Camera, b: &Camera, tol: f32) {
     );
 }
 
+/// `import_colmap` of `model` with the images in `<dir>/images` and the default settings.
+fn import_default(model: &ColmapModel, dir: &Path) -> ColmapImport {
+    import_colmap(
+        model,
+        dir,
+        &dir.join("images"),
+        &ColmapImportConfig::default(),
+    )
+    .expect("import")
+}
+
 #[test]
 fn text_and_binary_round_trip_and_agree() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -210,13 +221,7 @@ fn import_normalises_an_arbitrary_frame_and_maps_back() {
         .write_text(&dir.path().join("sparse_txt"))
         .expect("text");
     let (mt, _) = ColmapModel::read(&dir.path().join("sparse_txt")).expect("read");
-    let it = import_colmap(
-        &mt,
-        dir.path(),
-        &dir.path().join("images"),
-        &ColmapImportConfig::default(),
-    )
-    .expect("import");
+    let it = import_default(&mt, dir.path());
     for (a, b) in it.frames.iter().zip(&imp.frames) {
         assert_same_camera(&a.camera, &b.camera, 1e-5);
     }
@@ -256,13 +261,7 @@ fn points_bound_the_scene_box() {
             error: 1.0,
         });
     }
-    let imp = import_colmap(
-        &model,
-        dir.path(),
-        &dir.path().join("images"),
-        &ColmapImportConfig::default(),
-    )
-    .expect("import");
+    let imp = import_default(&model, dir.path());
     assert_eq!(imp.box_points, 242);
     let size = imp.scene_aabb.size();
     // 2-98 % range (the outliers cut off) plus half of it on each side: about 2 x 1.2 x 0.8.
@@ -485,13 +484,7 @@ fn yaw_puts_the_points_major_axis_along_x() {
     write_images(&dir.path().join("images"), &frames);
     let pts: Vec<DVec3> = elongated_points().iter().map(|&p| sim.point(p)).collect();
     let model = with_points(&frames, &pts);
-    let imp = import_colmap(
-        &model,
-        dir.path(),
-        &dir.path().join("images"),
-        &ColmapImportConfig::default(),
-    )
-    .expect("import");
+    let imp = import_default(&model, dir.path());
     assert!(imp.canonical_yaw_deg.is_some(), "{}", imp.yaw_note);
     assert!(imp.yaw_note.contains("third moment"), "{}", imp.yaw_note);
     // The true long axis, seen in the imported frame, is +X (its longer tail on +X's side).
@@ -528,13 +521,7 @@ fn yaw_puts_the_points_major_axis_along_x() {
 
     // The same scene given in its own (true) frame imports to the same cameras and box.
     let own = with_points(&truth, &elongated_points());
-    let imp2 = import_colmap(
-        &own,
-        dir.path(),
-        &dir.path().join("images"),
-        &ColmapImportConfig::default(),
-    )
-    .expect("import");
+    let imp2 = import_default(&own, dir.path());
     for (a, b) in imp.frames.iter().zip(&imp2.frames) {
         assert_same_camera(&a.camera, &b.camera, 1e-3);
     }
@@ -567,13 +554,7 @@ fn yaw_is_left_alone_without_a_clear_axis_or_enough_points() {
     );
     let import = |pts: &[DVec3]| {
         let m = with_points(&frames, pts);
-        import_colmap(
-            &m,
-            dir.path(),
-            &dir.path().join("images"),
-            &ColmapImportConfig::default(),
-        )
-        .expect("import")
+        import_default(&m, dir.path())
     };
     let same_turn = |imp: &clipgrasp_data::ColmapImport| {
         for (a, b) in imp.frames.iter().zip(&plain.frames) {

@@ -24,7 +24,6 @@ use std::path::{Path, PathBuf};
 use half::f16;
 use safetensors::tensor::{Dtype, TensorView};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
 use crate::error::{io_err, EncoderError, Result};
 use crate::features::{FeatureMap, RegionFeatures};
@@ -32,11 +31,7 @@ use crate::features::{FeatureMap, RegionFeatures};
 /// Format tag written in the metadata.
 pub const FORMAT: &str = "clipgrasp-features-v1";
 
-/// Hex sha256 of bytes.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    let d = Sha256::digest(bytes);
-    d.iter().map(|b| format!("{b:02x}")).collect()
-}
+pub use crate::hash::sha256_hex;
 
 /// Name of a feature folder's index.
 pub const INDEX_FILE: &str = "index.json";

@@ -24,6 +24,7 @@ mod config;
 mod error;
 mod features;
 mod fused;
+mod hash;
 mod heatmap;
 mod load;
 mod model;

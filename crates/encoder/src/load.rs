@@ -103,14 +103,9 @@ impl Clip {
         }
         let cfg = ClipConfig::from_file(&cfg_path)?;
         let weights = weights_in(dir)?;
-        let weights_sha256 = Some({
-            use sha2::Digest;
-            let bytes = std::fs::read(&weights).map_err(crate::error::io_err(&weights))?;
-            sha2::Sha256::digest(&bytes)
-                .iter()
-                .map(|b| format!("{b:02x}"))
-                .collect::<String>()
-        });
+        let weights_sha256 = Some(crate::hash::sha256_hex(
+            &std::fs::read(&weights).map_err(crate::error::io_err(&weights))?,
+        ));
         let store = read_checkpoint(&weights)?;
         let model = ClipModel::from_store(cfg, &store)?;
         let tokenizer = ClipTokenizer::from_model_dir(dir)?;
