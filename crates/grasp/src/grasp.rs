@@ -210,6 +210,13 @@ pub struct GraspConfig {
     pub densify_radius: f64,
     /// Lattice spacing of that surface (m).
     pub densify_spacing: f64,
+    /// When the target yields no feasible grasp, the surface within this distance of it (m)
+    /// joins the target and planning runs once more (0: off). A grounding that covers only
+    /// the top of a low object (a banana, a toy airplane lying on the table: contact pairs
+    /// across its top and the table, or across a wing) then also seeds pairs on its sides;
+    /// the added points carry the relevancy of their nearest target point, so grasps near
+    /// the grounding still rank first. [`plan_grasps_widened`] says when it was used.
+    pub widen_radius: f64,
     /// Friction coefficient of the contacts (cone half-angle `atan(mu)`).
     pub friction: f64,
     /// Minimum object width between the contacts (m).
@@ -277,6 +284,7 @@ impl Default for GraspConfig {
             closing_tilts: 4,
             densify_radius: 0.01,
             densify_spacing: 0.004,
+            widen_radius: 0.05,
             friction: 0.5,
             min_width: 0.004,
             opening_margin: 0.02,
@@ -743,16 +751,52 @@ pub fn plan_grasps(
     hand: &HandModel,
     cfg: &GraspConfig,
 ) -> Result<Vec<Grasp>, GraspError> {
+    plan_grasps_widened(scene, target, world_from_base, hand, cfg).map(|(g, _)| g)
+}
+
+/// [`plan_grasps`], also saying whether the target had to be widened by
+/// [`GraspConfig::widen_radius`] (the error is the one of the target as given).
+pub fn plan_grasps_widened(
+    scene: &dyn SceneGeometry,
+    target: &[TargetPoint],
+    world_from_base: &Isometry3<f64>,
+    hand: &HandModel,
+    cfg: &GraspConfig,
+) -> Result<(Vec<Grasp>, bool), GraspError> {
     if target.is_empty() {
         return Err(GraspError::NoTargetPoints);
     }
     let dense;
     let target = if target.len() < cfg.max_seed_points && cfg.densify_radius > 0.0 {
-        dense = densify_target(scene, target, cfg);
+        dense = densify_target(scene, target, cfg, cfg.densify_radius);
         &dense[..]
     } else {
         target
     };
+    let first = match plan_on(scene, target, world_from_base, hand, cfg) {
+        Ok(g) => return Ok((g, false)),
+        Err(e) => e,
+    };
+    if !(cfg.widen_radius > cfg.densify_radius && cfg.widen_radius.is_finite()) {
+        return Err(first);
+    }
+    let wide = densify_target(scene, target, cfg, cfg.widen_radius);
+    if wide.len() == target.len() {
+        return Err(first);
+    }
+    plan_on(scene, &wide, world_from_base, hand, cfg)
+        .map(|g| (g, true))
+        .map_err(|_| first)
+}
+
+/// The planner proper on a target already densified.
+fn plan_on(
+    scene: &dyn SceneGeometry,
+    target: &[TargetPoint],
+    world_from_base: &Isometry3<f64>,
+    hand: &HandModel,
+    cfg: &GraspConfig,
+) -> Result<Vec<Grasp>, GraspError> {
     let (rmin, rmax) = target
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| {
@@ -945,7 +989,7 @@ pub fn plan_grasps(
 }
 
 /// `target` plus the surface points of `scene` (occupied, with a free neighbour one
-/// `cfg.densify_spacing` away) on a lattice of that spacing within `cfg.densify_radius` of a
+/// `cfg.densify_spacing` away) on a lattice of that spacing within `radius` of a
 /// target point, each with the relevancy of its nearest target point. (Keeping the lattice
 /// inside the target's bounding box instead lost one part grasp of 12 and the red mug on one
 /// of three captured fields: `clipgrasp bench grasp`, docs/BENCHMARKS.md.) A grounding sampled
@@ -954,8 +998,9 @@ pub fn densify_target(
     scene: &dyn SceneGeometry,
     target: &[TargetPoint],
     cfg: &GraspConfig,
+    radius: f64,
 ) -> Vec<TargetPoint> {
-    let (h, r) = (cfg.densify_spacing, cfg.densify_radius);
+    let (h, r) = (cfg.densify_spacing, radius);
     let usable = |v: f64| v.is_finite() && v > 0.0;
     if target.is_empty() || !usable(h) || !usable(r) {
         return target.to_vec();
@@ -990,6 +1035,10 @@ pub fn densify_target(
             for j in 0..n[1] {
                 for k in 0..n[2] {
                     let p = lo + Vector3::new(i as f64, j as f64, k as f64) * h;
+                    // The cheap test first: most lattice points are empty space.
+                    if !solid(&p) {
+                        continue;
+                    }
                     let nearest = target
                         .iter()
                         .map(|t| ((t.position - p).norm_squared(), t.relevancy))
@@ -997,7 +1046,7 @@ pub fn densify_target(
                     let Some((d2, relevancy)) = nearest else {
                         continue;
                     };
-                    if d2 > r2 || !solid(&p) || steps.iter().all(|s| solid(&(p + s))) {
+                    if d2 > r2 || steps.iter().all(|s| solid(&(p + s))) {
                         continue;
                     }
                     out.push(TargetPoint {
@@ -1121,8 +1170,7 @@ mod tests {
 
     #[test]
     fn densify_adds_the_surface_layer_within_the_radius() {
-        let cfg = |r: f64| GraspConfig {
-            densify_radius: r,
+        let cfg = GraspConfig {
             densify_spacing: 0.004,
             ..GraspConfig::default()
         };
@@ -1133,14 +1181,14 @@ mod tests {
         // Lattice from -9 mm in steps of 4 mm: -9, -5, -1, 3, 7 mm per axis. Solid with a free
         // neighbour: the layer z = -1 mm. Within 9 mm of the origin there: x^2 + y^2 <= 80
         // mm^2 with x, y in {-5, -1, 3, 7} (not -9: 81 + 1 > 81), all 16 pairs but (7, 7): 15.
-        let d = densify_target(&HalfSpace, &target, &cfg(0.009));
+        let d = densify_target(&HalfSpace, &target, &cfg, 0.009);
         assert_eq!(d.len(), 1 + 15);
         for t in &d[1..] {
             assert!((t.position.z + 0.001).abs() < 1e-12, "{:?}", t.position);
             assert_eq!(t.relevancy, 0.7);
         }
         // Turned off: the target alone.
-        assert_eq!(densify_target(&HalfSpace, &target, &cfg(0.0)).len(), 1);
+        assert_eq!(densify_target(&HalfSpace, &target, &cfg, 0.0).len(), 1);
     }
 
     #[test]

@@ -52,8 +52,8 @@ pub use field_scene::{
 pub use frames::{Calibration, FrameError, Similarity, SimilarityJson};
 pub use grasp::{
     approach_opening, contact_patch, densify_target, hand_collides, held_object_bounds,
-    joint_distance, plan_grasps, Grasp, GraspConfig, GraspError, HandBox, HandModel, HandSamples,
-    MAX_OPENING,
+    joint_distance, plan_grasps, plan_grasps_widened, Grasp, GraspConfig, GraspError, HandBox,
+    HandModel, HandSamples, MAX_OPENING,
 };
 pub use handeye::{
     load_pairs, pairs_from_json_value, rigid_from_json, solve_hand_eye, HandEye, HandEyeError,

@@ -6,7 +6,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::field_scene::FieldGeometryConfig;
 use crate::frames::Calibration;
-use crate::grasp::{held_object_bounds, plan_grasps, Grasp, GraspConfig, GraspError, HandModel};
+use crate::grasp::{
+    held_object_bounds, plan_grasps_widened, Grasp, GraspConfig, GraspError, HandModel,
+};
 use crate::motion::{plan_motion, Motion, MotionConfig, MotionError};
 use crate::panda::Q_READY;
 use crate::scene::{SceneGeometry, TargetPoint};
@@ -37,6 +39,9 @@ pub struct PickPlan {
     pub motion: Motion,
     /// Why better-scored grasps were passed over (their motion failed).
     pub skipped: Vec<String>,
+    /// Whether no grasp came from the target as given, so that the surface within
+    /// `GraspConfig::widen_radius` of it joined the target.
+    pub widened: bool,
 }
 
 /// Why no pick came out.
@@ -65,7 +70,8 @@ pub fn plan_pick(
     calib: &Calibration,
     cfg: &PickConfig,
 ) -> Result<PickPlan, PickError> {
-    let grasps = plan_grasps(scene, target, &calib.world_from_base, &cfg.hand, &cfg.grasp)?;
+    let (grasps, widened) =
+        plan_grasps_widened(scene, target, &calib.world_from_base, &cfg.hand, &cfg.grasp)?;
     // Bounds of the grasped object, for the lift check: the high-relevancy half of the region.
     let mut rel: Vec<f64> = target.iter().map(|t| t.relevancy).collect();
     rel.sort_by(f64::total_cmp);
@@ -110,6 +116,7 @@ pub fn plan_pick(
                     chosen: i,
                     motion,
                     skipped,
+                    widened,
                 })
             }
             Err(e) => {

@@ -155,6 +155,10 @@ pub struct PickPlanFile {
     /// Why better-scored grasps were passed over.
     #[serde(default)]
     pub skipped: Vec<String>,
+    /// The target as given yielded no grasp; these come from the surface within
+    /// `grasp.widen_radius` of it.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub widened: bool,
     pub waypoints: Vec<WaypointRecord>,
     pub trajectory: TrajectoryRecord,
     /// Target points the grasps were planned on.
@@ -199,6 +203,7 @@ impl PickPlanFile {
             chosen: plan.chosen,
             joint_solution: plan.grasps[plan.chosen].ik.q,
             skipped: plan.skipped.clone(),
+            widened: plan.widened,
             waypoints: m
                 .waypoints
                 .iter()

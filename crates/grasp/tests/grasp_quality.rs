@@ -4,8 +4,8 @@
 
 use clipgrasp_grasp::nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use clipgrasp_grasp::{
-    contact_patch, plan_grasps, plan_pick, ArmModel, ArmSamples, Calibration, GraspConfig,
-    GraspError, HandModel, PickConfig, PickPlan, SceneGeometry, TargetPoint,
+    contact_patch, plan_grasps, plan_grasps_widened, plan_pick, ArmModel, ArmSamples, Calibration,
+    GraspConfig, GraspError, HandModel, PickConfig, PickPlan, SceneGeometry, TargetPoint,
 };
 use clipgrasp_grasp::{AnalyticScene, Plane, Shape};
 
@@ -384,4 +384,57 @@ fn an_object_lying_on_the_table_is_grasped_across() {
     for c in &best.contacts {
         assert!(c.z > cfg.table_clearance, "contact {c} at the table");
     }
+}
+
+/// A block taller than the hand opens, seeded only on a patch at the middle of its top face
+/// (a grounding seen from above): no pair closes through it from the top, nor on the patch's
+/// own surroundings; widened by 5 cm, the target reaches the sides and the jaw closes across.
+#[test]
+fn a_target_without_grasps_is_widened_to_its_surroundings() {
+    let block = Shape::Box {
+        center: Point3::new(0.1, 0.0, 0.06),
+        half: Vector3::new(0.03, 0.03, 0.06),
+        yaw: 0.0,
+    };
+    let scene = AnalyticScene {
+        shapes: vec![block],
+        table_z: Some(0.0),
+        names: vec![],
+    };
+    let patch: Vec<TargetPoint> = on(&block, 1.0)
+        .into_iter()
+        .filter(|t| {
+            t.position.z > 0.119
+                && (t.position.xy() - Point3::new(0.1, 0.0, 0.0).xy()).norm() < 0.008
+        })
+        .collect();
+    assert!(!patch.is_empty());
+    let base = calib().world_from_base;
+    let hand = HandModel::default();
+    let off = GraspConfig {
+        widen_radius: 0.0,
+        ..GraspConfig::default()
+    };
+    let err = plan_grasps_widened(&scene, &patch, &base, &hand, &off).map(|(g, w)| (g.len(), w));
+    assert!(
+        matches!(err, Err(GraspError::NoContactPairs { .. })),
+        "{err:?}"
+    );
+    let (grasps, widened) =
+        plan_grasps_widened(&scene, &patch, &base, &hand, &GraspConfig::default())
+            .expect("a grasp across the block once widened");
+    assert!(widened);
+    let best = &grasps[0];
+    let closing = best.world_from_tcp.rotation * Vector3::y();
+    assert!(closing.z.abs() < 0.2, "closing axis {closing}");
+    assert!((best.width - 0.06).abs() < 0.006, "width {}", best.width);
+    // Within the 5 cm of the patch: the contacts lie in the block's top 4 cm.
+    for c in &best.contacts {
+        assert!(c.z > 0.075, "contact {c} farther than the widening reaches");
+    }
+    // A target that has grasps of its own is not widened.
+    let top: Vec<TargetPoint> = on(&block, 1.0);
+    let (_, widened) = plan_grasps_widened(&scene, &top, &base, &hand, &GraspConfig::default())
+        .expect("grasps on the whole block");
+    assert!(!widened);
 }

@@ -72,6 +72,9 @@ pub struct BenchQuery {
     pub width_m: Option<f64>,
     pub antipodal: Option<f64>,
     pub patch: Option<f64>,
+    /// The grounding yielded no grasp; the planner widened it (`grasp.widen_radius`).
+    #[serde(default)]
+    pub widened: bool,
     /// Grounding time (ms).
     pub ground_ms: f64,
     /// Planning time, grounding excluded (ms).
@@ -258,6 +261,7 @@ fn ask(
         width_m: None,
         antipodal: None,
         patch: None,
+        widened: false,
         ground_ms: 0.0,
         plan_ms: 0.0,
     };
@@ -294,6 +298,7 @@ fn ask(
     r.width_m = Some(chosen.width);
     r.antipodal = Some(chosen.antipodal);
     r.patch = Some(chosen.patch);
+    r.widened = plan.widened;
     // The target whose box holds the grasp centre, else the first.
     let mut best: Option<GraspCheck> = None;
     for &id in &q.targets {
@@ -392,7 +397,7 @@ pub fn markdown(b: &GraspBench) -> String {
             100.0 * k.rate
         );
     }
-    s += "\n| seed | kind | query | grounded | ok | width mm | antipodal | patch | plan ms | failures |\n|---|---|---|---|---|---|---|---|---|---|\n";
+    s += "\n| seed | kind | query | grounded | ok | width mm | antipodal | patch | plan ms | widened | failures |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
     let f = |x: Option<f64>, m: f64, d: usize| x.map_or("-".into(), |v| format!("{:.*}", d, v * m));
     for q in &b.queries {
         let text = match &q.within {
@@ -401,7 +406,7 @@ pub fn markdown(b: &GraspBench) -> String {
         };
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.0} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.0} | {} | {} |",
             q.seed,
             q.kind,
             text,
@@ -411,6 +416,7 @@ pub fn markdown(b: &GraspBench) -> String {
             f(q.antipodal, 1.0, 2),
             f(q.patch, 1.0, 2),
             q.plan_ms,
+            if q.widened { "yes" } else { "" },
             q.failures.join("; ")
         );
     }

@@ -762,7 +762,11 @@ fn demo_grasp(
             Some(s) => format!("FAILED ({})", s.failures.join("; ")),
             None => "no target to check".to_string(),
         }
-    );
+    ) + if plan.widened {
+        " (the grounded region gave no grasp of its own: planned on the surface around it)"
+    } else {
+        ""
+    };
     let f32s = |x: f64, y: f64, z: f64| [x as f32, y as f32, z as f32];
     Ok(DemoGrasp {
         summary,

@@ -110,5 +110,11 @@ pub fn run(a: GraspArgs) -> Result<()> {
         plan.timing_ms.as_ref().map_or(0.0, |t| t.plan),
         o.out.display()
     );
+    if plan.widened {
+        tracing::warn!(
+            "the grounded region itself gave no grasp: this one is on the surface around it \
+             (grasp.widen_radius of the --config); check that it holds what you asked for"
+        );
+    }
     Ok(())
 }
