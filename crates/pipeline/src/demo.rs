@@ -474,15 +474,23 @@ pub(crate) fn build_run(a: &DemoOptions, st: &mut Stages) -> Result<BuiltRun> {
         "training the feature field ({} steps)",
         a.feature_steps
     ));
-    let model_sha256 = FeatureIndex::read(&features)?.model_sha256;
+    let index = FeatureIndex::read(&features)?;
+    let levels: Vec<String> = index.levels.iter().map(|l| l.name.clone()).collect();
     match clipgrasp_field::open_feature(&run_dir) {
         // Trained on features of other weights (a newer bundled model, another --model in
-        // the same folder): trained again, from scratch.
-        Ok(f) if f.config.model_sha256 != model_sha256 => {
+        // the same folder) or of other levels (other window sides): trained again, from
+        // scratch.
+        Ok(f)
+            if f.config.model_sha256 != index.model_sha256
+                || (f.config.levels != levels
+                    && !(f.config.levels.is_empty() && levels.len() <= 1)) =>
+        {
             progress.log(&format!(
-                "the feature field in {} was trained on features of other model weights: \
-                 training it again",
-                run_dir.display()
+                "the feature field in {} was trained on other features (model weights or \
+                 levels {:?}, now {:?}): training it again",
+                run_dir.display(),
+                f.config.levels,
+                levels
             ));
             remove_feature_field(&run_dir)?;
         }

@@ -15,7 +15,9 @@ use clipgrasp_field::{
 };
 use serde::{Deserialize, Serialize};
 
-use crate::ground::{ground_points, GroundParams, Grounding, LevelChoice, Timing, WithinOut};
+use crate::ground::{
+    ground_points, grow_cluster, threshold, GroundParams, Grounding, LevelChoice, Timing, WithinOut,
+};
 use crate::relevancy::{QueryEmbeddings, Score, Scorer, CANONICAL_NEGATIVES};
 
 #[derive(Debug, thiserror::Error)]
@@ -82,7 +84,8 @@ pub struct GroundRequest {
     /// The feature level to score; `None`: the level where the text is most relevant.
     pub level: Option<usize>,
     /// Object-conditioned query (LERF-TOGO): ground this text first and score only the
-    /// surface points inside its best cluster's box.
+    /// surface points inside the box of its best cluster grown to the whole object
+    /// ([`crate::grow_cluster`], down to [`WITHIN_GROW_KEEP`]).
     pub within: Option<String>,
 }
 
@@ -107,6 +110,10 @@ const TEXT_CACHE: usize = 1024;
 
 /// Margin (world units) around the box of a `within` object that still counts as inside.
 pub const WITHIN_MARGIN: f64 = 0.01;
+
+/// Relative relevancy down to which a `within` object's best cluster grows (see
+/// [`grow_cluster`]): its points above the grounding's `keep` are the seeds.
+pub const WITHIN_GROW_KEEP: f32 = 0.5;
 
 /// A query scored on a surface cloud: the chosen level and every point's relevancy (NaN
 /// outside the `within` object).
@@ -335,12 +342,35 @@ impl QueryEngine {
                     within: None,
                     ..req.clone()
                 };
-                let g = self.ground(&object)?;
+                let t0 = Instant::now();
+                let qo = self.embed(text, None, &req.negatives)?;
+                let so = self.score_cloud(&object, &qo, cloud)?;
+                let scores = so.scores.clone();
+                let mut g = self.ground_scored(&object, so, cloud, 0.0, t0);
                 let nothing = || QueryError::WithinNothing {
                     text: text.clone(),
                     run: self.dir.clone(),
                 };
-                let c = g.clusters.first().ok_or_else(nothing)?;
+                let core = g.clusters.first().ok_or_else(nothing)?;
+                // The object's core grown to its ends (see `grow_cluster`).
+                let high = threshold(g.relevancy_range, object.params.keep);
+                let seeds: Vec<u32> = (0..cloud.points.len() as u32)
+                    .filter(|&i| {
+                        scores[i as usize] >= high
+                            && core.obb.contains(cloud.points[i as usize], 0.0)
+                    })
+                    .collect();
+                let low = threshold(g.relevancy_range, WITHIN_GROW_KEEP);
+                if let Some(grown) = grow_cluster(
+                    &cloud.points,
+                    &scores,
+                    &seeds,
+                    low,
+                    3.0 * self.merge_voxel(),
+                ) {
+                    g.clusters[0] = grown;
+                }
+                let c = &g.clusters[0];
                 let m: Vec<bool> = cloud
                     .points
                     .iter()

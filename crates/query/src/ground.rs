@@ -11,7 +11,7 @@
 //! components of the kept points over a grid of cells of side `cluster_cell` (26-neighbours),
 //! scored by their best relevancy, best first.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use serde::{Deserialize, Serialize};
@@ -336,6 +336,55 @@ pub fn ground_points(
     }
 }
 
+/// Hysteresis growth of a cluster (Canny's two thresholds, in 3D): from `seeds`, through the
+/// grid cells of side `cell` (26-neighbourhood) that hold a point scoring at least `low`; the
+/// cluster of every point in the cells reached. An object's grounding keeps its most
+/// relevant core (the best cluster above the `keep` threshold: the middle of a banana, the
+/// body of a mug); grown, it reaches the object's ends, where its parts are. `None` without
+/// seeds.
+pub fn grow_cluster(
+    points: &[[f32; 3]],
+    scores: &[f32],
+    seeds: &[u32],
+    low: f32,
+    cell: f32,
+) -> Option<ClusterOut> {
+    if seeds.is_empty() {
+        return None;
+    }
+    let cell = cell.max(1e-6);
+    let key = |p: &[f32; 3]| p.map(|v| (v / cell).floor() as i32);
+    let mut cells: HashMap<[i32; 3], Vec<u32>> = HashMap::new();
+    for (i, (p, &s)) in points.iter().zip(scores).enumerate() {
+        if s.is_finite() && s >= low {
+            cells.entry(key(p)).or_default().push(i as u32);
+        }
+    }
+    let mut seen: HashSet<[i32; 3]> = HashSet::new();
+    let mut stack: Vec<[i32; 3]> = Vec::new();
+    for &i in seeds {
+        let k = key(&points[i as usize]);
+        if cells.contains_key(&k) && seen.insert(k) {
+            stack.push(k);
+        }
+    }
+    let mut members = Vec::new();
+    while let Some(c) = stack.pop() {
+        members.extend_from_slice(&cells[&c]);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    let n = [c[0] + dx, c[1] + dy, c[2] + dz];
+                    if cells.contains_key(&n) && seen.insert(n) {
+                        stack.push(n);
+                    }
+                }
+            }
+        }
+    }
+    (!members.is_empty()).then(|| cluster(points, scores, &members))
+}
+
 fn cluster(points: &[[f32; 3]], scores: &[f32], members: &[u32]) -> ClusterOut {
     let n = members.len() as f64;
     let mut c = Vector3::<f64>::zeros();
@@ -430,6 +479,23 @@ mod tests {
         assert!(c0.obb.half_extents[2].abs() < 1e-5);
         assert_eq!(g.best.as_ref().map(|b| b.point), Some([1.02, 0.01, 0.5]));
         assert!((g.clusters[1].centroid[0] - 0.02).abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_cluster_grows_through_connected_points_above_the_low_threshold() {
+        // Points along x, one per unit cell; the seed is point 0. Point 4 is below the low
+        // threshold, so the growth stops there and never reaches point 5 behind it.
+        let points: Vec<[f32; 3]> = (0..6).map(|i| [i as f32 + 0.5, 0.5, 0.5]).collect();
+        let scores = [0.9, 0.9, 0.6, 0.6, 0.2, 0.6];
+        let c = grow_cluster(&points, &scores, &[0], 0.5, 1.0).expect("a cluster");
+        assert_eq!(c.points, 4);
+        assert_eq!(c.score, 0.9);
+        assert!((c.mean_score - 0.75).abs() < 1e-6, "{}", c.mean_score);
+        assert!((c.centroid[0] - 2.0).abs() < 1e-6, "{:?}", c.centroid);
+        assert!((c.obb.half_extents[0] - 1.5).abs() < 1e-5, "{:?}", c.obb);
+        // A seed below the low threshold starts nothing; no seeds, no cluster.
+        assert!(grow_cluster(&points, &scores, &[4], 0.5, 1.0).is_none());
+        assert!(grow_cluster(&points, &scores, &[], 0.5, 1.0).is_none());
     }
 
     #[test]

@@ -15,7 +15,8 @@ mod relevancy;
 pub mod testing;
 
 pub use engine::{
-    choose_level, GroundRequest, QueryEngine, QueryError, Scored, SurfaceParams, WITHIN_MARGIN,
+    choose_level, GroundRequest, QueryEngine, QueryError, Scored, SurfaceParams, WITHIN_GROW_KEEP,
+    WITHIN_MARGIN,
 };
 pub use eval::{
     derive_queries, evaluate, ground_truth_grounding, markdown, read_queries, ByKind, EvalError,
@@ -23,7 +24,7 @@ pub use eval::{
     TargetRef,
 };
 pub use ground::{
-    ground_points, BestPoint, ClusterOut, GroundParams, GroundTruthSource, Grounding,
+    ground_points, grow_cluster, BestPoint, ClusterOut, GroundParams, GroundTruthSource, Grounding,
     GroundingError, LevelChoice, ObbOut, Timing, WithinOut,
 };
 pub use heatmap::{blend_relevancy, draw_box, draw_line, draw_text, overlay};
