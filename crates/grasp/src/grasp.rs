@@ -544,6 +544,31 @@ fn candidates_from(
     }
 }
 
+/// Whether the hand of `c` clears the table (by `cfg.table_clearance`) at some depth back-off
+/// and opening that the collision check tries: the table test of [`hand_collides`] on the
+/// corners of the hand's boxes, which are among its sample points.
+fn clears_table(hand: &HandModel, c: &Candidate, table: &Plane, cfg: &GraspConfig) -> bool {
+    let nominal = approach_opening(c.width, cfg);
+    cfg.depth_backoffs.iter().any(|&d| {
+        let pose = c.world_from_tcp * Translation3::new(0.0, 0.0, -d);
+        [nominal, MAX_OPENING]
+            .into_iter()
+            .filter(|&o| o >= nominal)
+            .any(|o| {
+                hand.boxes(o, cfg.collision_margin).iter().all(|b| {
+                    (0..8).all(|k| {
+                        let corner = Point3::new(
+                            if k & 1 == 0 { b.min[0] } else { b.max[0] },
+                            if k & 2 == 0 { b.min[1] } else { b.max[1] },
+                            if k & 4 == 0 { b.min[2] } else { b.max[2] },
+                        );
+                        table.height(&(pose * corner)) >= cfg.table_clearance
+                    })
+                })
+            })
+    })
+}
+
 /// The closing directions tried from one contact whose inward normal is `a` (unit): `a`
 /// itself first, then, for a side face (`a` within 45 degrees of horizontal), `a` made
 /// horizontal (an upright object is held across, and the approach from above stays free),
@@ -840,6 +865,24 @@ fn plan_on(
             max_opening: MAX_OPENING,
         });
     }
+    // The table part of the hand check, exact on the boxes' corners and cheap: candidates
+    // whose hand reaches under the table at every depth and opening the check would try are
+    // dropped before the best are chosen for the full check (a plate lying flat seeds hundreds
+    // of pairs through itself, each with a finger under it, which would crowd out the pairs
+    // across its edges).
+    let before = cands.len();
+    if let Some(table) = scene.table() {
+        cands.retain(|c| clears_table(hand, c, &table, cfg));
+    }
+    let under_table = before - cands.len();
+    if cands.is_empty() {
+        return Err(GraspError::NoneFeasible {
+            candidates: before,
+            colliding: before,
+            arm_colliding: 0,
+            unreachable: 0,
+        });
+    }
     cands.sort_by(|a, b| b.pre_score.total_cmp(&a.pre_score));
     cands.truncate(cfg.max_checked);
     let base_from_world = world_from_base.inverse();
@@ -955,7 +998,8 @@ fn plan_on(
     // Check in chunks, best geometric score first; stop once no remaining candidate can beat
     // the k-th feasible grasp (its final score is at most pre_score + w_clearance).
     let k = cfg.top_k.max(1);
-    let (mut colliding, mut arm_colliding, mut unreachable, mut checked) = (0, 0, 0, 0);
+    let (mut colliding, mut arm_colliding, mut unreachable, mut checked) =
+        (under_table, 0, 0, under_table);
     let mut grasps: Vec<Grasp> = Vec::new();
     for chunk in cands.chunks(32) {
         if grasps.len() >= k {

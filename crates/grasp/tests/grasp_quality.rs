@@ -189,13 +189,15 @@ fn antipodal_score_of_a_wedge_is_hand_computed() {
             })
         })
         .collect();
-    // Closing along the contact normal only (no tilted closing directions) first.
+    // Closing along the contact normal only (no tilted closing directions) first, on the
+    // target as given (not widened onto the wedge's other faces).
     let cfg = GraspConfig {
         arm: ArmModel {
             capsules: vec![],
             ..ArmModel::default()
         },
         closing_tilts: 0,
+        widen_radius: 0.0,
         ..GraspConfig::default()
     };
     let grasps = plan_grasps(
@@ -437,4 +439,38 @@ fn a_target_without_grasps_is_widened_to_its_surroundings() {
     let (_, widened) = plan_grasps_widened(&scene, &top, &base, &hand, &GraspConfig::default())
         .expect("grasps on the whole block");
     assert!(!widened);
+}
+
+/// A plate lying flat 13 mm above the table (a toy airplane's wing: 5 cm chord, 6 mm thick),
+/// seeded on its top face: closing through it would put a finger under it, against the
+/// table; the jaw closes across its chord instead, holding its edges.
+#[test]
+fn a_plate_above_the_table_is_held_by_its_edges() {
+    let wing = Shape::Box {
+        center: Point3::new(0.1, 0.0, 0.016),
+        half: Vector3::new(0.025, 0.09, 0.003),
+        yaw: 0.0,
+    };
+    let scene = AnalyticScene {
+        shapes: vec![wing],
+        table_z: Some(0.0),
+        names: vec![],
+    };
+    let top: Vec<TargetPoint> = on(&wing, 1.0)
+        .into_iter()
+        .filter(|t| t.position.z > 0.0185)
+        .collect();
+    assert!(top.len() > 20, "{} top points", top.len());
+    let grasps = plan_grasps(
+        &scene,
+        &top,
+        &calib().world_from_base,
+        &HandModel::default(),
+        &GraspConfig::default(),
+    )
+    .expect("a grasp across the plate");
+    let best = &grasps[0];
+    let closing = best.world_from_tcp.rotation * Vector3::y();
+    assert!(closing.z.abs() < 0.2, "closing axis {closing}");
+    assert!((best.width - 0.05).abs() < 0.004, "width {}", best.width);
 }
