@@ -283,39 +283,16 @@ pub fn ground_points(
     } else {
         default_cell.max(1e-6)
     };
-    let key = |p: &[f32; 3]| p.map(|v| (v / cell).floor() as i32);
-    let mut cells: HashMap<[i32; 3], Vec<u32>> = HashMap::new();
-    for &i in &kept {
-        cells.entry(key(&points[i as usize])).or_default().push(i);
-    }
+    let grid = CellGrid::new(points, kept.iter().copied(), cell);
     // Connected components of occupied cells (26-neighbourhood).
-    let mut label: HashMap<[i32; 3], usize> = HashMap::new();
+    let mut seen: HashSet<[i32; 3]> = HashSet::new();
     let mut comps: Vec<Vec<u32>> = Vec::new();
-    let mut keys: Vec<[i32; 3]> = cells.keys().copied().collect();
+    let mut keys: Vec<[i32; 3]> = grid.cells.keys().copied().collect();
     keys.sort_unstable();
     for seed in keys {
-        if label.contains_key(&seed) {
-            continue;
+        if !seen.contains(&seed) {
+            comps.push(grid.flood([seed], &mut seen));
         }
-        let id = comps.len();
-        let mut members = Vec::new();
-        let mut stack = vec![seed];
-        label.insert(seed, id);
-        while let Some(c) = stack.pop() {
-            members.extend_from_slice(&cells[&c]);
-            for dx in -1..=1 {
-                for dy in -1..=1 {
-                    for dz in -1..=1 {
-                        let n = [c[0] + dx, c[1] + dy, c[2] + dz];
-                        if cells.contains_key(&n) && !label.contains_key(&n) {
-                            label.insert(n, id);
-                            stack.push(n);
-                        }
-                    }
-                }
-            }
-        }
-        comps.push(members);
     }
     let largest = comps.iter().map(Vec::len).max().unwrap_or(0);
     let min_pts = params.min_cluster_points.min(largest);
@@ -336,6 +313,59 @@ pub fn ground_points(
     }
 }
 
+/// Points hashed into cubic cells of side `cell`.
+struct CellGrid {
+    cell: f32,
+    cells: HashMap<[i32; 3], Vec<u32>>,
+}
+
+impl CellGrid {
+    /// The cells of the points `members` (indices into `points`).
+    fn new(points: &[[f32; 3]], members: impl Iterator<Item = u32>, cell: f32) -> Self {
+        let mut g = Self {
+            cell,
+            cells: HashMap::new(),
+        };
+        for i in members {
+            let k = g.key(&points[i as usize]);
+            g.cells.entry(k).or_default().push(i);
+        }
+        g
+    }
+
+    fn key(&self, p: &[f32; 3]) -> [i32; 3] {
+        p.map(|v| (v / self.cell).floor() as i32)
+    }
+
+    /// The points of every occupied cell reached from the occupied cells of `starts` through
+    /// occupied cells (26-neighbourhood), skipping and marking the cells in `seen`.
+    fn flood(
+        &self,
+        starts: impl IntoIterator<Item = [i32; 3]>,
+        seen: &mut HashSet<[i32; 3]>,
+    ) -> Vec<u32> {
+        let mut stack: Vec<[i32; 3]> = starts
+            .into_iter()
+            .filter(|k| self.cells.contains_key(k) && seen.insert(*k))
+            .collect();
+        let mut members = Vec::new();
+        while let Some(c) = stack.pop() {
+            members.extend_from_slice(&self.cells[&c]);
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        let n = [c[0] + dx, c[1] + dy, c[2] + dz];
+                        if self.cells.contains_key(&n) && seen.insert(n) {
+                            stack.push(n);
+                        }
+                    }
+                }
+            }
+        }
+        members
+    }
+}
+
 /// Hysteresis growth of a cluster (Canny's two thresholds, in 3D): from `seeds`, through the
 /// grid cells of side `cell` (26-neighbourhood) that hold a point scoring at least `low`; the
 /// cluster of every point in the cells reached. An object's grounding keeps its most
@@ -352,36 +382,16 @@ pub fn grow_cluster(
     if seeds.is_empty() {
         return None;
     }
-    let cell = cell.max(1e-6);
-    let key = |p: &[f32; 3]| p.map(|v| (v / cell).floor() as i32);
-    let mut cells: HashMap<[i32; 3], Vec<u32>> = HashMap::new();
-    for (i, (p, &s)) in points.iter().zip(scores).enumerate() {
-        if s.is_finite() && s >= low {
-            cells.entry(key(p)).or_default().push(i as u32);
-        }
-    }
-    let mut seen: HashSet<[i32; 3]> = HashSet::new();
-    let mut stack: Vec<[i32; 3]> = Vec::new();
-    for &i in seeds {
-        let k = key(&points[i as usize]);
-        if cells.contains_key(&k) && seen.insert(k) {
-            stack.push(k);
-        }
-    }
-    let mut members = Vec::new();
-    while let Some(c) = stack.pop() {
-        members.extend_from_slice(&cells[&c]);
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    let n = [c[0] + dx, c[1] + dy, c[2] + dz];
-                    if cells.contains_key(&n) && seen.insert(n) {
-                        stack.push(n);
-                    }
-                }
-            }
-        }
-    }
+    let above = (0..points.len() as u32).filter(|&i| {
+        let s = scores[i as usize];
+        s.is_finite() && s >= low
+    });
+    let grid = CellGrid::new(points, above, cell.max(1e-6));
+    let starts: Vec<[i32; 3]> = seeds
+        .iter()
+        .map(|&i| grid.key(&points[i as usize]))
+        .collect();
+    let members = grid.flood(starts, &mut HashSet::new());
     (!members.is_empty()).then(|| cluster(points, scores, &members))
 }
 
