@@ -36,7 +36,6 @@ fn bad(args: &[&str], needle: &str) {
 }
 
 struct Fixture {
-    _dir: tempfile::TempDir,
     root: PathBuf,
 }
 
@@ -50,9 +49,12 @@ impl Fixture {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = tempfile::tempdir().expect("tmp");
-        let root = dir.path().to_path_buf();
-        let f = Fixture { _dir: dir, root };
+        // A `static` is never dropped, so a `TempDir` here would leak its folder.
+        let root = clipgrasp_query::testing::fresh_fixture_dir(
+            &PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("grounding_cli-fixture"),
+        )
+        .expect("fixture folder");
+        let f = Fixture { root };
         clipgrasp_query::testing::write_bag_of_words_clip(&f.root.join("bow"), 64, 7)
             .expect("bow clip");
         ok(&[

@@ -9,6 +9,8 @@
 //! random (oracle feature maps do not use it). No trained model is needed, so tests of the
 //! 3D part run without downloads; the randomly initialised `fixtures/tiny-clip` is not fit for
 //! this, its text embeddings of different descriptions agree to 0.9999.
+//!
+//! Also [`fresh_fixture_dir`], the folder of a test fixture shared through a `static`.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -74,6 +76,18 @@ pub fn write_bag_of_words_clip(dir: &Path, dim: usize, seed: u64) -> Result<(), 
         candle_core::safetensors::save(&map, tmp).map_err(std::io::Error::other)
     })
     .map_err(|e| e.to_string())
+}
+
+/// An empty folder at `dir`, emptied first when an earlier run left it there. For test
+/// fixtures held in a `static`: a static is never dropped, so a `TempDir` in one leaves its
+/// folder (close to 1 GB for a trained scene) behind on every run. Put `dir` under the
+/// target's `CARGO_TARGET_TMPDIR`, so that one copy at most is kept and `cargo clean` removes it.
+pub fn fresh_fixture_dir(dir: &Path) -> std::io::Result<std::path::PathBuf> {
+    if dir.exists() {
+        std::fs::remove_dir_all(dir)?;
+    }
+    std::fs::create_dir_all(dir)?;
+    Ok(dir.to_path_buf())
 }
 
 #[cfg(test)]

@@ -21,7 +21,6 @@ use clipgrasp_viewer::state::RenderQuality;
 use clipgrasp_viewer::{ServeOptions, Server, Viewer};
 
 struct Fixture {
-    _dir: tempfile::TempDir,
     root: PathBuf,
     gt: SceneGt,
     server: Server,
@@ -33,8 +32,11 @@ const RGB_CONFIG: &str = r#"{"max_steps": 300, "batch_rays": 2048, "coarse_point
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = tempfile::tempdir().expect("tmp");
-        let root = dir.path().to_path_buf();
+        // A `static` is never dropped, so a `TempDir` here would leak its folder.
+        let root = clipgrasp_query::testing::fresh_fixture_dir(
+            &PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("viewer-fixture"),
+        )
+        .expect("fixture folder");
         let cfg = SynthConfig {
             seed: 3,
             objects: 3,
@@ -104,7 +106,6 @@ fn fixture() -> &'static Fixture {
         .expect("server");
         Fixture {
             gt: read_scene(&scene).expect("scene.json"),
-            _dir: dir,
             root,
             server,
         }
