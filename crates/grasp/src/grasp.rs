@@ -259,6 +259,12 @@ pub struct GraspConfig {
     pub pad: [f64; 2],
     /// Depth below the surface at which the pad's overlap with the solid is measured (m).
     pub patch_depth: f64,
+    /// The TCP may slide up to this far (m) deeper along the approach, in
+    /// [`DEEPEN_STEPS`] steps, to the depth where the contact patch is largest: a pair
+    /// found at the top of a wall (a bowl's rim, a box's top edge) is then held by the pads'
+    /// middle instead of their edge (0: off). 6 mm gained grasps on ten held-out seeds, 12 mm
+    /// lost some (docs/BENCHMARKS.md, "The grasp slid deeper").
+    pub max_deepen: f64,
     /// Distances (m) the hand is pulled back along the approach when it collides at the
     /// contacts' depth, tried in order (0 first): a shallower grasp. At most about half the
     /// pad length, so the contacts stay on the pads.
@@ -301,6 +307,7 @@ impl Default for GraspConfig {
             w_patch: 1.0,
             pad: [0.018, 0.02],
             patch_depth: 0.002,
+            max_deepen: 0.006,
             min_patch: 0.15,
             depth_backoffs: vec![0.0, 0.004, 0.008],
             arm: ArmModel::default(),
@@ -685,8 +692,7 @@ fn push_pair(
             continue;
         }
         let top_down = (-z.z).max(0.0);
-        let pose = tcp_pose(&center, &a, &z);
-        let patch = contact_patch(scene, &pose, [p1, p2], cfg);
+        let (pose, patch) = deepen(scene, &tcp_pose(&center, &a, &z), [p1, p2], cfg);
         if patch < cfg.min_patch {
             continue;
         }
@@ -705,6 +711,42 @@ fn push_pair(
             pre_score,
         });
     }
+}
+
+/// Depths tried between 0 and [`GraspConfig::max_deepen`] (the first at a third of it).
+pub const DEEPEN_STEPS: usize = 3;
+
+/// The grasp at `world_from_tcp` slid deeper along its approach (the TCP's z) by up to
+/// [`GraspConfig::max_deepen`], to the depth of [`DEEPEN_STEPS`] with the largest
+/// [`contact_patch`] (the shallowest of equals); returns the pose and its patch. A pair found
+/// at the top edge of a wall has half the pad above it; a few millimetres deeper the pad's
+/// middle holds the wall. The hand's collision check comes later and backs off as needed.
+pub fn deepen(
+    scene: &dyn SceneGeometry,
+    world_from_tcp: &Isometry3<f64>,
+    contacts: [&Point3<f64>; 2],
+    cfg: &GraspConfig,
+) -> (Isometry3<f64>, f64) {
+    let mut best = (
+        *world_from_tcp,
+        contact_patch(scene, world_from_tcp, contacts, cfg),
+    );
+    if !(cfg.max_deepen > 0.0 && cfg.max_deepen.is_finite()) {
+        return best;
+    }
+    let z = world_from_tcp.rotation * Vector3::z();
+    for k in 1..=DEEPEN_STEPS {
+        if best.1 >= 1.0 {
+            break;
+        }
+        let d = cfg.max_deepen * k as f64 / DEEPEN_STEPS as f64;
+        let deeper = Translation3::from(z * d) * world_from_tcp;
+        let patch = contact_patch(scene, &deeper, contacts, cfg);
+        if patch > best.1 {
+            best = (deeper, patch);
+        }
+    }
+    best
 }
 
 /// Samples per side of the pad lattice of [`contact_patch`].

@@ -51,7 +51,7 @@ pub use field_scene::{
 };
 pub use frames::{Calibration, FrameError, Similarity, SimilarityJson};
 pub use grasp::{
-    approach_opening, contact_patch, densify_target, hand_collides, held_object_bounds,
+    approach_opening, contact_patch, deepen, densify_target, hand_collides, held_object_bounds,
     joint_distance, plan_grasps, plan_grasps_widened, Grasp, GraspConfig, GraspError, HandBox,
     HandModel, HandSamples, MAX_OPENING,
 };

@@ -4,8 +4,9 @@
 
 use clipgrasp_grasp::nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use clipgrasp_grasp::{
-    contact_patch, plan_grasps, plan_grasps_widened, plan_pick, ArmModel, ArmSamples, Calibration,
-    GraspConfig, GraspError, HandModel, PickConfig, PickPlan, SceneGeometry, TargetPoint,
+    contact_patch, deepen, plan_grasps, plan_grasps_widened, plan_pick, ArmModel, ArmSamples,
+    Calibration, GraspConfig, GraspError, HandModel, PickConfig, PickPlan, SceneGeometry,
+    TargetPoint,
 };
 use clipgrasp_grasp::{AnalyticScene, Plane, Shape};
 
@@ -305,6 +306,27 @@ fn a_pinch_on_a_thin_edge_scores_low() {
     let contacts = [Point3::new(0.0, -0.01, 0.1), Point3::new(0.0, 0.01, 0.1)];
     let edge = contact_patch(&fin, &pose(top), [&contacts[0], &contacts[1]], &cfg);
     assert!((edge - 6.0 / 36.0).abs() < 1e-12, "{edge}");
+    // Slid deeper (6 mm in steps of 2): the pad's rows lie 8.33, 5 and 1.67 mm either side
+    // of the TCP, so 2 mm down puts four rows on the fin, 4 mm still four, 6 mm five: the
+    // 6 mm pose wins with 2 x 5 of 36 samples. A face under the whole pad stays where it is.
+    assert_eq!(cfg.max_deepen, 0.006);
+    let (deeper, patch) = deepen(&fin, &pose(top), [&contacts[0], &contacts[1]], &cfg);
+    assert!((patch - 10.0 / 36.0).abs() < 1e-12, "{patch}");
+    assert!((deeper.translation.vector - Vector3::new(0.0, 0.0, 0.094)).norm() < 1e-12);
+    let contacts_block = [Point3::new(0.0, -0.02, 0.05), Point3::new(0.0, 0.02, 0.05)];
+    let (same, patch) = deepen(
+        &block,
+        &pose(c),
+        [&contacts_block[0], &contacts_block[1]],
+        &cfg,
+    );
+    assert_eq!((same, patch), (pose(c), 1.0));
+    let off = GraspConfig {
+        max_deepen: 0.0,
+        ..cfg.clone()
+    };
+    let (same, patch) = deepen(&fin, &pose(top), [&contacts[0], &contacts[1]], &off);
+    assert_eq!((same, patch), (pose(top), edge));
 
     // Ranking: a target region over a 6 mm rod and a block of the same relevancy; the
     // planner grasps the block (a pinch on the rod has two of six pad columns on it).
