@@ -10,6 +10,15 @@ use clipgrasp_grasp::{
 };
 use clipgrasp_grasp::{AnalyticScene, Plane, Shape};
 
+/// A scene of `shapes` standing on a table at z = 0.
+fn on_table(shapes: Vec<Shape>) -> AnalyticScene {
+    AnalyticScene {
+        shapes,
+        table_z: Some(0.0),
+        names: vec![],
+    }
+}
+
 /// Robot base 0.45 m behind the table centre, facing +x, on the table top (z = 0).
 fn calib() -> Calibration {
     Calibration {
@@ -275,29 +284,21 @@ fn a_pinch_on_a_thin_edge_scores_low() {
         let rot = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI);
         Isometry3::from_parts(Translation3::from(c.coords), rot)
     };
-    let block = AnalyticScene {
-        shapes: vec![Shape::Box {
-            center: Point3::new(0.0, 0.0, 0.05),
-            half: Vector3::new(0.03, 0.02, 0.05),
-            yaw: 0.0,
-        }],
-        table_z: Some(0.0),
-        names: vec![],
-    };
+    let block = on_table(vec![Shape::Box {
+        center: Point3::new(0.0, 0.0, 0.05),
+        half: Vector3::new(0.03, 0.02, 0.05),
+        yaw: 0.0,
+    }]);
     let c = Point3::new(0.0, 0.0, 0.05);
     let contacts = [Point3::new(0.0, -0.02, 0.05), Point3::new(0.0, 0.02, 0.05)];
     let full = contact_patch(&block, &pose(c), [&contacts[0], &contacts[1]], &cfg);
     assert_eq!(full, 1.0, "a face under the whole pad");
     // A fin 4 mm across (x) and 2 cm thick (y): two of the six pad columns lie on it.
-    let fin = AnalyticScene {
-        shapes: vec![Shape::Box {
-            center: Point3::new(0.0, 0.0, 0.05),
-            half: Vector3::new(0.002, 0.01, 0.05),
-            yaw: 0.0,
-        }],
-        table_z: Some(0.0),
-        names: vec![],
-    };
+    let fin = on_table(vec![Shape::Box {
+        center: Point3::new(0.0, 0.0, 0.05),
+        half: Vector3::new(0.002, 0.01, 0.05),
+        yaw: 0.0,
+    }]);
     let contacts = [Point3::new(0.0, -0.01, 0.05), Point3::new(0.0, 0.01, 0.05)];
     let thin = contact_patch(&fin, &pose(c), [&contacts[0], &contacts[1]], &cfg);
     assert!((thin - 12.0 / 36.0).abs() < 1e-12, "{thin}");
@@ -340,11 +341,7 @@ fn a_pinch_on_a_thin_edge_scores_low() {
         half: Vector3::new(0.02, 0.02, 0.05),
         yaw: 0.0,
     };
-    let both = AnalyticScene {
-        shapes: vec![fin_shape, block_shape],
-        table_z: Some(0.0),
-        names: vec![],
-    };
+    let both = on_table(vec![fin_shape, block_shape]);
     let mut target = on(&fin_shape, 1.0);
     target.extend(on(&block_shape, 1.0));
     let grasps = plan_grasps(
@@ -380,11 +377,7 @@ fn an_object_lying_on_the_table_is_grasped_across() {
         half: Vector3::new(0.5, 0.5, 0.01),
         yaw: 0.0,
     };
-    let scene = AnalyticScene {
-        shapes: vec![bar, slab],
-        table_z: Some(0.0),
-        names: vec![],
-    };
+    let scene = on_table(vec![bar, slab]);
     let top: Vec<TargetPoint> = on(&bar, 1.0)
         .into_iter()
         .filter(|t| t.position.z > 0.034)
@@ -420,11 +413,7 @@ fn a_target_without_grasps_is_widened_to_its_surroundings() {
         half: Vector3::new(0.03, 0.03, 0.06),
         yaw: 0.0,
     };
-    let scene = AnalyticScene {
-        shapes: vec![block],
-        table_z: Some(0.0),
-        names: vec![],
-    };
+    let scene = on_table(vec![block]);
     let patch: Vec<TargetPoint> = on(&block, 1.0)
         .into_iter()
         .filter(|t| {
@@ -473,11 +462,7 @@ fn a_plate_above_the_table_is_held_by_its_edges() {
         half: Vector3::new(0.025, 0.09, 0.003),
         yaw: 0.0,
     };
-    let scene = AnalyticScene {
-        shapes: vec![wing],
-        table_z: Some(0.0),
-        names: vec![],
-    };
+    let scene = on_table(vec![wing]);
     let top: Vec<TargetPoint> = on(&wing, 1.0)
         .into_iter()
         .filter(|t| t.position.z > 0.0185)
