@@ -167,6 +167,14 @@ pub struct TrainClipConfig {
     /// Windows whose dominant thing covers less than this share are re-drawn.
     #[serde(default = "d_min_fraction")]
     pub min_fraction: f32,
+    /// Centre labelling: a window whose centre pixel lies on a non-main part (a tail, a
+    /// stem, a handle) that covers at least this share of the window is labelled with that
+    /// part (`data::centre_part`), and kept even when the part covers less than
+    /// `min_fraction`. The encoder paints a window's embedding at its centre, so this
+    /// teaches the feature there to be the part's. 0 (the default, and the models before
+    /// 2026-12-18): the dominant thing only (`describe_window`).
+    #[serde(default)]
+    pub part_centre_fraction: f32,
     /// Share of samples that are region crops (a ground-truth object, part or table mask cut
     /// as `encode --mode regions` cuts a proposal: outside pixels white; `data::Crop`). The
     /// two shares above split the remaining windows. 0 trains on windows only (the model
@@ -342,6 +350,12 @@ impl TrainClipConfig {
             return bad(format!(
                 "p_object_centred {} + p_part_centred {} must be in [0, 1], min_fraction {} in [0, 1)",
                 self.p_object_centred, self.p_part_centred, self.min_fraction
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.part_centre_fraction) {
+            return bad(format!(
+                "part_centre_fraction {} must be in [0, 1]",
+                self.part_centre_fraction
             ));
         }
         if !(0.0..=1.0).contains(&self.p_region) {

@@ -253,8 +253,59 @@ pub struct Sampling {
     pub p_part: f32,
     /// Re-draw windows whose description covers less than this share.
     pub min_fraction: f32,
+    /// Centre labelling ([`centre_part`]) from this part share of the window; 0: off.
+    pub part_centre: f32,
     /// Share of region crops (`Crop::Region`); the shares above split the rest.
     pub p_region: f32,
+}
+
+/// Centre labelling: the part at pixel `centre` of `view` when it is a non-main part (a
+/// handle, a tail, a stem) and covers at least `min_share` of `win`'s pixels inside the
+/// view; its description (`describe_ids`, `fraction` that share). `None` otherwise, and the
+/// window is described by its dominant thing (`describe_window`).
+///
+/// The sliding-window encoder paints each window's embedding at the window's centre, so a
+/// window labelled by its centre is what the feature map at that pixel should say. With the
+/// dominant-thing label alone, a 24 px window around an airplane's tail or a banana's stem is
+/// "a toy airplane" or "the table", and no training window teaches the part there.
+pub fn centre_part(
+    scene: &SceneGt,
+    view: &ViewGt,
+    win: Window,
+    centre: (u32, u32),
+    min_share: f32,
+) -> Option<Description> {
+    let (w, h) = (view.width(), view.height());
+    let (cu, cv) = centre;
+    if cu >= w || cv >= h {
+        return None;
+    }
+    let k = (cv * w + cu) as usize;
+    let (instance, part) = (view.instance[k], view.part[k]);
+    let minor = scene
+        .object(instance)
+        .and_then(|o| o.parts.iter().find(|p| p.id == part))
+        .is_some_and(|p| !p.main);
+    if !minor {
+        return None;
+    }
+    let clip = |a: i64, n: u32| a.clamp(0, n as i64) as u32;
+    let (u0, u1) = (clip(win.x0, w), clip(win.x0 + win.side as i64, w));
+    let (v0, v1) = (clip(win.y0, h), clip(win.y0 + win.side as i64, h));
+    let total = ((u1 - u0) * (v1 - v0)) as usize;
+    let mut n = 0usize;
+    for v in v0..v1 {
+        for u in u0..u1 {
+            let j = (v * w + u) as usize;
+            n += usize::from(view.instance[j] == instance && view.part[j] == part);
+        }
+    }
+    let share = n as f32 / total.max(1) as f32;
+    (share >= min_share).then(|| {
+        let mut d = describe_ids(scene, instance, part);
+        d.fraction = share;
+        d
+    })
 }
 
 /// A window at `centre` (continuous pixel coordinates) with side `side`, top-left rounded as
@@ -381,6 +432,14 @@ impl ScenePool {
                 ),
             };
             let win = around(view, cx, cy, side);
+            if s.part_centre > 0.0 {
+                let centre = (cx.floor() as u32, cy.floor() as u32);
+                if let Some(d) =
+                    centre_part(&self.scenes[v.scene], &v.gt, win, centre, s.part_centre)
+                {
+                    return Ok((win, d));
+                }
+            }
             let d = self.label(view, win.x0, win.y0, win.side)?;
             if d.fraction >= s.min_fraction {
                 return Ok((win, d));
@@ -454,6 +513,7 @@ mod tests {
             p_object: 0.5,
             p_part: 0.3,
             min_fraction: 0.35,
+            part_centre: 0.0,
             p_region,
         }
     }
@@ -481,6 +541,75 @@ mod tests {
             assert!((16..=48).contains(&w.side));
             assert_eq!(d, pool.label(w.view, w.x0, w.y0, w.side).unwrap());
         }
+    }
+
+    #[test]
+    fn a_window_centred_on_a_part_is_labelled_by_that_part() {
+        let pool = ScenePool::render(&[1000], (3, 3), 1, 64, 1).unwrap();
+        let scene = &pool.scenes[0];
+        // an object with a non-main part
+        let (obj, part, main) = scene
+            .objects
+            .iter()
+            .find_map(|o| {
+                let minor = o.parts.iter().find(|p| !p.main)?;
+                let main = o.parts.iter().find(|p| p.main)?;
+                Some((o.id, minor.id, main.id))
+            })
+            .unwrap();
+        // a hand-made view: all background (instance 0), a 10 x 10 window at (20, 20) with
+        // the object's main part on its left half and a 4 x 4 block of the minor part at
+        // its centre: 16 of 100 pixels
+        let mut gt = pool.views[0].gt.clone();
+        let (w, _) = (gt.width(), gt.height());
+        gt.instance.fill(0);
+        gt.part.fill(0);
+        let set = |gt: &mut ViewGt, u: u32, v: u32, p: u16| {
+            let k = (v * w + u) as usize;
+            gt.instance[k] = obj;
+            gt.part[k] = p;
+        };
+        for v in 20..30 {
+            for u in 20..25 {
+                set(&mut gt, u, v, main);
+            }
+        }
+        for v in 23..27 {
+            for u in 23..27 {
+                set(&mut gt, u, v, part);
+            }
+        }
+        let win = Window {
+            view: 0,
+            x0: 20,
+            y0: 20,
+            side: 10,
+        };
+        let d = centre_part(scene, &gt, win, (25, 25), 0.15).unwrap();
+        assert_eq!(d.part_id, part);
+        assert_eq!(d.instance, obj);
+        assert!((d.fraction - 0.16).abs() < 1e-6, "{}", d.fraction);
+        assert_eq!(d.text, describe_ids(scene, obj, part).text);
+        // the part covers less than asked
+        assert!(centre_part(scene, &gt, win, (25, 25), 0.17).is_none());
+        // the centre on the main part, on the background, outside the view
+        assert!(centre_part(scene, &gt, win, (21, 21), 0.01).is_none());
+        assert!(centre_part(scene, &gt, win, (29, 20), 0.01).is_none());
+        assert!(centre_part(scene, &gt, win, (w, 0), 0.01).is_none());
+        // a window partly outside the view counts its pixels inside the view only: a 2 x 2
+        // block at the corner, a window of side 8 from (-4, -4): 4 of 4 x 4
+        set(&mut gt, 0, 0, part);
+        set(&mut gt, 1, 0, part);
+        set(&mut gt, 0, 1, part);
+        set(&mut gt, 1, 1, part);
+        let corner = Window {
+            view: 0,
+            x0: -4,
+            y0: -4,
+            side: 8,
+        };
+        let d = centre_part(scene, &gt, corner, (0, 0), 0.25).unwrap();
+        assert!((d.fraction - 0.25).abs() < 1e-6, "{}", d.fraction);
     }
 
     #[test]

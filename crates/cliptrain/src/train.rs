@@ -476,6 +476,7 @@ impl Trainer {
             p_object: c.p_object_centred,
             p_part: c.p_part_centred,
             min_fraction: c.min_fraction,
+            part_centre: c.part_centre_fraction,
             p_region: c.p_region,
         }
     }

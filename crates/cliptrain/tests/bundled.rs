@@ -105,3 +105,42 @@ fn region_model_ranks_region_crops_and_knows_every_part() {
     assert!(clip.unknown_words("the stem of a banana").is_empty());
     assert!(clip.unknown_words("the legs of a chair").is_empty());
 }
+
+/// The bundled model `models/clipgrasp-tiny-parts` (its model card): the region model
+/// fine-tuned with centre-labelled part windows (`--part-centre 0.1`). It keeps the region
+/// model's skills and ranks part windows right more often than the region model does.
+#[test]
+fn parts_model_ranks_part_windows_better_than_the_region_model() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models");
+    let parts = Clip::load(&root.join("clipgrasp-tiny-parts").to_string_lossy()).unwrap();
+    let regions = Clip::load(&root.join("clipgrasp-tiny-regions").to_string_lossy()).unwrap();
+    let (rp, rr) = (eval_small(&parts), eval_small(&regions));
+    for t in &rp.tasks {
+        let o = rr.task(&t.task).map_or(f64::NAN, |o| 100.0 * o.accuracy);
+        println!(
+            "{:<28} parts {:5.1} % regions {:5.1} % ({} windows)",
+            t.task,
+            100.0 * t.accuracy,
+            o,
+            t.windows
+        );
+    }
+    for task in ["class", "colour+class (scene)", "class (region crops)"] {
+        let t = rp.task(task).unwrap();
+        assert!(t.windows >= 10 && t.accuracy >= 0.5, "{task}: {t:?}");
+    }
+    let (p, r) = (
+        rp.task("part (world)").unwrap(),
+        rr.task("part (world)").unwrap(),
+    );
+    assert_eq!(p.windows, r.windows);
+    assert!(
+        p.correct > r.correct,
+        "part windows: parts model {}/{}, region model {}/{}",
+        p.correct,
+        p.windows,
+        r.correct,
+        r.windows
+    );
+    assert!(parts.unknown_words("the stem of a banana").is_empty());
+}

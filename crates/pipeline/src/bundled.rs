@@ -1,6 +1,6 @@
-//! The compact CLIP trained on generated scenes and fine-tuned on region crops
-//! (`models/clipgrasp-tiny-regions`, see its README), built into the library so that the demo
-//! runs offline from any folder.
+//! The compact CLIP trained on generated scenes, fine-tuned on region crops and then on
+//! centre-labelled part windows (`models/clipgrasp-tiny-parts`, see its README), built into
+//! the library so that the demo runs offline from any folder.
 
 use std::path::{Path, PathBuf};
 
@@ -10,19 +10,19 @@ use crate::error::{create_dir, Result};
 pub const FILES: [(&str, &[u8]); 4] = [
     (
         "config.json",
-        include_bytes!("../../../models/clipgrasp-tiny-regions/config.json"),
+        include_bytes!("../../../models/clipgrasp-tiny-parts/config.json"),
     ),
     (
         "model.safetensors",
-        include_bytes!("../../../models/clipgrasp-tiny-regions/model.safetensors"),
+        include_bytes!("../../../models/clipgrasp-tiny-parts/model.safetensors"),
     ),
     (
         "preprocessor_config.json",
-        include_bytes!("../../../models/clipgrasp-tiny-regions/preprocessor_config.json"),
+        include_bytes!("../../../models/clipgrasp-tiny-parts/preprocessor_config.json"),
     ),
     (
         "training_words.json",
-        include_bytes!("../../../models/clipgrasp-tiny-regions/training_words.json"),
+        include_bytes!("../../../models/clipgrasp-tiny-parts/training_words.json"),
     ),
 ];
 

@@ -71,6 +71,10 @@ pub struct TrainClipArgs {
     /// Smallest window side sampled (pixels of the 256 px view); default 24.
     #[arg(long)]
     pub window_min: Option<u32>,
+    /// Centre labelling: a window whose centre pixel is on a non-main part covering at
+    /// least this share of it is labelled by that part; default 0 (off).
+    #[arg(long)]
+    pub part_centre: Option<f32>,
     /// Export f32 weights instead of f16.
     #[arg(long)]
     pub f32: bool,
@@ -146,6 +150,7 @@ fn config_from(args: &TrainClipArgs) -> anyhow::Result<TrainClipConfig> {
     set!(c.model.projection_dim, args.proj);
     set!(c.p_region, args.p_region);
     set!(c.window_min, args.window_min);
+    set!(c.part_centre_fraction, args.part_centre);
     if let Some(d) = &args.init {
         if !d.join("model.safetensors").is_file() {
             bail!("--init {}: no model.safetensors there", d.display());
