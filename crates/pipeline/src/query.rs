@@ -72,15 +72,24 @@ impl TextQuery {
             Some(&("the" | "its" | "a" | "an")) => &rest[1..],
             _ => rest,
         };
-        let noun = object.last()?;
+        let last = object.last()?;
         if part.is_empty() {
             return None;
         }
+        // The noun: the longest class noun of the generated world the object ends with ("toy
+        // airplane" in "the red toy airplane"), else its last word ("teapot").
+        let phrase = object.join(" ");
+        let noun = clipgrasp_synth::ClassKind::ALL
+            .iter()
+            .map(|k| k.noun())
+            .filter(|n| phrase == *n || phrase.ends_with(&format!(" {n}")))
+            .max_by_key(|n| n.len())
+            .map_or_else(|| last.to_string(), str::to_string);
         Some(Self {
             text: format!(
                 "the {} of {}",
                 part.join(" "),
-                clipgrasp_synth::with_article(noun)
+                clipgrasp_synth::with_article(&noun)
             ),
             within: Some(clipgrasp_synth::with_article(&object.join(" "))),
             ..Self::default()
@@ -394,6 +403,12 @@ mod instruction_tests {
         let q = TextQuery::instruction("the orange bottle by the cap");
         assert_eq!(q.text, "the cap of a bottle");
         assert_eq!(q.within.as_deref(), Some("an orange bottle"));
+        // A noun of two words is kept whole; an unknown noun is the last word.
+        let q = TextQuery::instruction("grasp the purple toy airplane by the tail");
+        assert_eq!(q.text, "the tail of a toy airplane");
+        assert_eq!(q.within.as_deref(), Some("a purple toy airplane"));
+        let q = TextQuery::instruction("hold the blue china teapot by its spout");
+        assert_eq!(q.text, "the spout of a teapot");
         // Not instructions: kept as typed.
         for t in ["the red mug", "grasp it by", "by the handle", "a mug"] {
             assert_eq!(TextQuery::instruction(t), TextQuery::new(t), "{t}");
