@@ -561,7 +561,7 @@ mod tests {
         // the object's main part on its left half and a 4 x 4 block of the minor part at
         // its centre: 16 of 100 pixels
         let mut gt = pool.views[0].gt.clone();
-        let (w, _) = (gt.width(), gt.height());
+        let w = gt.width();
         gt.instance.fill(0);
         gt.part.fill(0);
         let set = |gt: &mut ViewGt, u: u32, v: u32, p: u16| {
