@@ -40,7 +40,7 @@ pub struct DemoOptions {
     pub scene: SynthConfig,
     /// Training time of the radiance field in seconds, used when `rgb_steps` is `None`.
     pub rgb_seconds: f64,
-    /// Train the radiance field for this many steps (default 400: a budget that does not
+    /// Train the radiance field for this many steps (default 800: a budget that does not
     /// depend on the machine's speed, so a seed gives the same table anywhere); `None`
     /// trains for `rgb_seconds`.
     pub rgb_steps: Option<u64>,
@@ -88,10 +88,12 @@ impl Default for DemoOptions {
     }
 }
 
-/// Radiance-field steps of the demo by default: 400 (about 200 s on the 2-core VM on
-/// 2026-12-16; seed 21 gave 100 % class with it, docs/BENCHMARKS.md). 1000 steps took 12 min
-/// there, which broke the ten-minute demo.
-pub const DEFAULT_RGB_STEPS: u64 = 400;
+/// Radiance-field steps of the demo (and of `clipgrasp bench grasp`) by default: 800, about
+/// 3.5 min on the 2-core VM on 2026-12-18. Against 400 steps on the grasp benchmark's ten
+/// held-out seeds, the sharper σ1 (thin wings, tails, bowl openings without haze) took part
+/// grasps from 17 to 21 of 33 and colour grasps from 37 to 40 of 45 (docs/BENCHMARKS.md,
+/// "A radiance field trained twice as long").
+pub const DEFAULT_RGB_STEPS: u64 = 800;
 
 /// The demo's scene of `seed`: five objects, 60 views of 256 x 256 px, 4 rays per pixel.
 pub fn demo_scene(seed: u64) -> SynthConfig {

@@ -30,7 +30,7 @@ pub struct DemoArgs {
     /// then depends on the machine's speed).
     #[arg(long)]
     pub rgb_seconds: Option<f64>,
-    /// Radiance-field steps (default 400; reproducible on any machine).
+    /// Radiance-field steps (default 800; reproducible on any machine).
     #[arg(long, conflicts_with = "rgb_seconds")]
     pub rgb_steps: Option<u64>,
     /// Training steps of the feature field.
