@@ -82,7 +82,11 @@ impl TextQuery {
         let noun = clipgrasp_synth::ClassKind::ALL
             .iter()
             .map(|k| k.noun())
-            .filter(|n| phrase == *n || phrase.ends_with(&format!(" {n}")))
+            .filter(|n| {
+                phrase
+                    .strip_suffix(*n)
+                    .is_some_and(|r| r.is_empty() || r.ends_with(' '))
+            })
             .max_by_key(|n| n.len())
             .map_or_else(|| last.to_string(), str::to_string);
         Some(Self {
@@ -91,7 +95,7 @@ impl TextQuery {
                 part.join(" "),
                 clipgrasp_synth::with_article(&noun)
             ),
-            within: Some(clipgrasp_synth::with_article(&object.join(" "))),
+            within: Some(clipgrasp_synth::with_article(&phrase)),
             ..Self::default()
         })
     }
