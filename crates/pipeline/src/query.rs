@@ -192,6 +192,9 @@ pub struct QueryOptions {
     pub downscale: u32,
     /// Relative relevancy threshold of the kept 3D points, in `[0, 1]`.
     pub keep: Option<f32>,
+    /// Score the support plane's points too (default: the table is left out of the 3D
+    /// grounding, `clipgrasp_query::fit_support_plane`).
+    pub keep_support: bool,
     /// Text encoder (default: the model the feature maps were made with).
     pub model: Option<String>,
     pub out: PathBuf,
@@ -305,6 +308,7 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
         }
         params.keep = k;
     }
+    params.keep_support = o.keep_support;
     let t_load = Instant::now();
     let engine = QueryEngine::open(&o.run, o.model.as_deref())?;
     let load_ms = t_load.elapsed().as_secs_f64() * 1e3;

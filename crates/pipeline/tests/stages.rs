@@ -428,6 +428,7 @@ fn feature_levels_and_object_conditioned_queries() {
             transforms: None,
             downscale: 1,
             keep: None,
+            keep_support: false,
             model: None,
             out: f.p("query_level5"),
         },
@@ -461,4 +462,91 @@ fn feature_levels_and_object_conditioned_queries() {
         "best {best:?} off the mug"
     );
     assert!(g.level.is_none(), "a one-level run names no level");
+}
+
+#[test]
+fn the_table_is_left_out_of_groundings() {
+    use clipgrasp_field::{Opacity, SurfaceCloud};
+    use clipgrasp_query::GroundRequest;
+    let f = fixture();
+    let engine = QueryEngine::open(&f.p("run"), None).expect("engine");
+    let cloud = engine.surface_cloud(Opacity::Product);
+    let req = GroundRequest::new("a mug");
+    let q = engine.embed("a mug", None, &[]).expect("embed");
+    let mug = engine.ground(&req).expect("ground");
+    let best = mug.best.as_ref().expect("best").point;
+    let i = cloud
+        .points
+        .iter()
+        .position(|p| *p == best)
+        .expect("the best point is a cloud point");
+    let mug_feature = &cloud.features[i * cloud.dim..(i + 1) * cloud.dim];
+    // The failure the plane is for: a table whose points carry the mug's feature (a window
+    // crop beside the mug shows the mug). 50 x 50 points over the cloud's extent at the
+    // table's height, first in the cloud (so that ties go to them).
+    let (lo, hi) = cloud.points.iter().fold(
+        ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]),
+        |(lo, hi), p| {
+            (
+                [lo[0].min(p[0]), lo[1].min(p[1])],
+                [hi[0].max(p[0]), hi[1].max(p[1])],
+            )
+        },
+    );
+    let z = f.gt.table_height;
+    let mut tabled = SurfaceCloud {
+        dim: cloud.dim,
+        points: (0..2500)
+            .map(|k| {
+                let (a, b) = ((k % 50) as f32 / 49.0, (k / 50) as f32 / 49.0);
+                [lo[0] + a * (hi[0] - lo[0]), lo[1] + b * (hi[1] - lo[1]), z]
+            })
+            .collect(),
+        features: mug_feature.repeat(2500),
+        counts: vec![1; 2500],
+    };
+    tabled.points.extend_from_slice(&cloud.points);
+    tabled.features.extend_from_slice(&cloud.features);
+    tabled.counts.extend_from_slice(&cloud.counts);
+
+    let plane = engine
+        .support_plane(Opacity::Product, &tabled)
+        .expect("the table is found");
+    assert!(plane.normal[2] > 0.99, "{plane:?}");
+    assert!(plane.height([0.05, -0.03, z]).abs() < 0.005, "{plane:?}");
+    let ground = |req: &GroundRequest| {
+        let t = std::time::Instant::now();
+        let scored = engine.score_cloud(req, &q, &tabled).expect("score");
+        engine.ground_scored(req, scored, &tabled, 0.0, t)
+    };
+    // Kept, the table ties with the mug and wins.
+    let mut keep = req.clone();
+    keep.params.keep_support = true;
+    let g = ground(&keep);
+    assert!(g.support.is_none());
+    let on = g.best.as_ref().expect("best").point;
+    assert!(
+        plane.height(on).abs() < 1e-3,
+        "best {on:?} should be on the table"
+    );
+    // Left out (the default): the mug's point, and no kept point under the clearance.
+    let g = ground(&req);
+    let s = g.support.as_ref().expect("the plane is reported");
+    assert!(s.dropped >= 2500 && s.clearance > 0.0, "{s:?}");
+    assert_eq!(g.best.as_ref().expect("best").point, best);
+    assert!(g
+        .points
+        .iter()
+        .all(|p| s.plane.height([p[0], p[1], p[2]]) >= s.clearance));
+    // The same for an object-conditioned query: the object does not grow onto the table.
+    let mut within = GroundRequest::new("the handle of a mug");
+    within.within = Some("a mug".into());
+    let qh = engine
+        .embed(&within.text, None, &[])
+        .expect("embed the part");
+    let t = std::time::Instant::now();
+    let scored = engine.score_cloud(&within, &qh, &tabled).expect("score");
+    let g = engine.ground_scored(&within, scored, &tabled, 0.0, t);
+    let b = g.best.as_ref().expect("best").point;
+    assert!(plane.height(b) >= g.support.as_ref().expect("plane").clearance);
 }

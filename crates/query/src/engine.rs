@@ -16,9 +16,11 @@ use clipgrasp_field::{
 use serde::{Deserialize, Serialize};
 
 use crate::ground::{
-    ground_points, grow_cluster, threshold, GroundParams, Grounding, LevelChoice, Timing, WithinOut,
+    ground_points, grow_cluster, threshold, GroundParams, Grounding, LevelChoice, SupportOut,
+    Timing, WithinOut,
 };
 use crate::relevancy::{QueryEmbeddings, Score, Scorer, CANONICAL_NEGATIVES};
+use crate::support::{fit_support_plane, SupportParams, SupportPlane};
 
 #[derive(Debug, thiserror::Error)]
 pub enum QueryError {
@@ -125,6 +127,8 @@ pub struct Scored {
     pub level_max: Vec<f32>,
     /// The grounding of the `within` text.
     pub within: Option<Box<Grounding>>,
+    /// The support plane whose points were left out.
+    pub support: Option<SupportOut>,
 }
 
 /// Masks each level's scores (NaN outside `mask`) and keeps the level of [`choose_level`]:
@@ -184,7 +188,10 @@ pub struct QueryEngine {
     /// Cameras of the training frames (where the surface rays come from).
     pub cameras: Vec<Camera>,
     pub surface: SurfaceParams,
+    /// How the support plane of each surface cloud is found.
+    pub support: SupportParams,
     clouds: Mutex<HashMap<Opacity, Arc<SurfaceCloud>>>,
+    planes: Mutex<HashMap<(Opacity, usize), Option<SupportPlane>>>,
     texts: Mutex<HashMap<String, Vec<f32>>>,
 }
 
@@ -229,7 +236,9 @@ impl QueryEngine {
             clip,
             cameras,
             surface: SurfaceParams::default(),
+            support: SupportParams::default(),
             clouds: Mutex::new(HashMap::new()),
+            planes: Mutex::new(HashMap::new()),
             texts: Mutex::new(HashMap::new()),
         })
     }
@@ -333,6 +342,7 @@ impl QueryEngine {
             }
             None => (0..levels).collect(),
         };
+        let support = self.support_mask(req, cloud);
         let (mask, within) = match &req.within {
             Some(text) => {
                 let object = GroundRequest {
@@ -371,17 +381,19 @@ impl QueryEngine {
                     g.clusters[0] = grown;
                 }
                 let c = &g.clusters[0];
+                let above = |i: usize| support.as_ref().is_none_or(|(m, _)| m[i]);
                 let m: Vec<bool> = cloud
                     .points
                     .iter()
-                    .map(|p| c.obb.contains(*p, WITHIN_MARGIN))
+                    .enumerate()
+                    .map(|(i, p)| above(i) && c.obb.contains(*p, WITHIN_MARGIN))
                     .collect();
                 if !m.iter().any(|&b| b) {
                     return Err(nothing());
                 }
                 (Some(m), Some(Box::new(g)))
             }
-            None => (None, None),
+            None => (support.as_ref().map(|(m, _)| m.clone()), None),
         };
         let mut per_level = Vec::with_capacity(candidates.len());
         for k in candidates {
@@ -394,7 +406,70 @@ impl QueryEngine {
             scores,
             level_max,
             within,
+            support: support.map(|(_, s)| s),
         })
+    }
+
+    /// The support plane of `cloud`, the surface cloud of `mode` (found on first use, then
+    /// cached per mode and cloud size).
+    pub fn support_plane(&self, mode: Opacity, cloud: &SurfaceCloud) -> Option<SupportPlane> {
+        let mut planes = self.planes.lock().unwrap_or_else(|e| e.into_inner());
+        planes
+            .entry((mode, cloud.points.len()))
+            .or_insert_with(|| {
+                let viewpoints: Vec<[f32; 3]> =
+                    self.cameras.iter().map(|c| c.origin().to_array()).collect();
+                let plane = fit_support_plane(
+                    &cloud.points,
+                    &viewpoints,
+                    &self.support,
+                    4.0 * self.merge_voxel(),
+                );
+                match &plane {
+                    Some(p) => tracing::info!(
+                        "support plane ({mode} opacity): normal {:.3?}, {:.0}% of the surface, rms {:.4}",
+                        p.normal,
+                        100.0 * p.inlier_fraction,
+                        p.rms
+                    ),
+                    None => tracing::info!("no support plane in the {mode} surface cloud"),
+                }
+                plane
+            })
+            .clone()
+    }
+
+    /// Which points of `cloud` a request scores when the support plane is left out: `true`
+    /// above the clearance. `None` when the request keeps the plane or the cloud has none.
+    fn support_mask(
+        &self,
+        req: &GroundRequest,
+        cloud: &SurfaceCloud,
+    ) -> Option<(Vec<bool>, SupportOut)> {
+        if req.params.keep_support {
+            return None;
+        }
+        let plane = self.support_plane(req.opacity, cloud)?;
+        // Never under one merge cell: a perfectly flat table would otherwise keep its points.
+        let clearance = if req.params.support_clearance > 0.0 {
+            req.params.support_clearance
+        } else {
+            plane.clearance().max(self.merge_voxel())
+        };
+        let mask: Vec<bool> = cloud
+            .points
+            .iter()
+            .map(|p| plane.height(*p) >= clearance)
+            .collect();
+        let dropped = mask.iter().filter(|&&b| !b).count();
+        Some((
+            mask,
+            SupportOut {
+                plane,
+                clearance,
+                dropped,
+            },
+        ))
     }
 
     fn merge_voxel(&self) -> f32 {
@@ -515,6 +590,7 @@ impl QueryEngine {
                 obb: w.clusters.first().map(|c| c.obb.clone()),
                 best: w.best.clone(),
             }),
+            support: scored.support,
         }
     }
 

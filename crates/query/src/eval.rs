@@ -183,6 +183,7 @@ pub fn ground_truth_grounding(
         }),
         level: None,
         within: None,
+        support: None,
     })
 }
 
@@ -568,6 +569,7 @@ pub fn evaluate(
                     scores: vec![f32::NAN; cloud.points.len()],
                     level_max: vec![],
                     within: None,
+                    support: None,
                 },
                 Err(e) => return Err(e.into()),
             };

@@ -31,6 +31,13 @@ pub struct GroundParams {
     pub min_cluster_points: usize,
     /// At most this many kept points are written to `points` (the best ones).
     pub max_points: usize,
+    /// Surface points lower than this above the support plane (the table, where the cloud has
+    /// one: [`crate::fit_support_plane`]) are not scored; 0 = the clearance of
+    /// [`crate::SupportPlane::clearance`] (from how rough the table was reconstructed), at
+    /// least one merge cell of the surface cloud.
+    pub support_clearance: f32,
+    /// Score the support plane's points too (a query about the table itself).
+    pub keep_support: bool,
 }
 
 impl Default for GroundParams {
@@ -40,6 +47,8 @@ impl Default for GroundParams {
             cluster_cell: 0.0,
             min_cluster_points: 3,
             max_points: 20_000,
+            support_clearance: 0.0,
+            keep_support: false,
         }
     }
 }
@@ -155,6 +164,19 @@ pub struct Grounding {
     /// The object an object-conditioned query was scored within.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub within: Option<WithinOut>,
+    /// The support plane whose points were not scored.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub support: Option<SupportOut>,
+}
+
+/// The support plane left out of a grounding.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SupportOut {
+    pub plane: crate::SupportPlane,
+    /// Points lower than this above the plane were not scored.
+    pub clearance: f32,
+    /// How many surface points that was.
+    pub dropped: usize,
 }
 
 /// Which feature level a grounding scored, and why.

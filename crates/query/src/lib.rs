@@ -12,6 +12,7 @@ mod ground;
 mod heatmap;
 mod ply;
 mod relevancy;
+mod support;
 pub mod testing;
 
 pub use engine::{
@@ -25,8 +26,9 @@ pub use eval::{
 };
 pub use ground::{
     ground_points, grow_cluster, BestPoint, ClusterOut, GroundParams, GroundTruthSource, Grounding,
-    GroundingError, LevelChoice, ObbOut, Timing, WithinOut,
+    GroundingError, LevelChoice, ObbOut, SupportOut, Timing, WithinOut,
 };
 pub use heatmap::{blend_relevancy, draw_box, draw_line, draw_text, overlay};
 pub use ply::{ply_bytes, write_ply};
 pub use relevancy::{lerf_relevancy, QueryEmbeddings, Score, Scorer, CANONICAL_NEGATIVES};
+pub use support::{fit_support_plane, SupportParams, SupportPlane, CLEARANCE_RMS};

@@ -53,6 +53,10 @@ pub struct QueryArgs {
     /// Relative relevancy threshold of the kept 3D points (0..1).
     #[arg(long)]
     pub keep: Option<f32>,
+    /// Score the table too: by default the support plane (found in the surface cloud when it
+    /// holds a large flat share of it, seen from above) is left out of the 3D grounding.
+    #[arg(long)]
+    pub keep_support: bool,
     /// Text encoder (default: the model the feature maps were made with).
     #[arg(long)]
     pub model: Option<String>,
@@ -75,6 +79,7 @@ pub fn run(a: QueryArgs) -> Result<()> {
         transforms: a.transforms,
         downscale: a.downscale,
         keep: a.keep,
+        keep_support: a.keep_support,
         model: a.model,
         out: a.out,
     };
