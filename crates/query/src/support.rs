@@ -11,7 +11,8 @@
 //!   drawn with a fixed seed, scored by MSAC's truncated cost (Torr & Zisserman 2000: the sum
 //!   of squared distances, each capped at `tolerance` squared), the cheapest wins;
 //! - refined by least squares over the points within `tolerance` of it, then over those of the
-//!   refined plane, until they stop changing (the normal is the direction of least variance);
+//!   refined plane, until their number stops changing (at most 8 passes; the normal is the
+//!   direction of least variance);
 //! - kept only when it holds at least `min_fraction` of the cloud, at most `max_below` of the
 //!   other points lie beneath it (a support has nothing under it; its normal points to the
 //!   side the other points are on), and at least `min_views_above` of the cameras look at it
@@ -140,8 +141,8 @@ pub fn fit_support_plane(
         }
     }
     let (_, mut normal, mut offset) = best?;
-    // Least squares over the inliers, again over the inliers of that fit, until they stop
-    // changing (a sample's plane is tilted by the noise of its three points).
+    // Least squares over the inliers, again over the inliers of that fit, until their number
+    // stops changing (a sample's plane is tilted by the noise of its three points).
     let mut inliers: Vec<Vector3<f64>> = Vec::new();
     for _ in 0..REFITS {
         let next: Vec<Vector3<f64>> = points
