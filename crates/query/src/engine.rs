@@ -342,7 +342,10 @@ impl QueryEngine {
             }
             None => (0..levels).collect(),
         };
-        let support = self.support_mask(req, cloud);
+        let (above, support) = match self.support_mask(req, cloud) {
+            Some((mask, out)) => (Some(mask), Some(out)),
+            None => (None, None),
+        };
         let (mask, within) = match &req.within {
             Some(text) => {
                 let object = GroundRequest {
@@ -381,19 +384,20 @@ impl QueryEngine {
                     g.clusters[0] = grown;
                 }
                 let c = &g.clusters[0];
-                let above = |i: usize| support.as_ref().is_none_or(|(m, _)| m[i]);
                 let m: Vec<bool> = cloud
                     .points
                     .iter()
                     .enumerate()
-                    .map(|(i, p)| above(i) && c.obb.contains(*p, WITHIN_MARGIN))
+                    .map(|(i, p)| {
+                        above.as_ref().is_none_or(|a| a[i]) && c.obb.contains(*p, WITHIN_MARGIN)
+                    })
                     .collect();
                 if !m.iter().any(|&b| b) {
                     return Err(nothing());
                 }
                 (Some(m), Some(Box::new(g)))
             }
-            None => (support.as_ref().map(|(m, _)| m.clone()), None),
+            None => (above, None),
         };
         let mut per_level = Vec::with_capacity(candidates.len());
         for k in candidates {
@@ -406,7 +410,7 @@ impl QueryEngine {
             scores,
             level_max,
             within,
-            support: support.map(|(_, s)| s),
+            support,
         })
     }
 
