@@ -33,14 +33,21 @@ pub fn clean_path(path: &Path) -> PathBuf {
     out
 }
 
-fn absolute_clean(path: &Path) -> PathBuf {
-    clean_path(&std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf()))
+/// `path` made absolute against the current directory ([`std::path::absolute`], no file
+/// system access beyond reading the current directory) and cleaned by [`clean_path`].
+pub fn absolute_clean(path: &Path) -> std::io::Result<PathBuf> {
+    std::path::absolute(path).map(|p| clean_path(&p))
+}
+
+/// [`absolute_clean`], or `path` cleaned as it is when the current directory cannot be read.
+fn absolute_or_clean(path: &Path) -> PathBuf {
+    absolute_clean(path).unwrap_or_else(|_| clean_path(path))
 }
 
 /// How the config of the run folder `dir` stores `path` (see the module header).
 pub fn store_path(dir: &Path, path: &Path) -> PathBuf {
-    let dir = absolute_clean(dir);
-    let path = absolute_clean(path);
+    let dir = absolute_or_clean(dir);
+    let path = absolute_or_clean(path);
     if let Ok(rest) = path.strip_prefix(&dir) {
         return clean_path(rest);
     }
@@ -59,7 +66,7 @@ pub fn resolve_path(dir: &Path, stored: &Path) -> PathBuf {
     if stored.is_absolute() {
         clean_path(stored)
     } else {
-        absolute_clean(&dir.join(stored))
+        absolute_or_clean(&dir.join(stored))
     }
 }
 
@@ -132,6 +139,17 @@ mod tests {
         assert_eq!(
             store_path(Path::new("/run"), Path::new("/scene/t.json")),
             Path::new("/scene/t.json")
+        );
+    }
+
+    #[test]
+    fn absolute_clean_joins_the_current_directory_and_cleans() {
+        let cwd = std::env::current_dir().expect("current dir");
+        let got = absolute_clean(Path::new("a/./b/../c")).expect("absolute");
+        assert_eq!(got, cwd.join("a/c"));
+        assert_eq!(
+            absolute_clean(Path::new("/x/../y")).expect("absolute"),
+            Path::new("/y")
         );
     }
 

@@ -135,10 +135,8 @@ pub fn read_config<T: DeserializeOwned>(path: &Path, what: &'static str) -> Resu
 pub(crate) fn absolute(path: &Path) -> Result<PathBuf> {
     // Cleaned as the run configs' paths are when read back (`clipgrasp_core::paths`), so that
     // `../scene/t.json` and the stored path of the same file compare equal.
-    std::path::absolute(path)
-        .map(|p| clipgrasp_core::paths::clean_path(&p))
-        .map_err(|cause| PipelineError::Read {
-            path: path.to_path_buf(),
-            cause,
-        })
+    clipgrasp_core::paths::absolute_clean(path).map_err(|cause| PipelineError::Read {
+        path: path.to_path_buf(),
+        cause,
+    })
 }
