@@ -9,10 +9,16 @@
 //!   better than a negative.
 //! - difference (part) queries, the paper's "a cup with a handle" minus "a cup": with `raw`,
 //!   `cos(text) - cos(minus)` (the paper's formula); with `lerf`, the minus text joins the
-//!   negatives, `min(lerf(text), sigmoid(tau (s_text - s_minus)))`: high only where the text
-//!   beats both the canonical negatives and the minus text. (The difference of two LERF
-//!   scores would be largest on unrelated objects, where the minus score drops to 0 faster
-//!   than the text's: measured, part localisation 50 % instead of 100 % on seed 101.)
+//!   negatives, and the minus text's own relevancy gates the score:
+//!   `min(lerf(text), sigmoid(tau (s_text - s_minus)), lerf(minus))`, all at the same level.
+//!   High only where the text beats both the canonical negatives and the minus text, on a
+//!   point where the minus text beats the negatives too: a part lies on its object. Without
+//!   the gate, a point of another object or of the table where neither text fits could win;
+//!   with it, part localisation went from 44 to 48 of 65 over 20 generated seeds
+//!   (`docs/BENCHMARKS.md`; taking the gate at the coarsest level, or the highest over levels,
+//!   gave 45 and 43). (The difference of two LERF scores would be largest on unrelated
+//!   objects, where the minus score drops to 0 faster than the text's: measured, part
+//!   localisation 50 % instead of 100 % on seed 101.)
 //!
 //! Every text is projected into the scene's PCA space once ([`Pca::project_query`]); scoring a
 //! point costs a few `D`-dim dot products.
@@ -137,14 +143,15 @@ impl Scorer {
         let minus = self.minus.as_ref().map(|m| m.pos.cosine(c, &self.terms));
         match self.score {
             Score::Raw => s - minus.unwrap_or(0.0),
-            Score::Lerf => lerf_relevancy(
-                s,
-                self.text
-                    .negs
-                    .iter()
-                    .map(|n| n.cosine(c, &self.terms))
-                    .chain(minus),
-            ),
+            Score::Lerf => {
+                let negs = || self.text.negs.iter().map(|n| n.cosine(c, &self.terms));
+                let r = lerf_relevancy(s, negs().chain(minus));
+                // A part lies on its object: the minus text must beat the negatives too.
+                match minus {
+                    Some(m) => r.min(lerf_relevancy(m, negs())),
+                    None => r,
+                }
+            }
         }
     }
 
@@ -205,15 +212,56 @@ mod tests {
         assert!(diff.score(&c).abs() < 1e-6);
         assert!((diff.score(&[3.0, 4.0, 0.0]) + 0.2).abs() < 1e-6);
         assert_eq!(diff.score_all(&[3.0, 4.0, 0.0, 1.0, 1.0, 0.0], 3).len(), 2);
-        // LERF difference: the minus text is one more negative. Negatives y (given), z and y
-        // again as the minus text; for (3, 0, 4): s_text 0.6, s_y 0, s_z 0.8, s_minus 0:
-        // min(sigmoid(6), sigmoid(-2), sigmoid(6)) = sigmoid(-2).
+        // LERF difference: the minus text is one more negative, and the minus text's own
+        // relevancy against the negatives gates it. Negatives y (given), z and y again as the
+        // minus text; for (3, 0, 4): s_text 0.6, s_y 0, s_z 0.8, s_minus 0: text against
+        // negatives and minus min(sigmoid(6), sigmoid(-2), sigmoid(6)) = sigmoid(-2); minus
+        // against the negatives min(sigmoid(0), sigmoid(-8)) = sigmoid(-8), the result.
+        let sigmoid = |x: f32| 1.0 / (1.0 + (-x).exp());
         let ld = Scorer::new(&pca, &d, Score::Lerf).expect("scorer");
-        let want = 1.0 / (1.0 + 2.0f32.exp());
-        assert!((ld.score(&[3.0, 0.0, 4.0]) - want).abs() < 1e-6);
-        // For (4, 3, 0): s_text 0.8, s_y = s_minus 0.6, s_z 0: sigmoid(2).
-        let want = 1.0 / (1.0 + (-2.0f32).exp());
-        assert!((ld.score(&[4.0, 3.0, 0.0]) - want).abs() < 1e-6);
+        assert!((ld.score(&[3.0, 0.0, 4.0]) - sigmoid(-8.0)).abs() < 1e-6);
+        // For (4, 3, 0): s_text 0.8, s_y = s_minus 0.6, s_z 0: the text gives sigmoid(2), the
+        // minus text equals a negative, sigmoid(0) = 0.5.
+        assert!((ld.score(&[4.0, 3.0, 0.0]) - 0.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_lerf_difference_is_gated_by_the_minus_texts_relevancy() {
+        // Text x, minus y, one negative z.
+        let pca = identity_pca();
+        let q = QueryEmbeddings {
+            text: vec![1.0, 0.0, 0.0],
+            minus: Some(vec![0.0, 1.0, 0.0]),
+            negatives: vec![vec![0.0, 0.0, 1.0]],
+        };
+        let sc = Scorer::new(&pca, &q, Score::Lerf).expect("scorer");
+        let sigmoid = |x: f32| 1.0 / (1.0 + (-x).exp());
+        // (3, 4, 0): s_text 0.6, s_minus 0.8, s_z 0. The minus text wins over the text:
+        // min(sigmoid(6), sigmoid(-2)) = sigmoid(-2); the gate sigmoid(8) does not bind.
+        assert!((sc.score(&[3.0, 4.0, 0.0]) - sigmoid(-2.0)).abs() < 1e-6);
+        // (4, 0, 3): s_text 0.8, s_minus 0, s_z 0.6. The text beats both, min(sigmoid(2),
+        // sigmoid(8)) = sigmoid(2), but the point is not the minus text's object at all:
+        // the gate sigmoid(10 (0 - 0.6)) = sigmoid(-6) binds.
+        assert!((sc.score(&[4.0, 0.0, 3.0]) - sigmoid(-6.0)).abs() < 1e-6);
+        // (3, 2, 0): s_text 3/sqrt13, s_minus 2/sqrt13, s_z 0. The text beats the minus text
+        // by 1/sqrt13 and the negative by 3/sqrt13, the minus text beats the negative by
+        // 2/sqrt13: the smallest, sigmoid(10/sqrt13), is the score.
+        let want = sigmoid(10.0 / 13.0f32.sqrt());
+        assert!((sc.score(&[3.0, 2.0, 0.0]) - want).abs() < 1e-6);
+        // Without a minus text there is no gate: (4, 0, 3) scores sigmoid(2).
+        let plain = Scorer::new(
+            &pca,
+            &QueryEmbeddings {
+                minus: None,
+                ..q.clone()
+            },
+            Score::Lerf,
+        )
+        .expect("scorer");
+        assert!((plain.score(&[4.0, 0.0, 3.0]) - sigmoid(2.0)).abs() < 1e-6);
+        // The raw difference is the paper's and has no gate: 0.8 - 0 at (4, 0, 3) / 5.
+        let raw = Scorer::new(&pca, &q, Score::Raw).expect("scorer");
+        assert!((raw.score(&[4.0, 0.0, 3.0]) - 0.8).abs() < 1e-6);
     }
 
     #[test]
