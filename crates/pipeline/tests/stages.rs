@@ -620,6 +620,25 @@ fn a_moved_output_folder_reads_its_own_files_and_hits_its_cache() {
     std::fs::remove_dir_all(&src).expect("empty the first place");
     let again = encode(&enc(&moved), &Silent).expect("encode the moved folder");
     assert_eq!((again.frames, again.encoded), (30, 0), "the cache hits");
+    // The same weights with another normalisation of the crops are other features: a copy
+    // of the model folder with its own preprocessor_config.json encodes every view again.
+    copy_tree(&moved.join("bow"), &moved.join("bow_pre"));
+    std::fs::write(
+        moved.join("bow_pre/preprocessor_config.json"),
+        r#"{"image_mean": [0.5, 0.5, 0.5], "image_std": [0.5, 0.5, 0.5]}"#,
+    )
+    .expect("write preprocessor_config.json");
+    let pre = EncodeOptions {
+        model: moved.join("bow_pre").display().to_string(),
+        ..enc(&moved)
+    };
+    let other = encode(&pre, &Silent).expect("encode with other preprocessing");
+    assert_eq!(
+        (other.frames, other.encoded),
+        (30, 30),
+        "not the first maps"
+    );
+    std::fs::remove_dir_all(moved.join("bow_pre")).expect("remove the copy");
 
     let cfg = clipgrasp_field::read_feature_config(&moved.join("run")).expect("config");
     let moved_run = std::path::absolute(moved.join("run")).expect("absolute");
