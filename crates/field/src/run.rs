@@ -31,6 +31,17 @@ pub struct RunConfig {
     pub rgb: RgbConfig,
 }
 
+impl RunConfig {
+    /// The config as the run folder `dir` stores it: `data` relative to `dir` when it lies
+    /// beside it ([`clipgrasp_core::paths`]); [`read_run_config`] resolves it back.
+    pub fn stored(&self, dir: &Path) -> Self {
+        Self {
+            data: clipgrasp_core::store_path(dir, &self.data),
+            ..self.clone()
+        }
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
     #[error("{dir}: not a clipgrasp run folder (no {RUN_CONFIG})")]

@@ -189,12 +189,7 @@ pub fn train_rgb(o: &RgbOptions, progress: &dyn Progress) -> Result<TrainOutcome
         t_load.elapsed().as_secs_f64()
     ));
     create_dir(&o.out)?;
-    // Paths beside the run are stored relative to it (the folder can be moved).
-    let stored = RunConfig {
-        data: clipgrasp_core::store_path(&o.out, &run_cfg.data),
-        ..run_cfg.clone()
-    };
-    write_json_atomic(&o.out.join(RUN_CONFIG), &stored)?;
+    write_json_atomic(&o.out.join(RUN_CONFIG), &run_cfg.stored(&o.out))?;
     let data = TrainImages::new(images);
     let field = o.out.join("rgb.safetensors");
     let log_path = o.out.join("train_log.jsonl");

@@ -70,28 +70,30 @@ pub struct QueryEmbeddings {
     pub negatives: Vec<Vec<f32>>,
 }
 
-#[derive(Clone, Debug)]
-struct Term {
-    pos: ProjectedQuery,
-    negs: Vec<ProjectedQuery>,
-}
-
 /// A query ready to score compressed features.
 #[derive(Clone, Debug)]
 pub struct Scorer {
     score: Score,
-    text: Term,
-    minus: Option<Term>,
+    text: ProjectedQuery,
+    minus: Option<ProjectedQuery>,
+    negatives: Vec<ProjectedQuery>,
     terms: NormTerms,
     /// The channels of the scored level in a feature (the whole feature for one level).
     channels: std::ops::Range<usize>,
+}
+
+/// LERF's pairwise preference of cosine `s_query` over cosine `s_other`,
+/// `sigmoid(tau (s_query - s_other))`.
+#[inline]
+fn preference(s_query: f32, s_other: f32) -> f32 {
+    1.0 / (1.0 + (-LERF_TEMPERATURE * (s_query - s_other)).exp())
 }
 
 /// LERF relevancy from the query cosine and the negatives' cosines.
 pub fn lerf_relevancy(s_query: f32, s_negatives: impl IntoIterator<Item = f32>) -> f32 {
     s_negatives
         .into_iter()
-        .map(|s| 1.0 / (1.0 + (-LERF_TEMPERATURE * (s_query - s)).exp()))
+        .map(|s| preference(s_query, s))
         .fold(1.0f32, f32::min)
 }
 
@@ -115,21 +117,19 @@ impl Scorer {
                 want: pca.components,
             });
         }
-        let negs = q
-            .negatives
-            .iter()
-            .map(|n| pca.project_query(n))
-            .collect::<Result<Vec<_>, _>>()?;
-        let term = |t: &[f32]| -> Result<Term, PcaError> {
-            Ok(Term {
-                pos: pca.project_query(t)?,
-                negs: negs.clone(),
-            })
-        };
         Ok(Self {
             score,
-            text: term(&q.text)?,
-            minus: q.minus.as_deref().map(term).transpose()?,
+            text: pca.project_query(&q.text)?,
+            minus: q
+                .minus
+                .as_deref()
+                .map(|m| pca.project_query(m))
+                .transpose()?,
+            negatives: q
+                .negatives
+                .iter()
+                .map(|n| pca.project_query(n))
+                .collect::<Result<_, _>>()?,
             terms: pca.norm_terms(),
             channels,
         })
@@ -139,17 +139,25 @@ impl Scorer {
     #[inline]
     pub fn score(&self, c: &[f32]) -> f32 {
         let c = &c[self.channels.clone()];
-        let s = self.text.pos.cosine(c, &self.terms);
-        let minus = self.minus.as_ref().map(|m| m.pos.cosine(c, &self.terms));
+        let s = self.text.cosine(c, &self.terms);
+        let minus = self.minus.as_ref().map(|m| m.cosine(c, &self.terms));
         match self.score {
             Score::Raw => s - minus.unwrap_or(0.0),
             Score::Lerf => {
-                let negs = || self.text.negs.iter().map(|n| n.cosine(c, &self.terms));
-                let r = lerf_relevancy(s, negs().chain(minus));
-                // A part lies on its object: the minus text must beat the negatives too.
+                // One pass over the negatives: the text against each, and for a difference
+                // the minus text against each too (a part lies on its object: the minus text
+                // must beat the negatives as well).
+                let (mut text_r, mut minus_r) = (1.0f32, 1.0f32);
+                for n in &self.negatives {
+                    let s_n = n.cosine(c, &self.terms);
+                    text_r = text_r.min(preference(s, s_n));
+                    if let Some(m) = minus {
+                        minus_r = minus_r.min(preference(m, s_n));
+                    }
+                }
                 match minus {
-                    Some(m) => r.min(lerf_relevancy(m, negs())),
-                    None => r,
+                    Some(m) => text_r.min(preference(s, m)).min(minus_r),
+                    None => text_r,
                 }
             }
         }
