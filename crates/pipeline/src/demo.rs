@@ -18,7 +18,7 @@ use clipgrasp_grasp::nalgebra::Point3;
 use clipgrasp_grasp::{score_plan, Calibration, GraspCheck, PickConfig, PickPlanFile};
 use clipgrasp_query::{
     draw_box, draw_line, evaluate, markdown, overlay, write_ply, BestPoint, ByKind, EvalParams,
-    EvalReport, Grounding, QueryEngine, Score,
+    EvalReport, Grounding, QueryEngine,
 };
 use clipgrasp_synth::{read_scene, view_camera, SceneGt, SynthConfig};
 use serde::{Deserialize, Serialize};
@@ -586,12 +586,13 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
         write_json_atomic(&dir.join("grounding.json"), &g)?;
         write_ply(&dir.join("points.ply"), &g.points)?;
         let emb = engine.embed(&q.text, q.minus.as_deref(), &[])?;
-        let scorer =
-            engine.scorer_at(&emb, Score::Lerf, g.level.as_ref().map_or(0, |l| l.index))?;
+        let score = g.score.unwrap_or_default();
+        let scorer = engine.scorer_at(&emb, score, g.level.as_ref().map_or(0, |l| l.index))?;
+        let neutral = score.neutral(q.minus.is_some());
         let mut images = Vec::new();
         for (k, (cam, rgb)) in cams.iter().zip(&renders).enumerate() {
             let scores = engine.heatmap(cam, &scorer, Opacity::Product);
-            let mut img = overlay(&rgb.rgb, &scores, cam.width, cam.height, Some(0.5));
+            let mut img = overlay(&rgb.rgb, &scores, cam.width, cam.height, neutral);
             if let Some(c) = g.clusters.first() {
                 draw_box(
                     &mut img,

@@ -108,7 +108,7 @@ impl TextQuery {
     }
 }
 
-/// Grounds `q` in the opened run with the defaults (LERF score, product opacity) and logs the
+/// Grounds `q` in the opened run with the defaults (raw score, product opacity) and logs the
 /// words the text model never saw in training.
 pub fn ground(engine: &QueryEngine, q: &TextQuery, progress: &dyn Progress) -> Result<Grounding> {
     warn_unknown_words(engine, q.texts(), progress);
@@ -346,11 +346,7 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
 
     let q = engine.embed(&o.text, o.minus.as_deref(), &o.negatives)?;
     let scorer = engine.scorer_at(&q, o.score, g.level.as_ref().map_or(0, |l| l.index))?;
-    let neutral = match (&o.minus, o.score) {
-        (_, Score::Lerf) => Some(0.5),
-        (Some(_), Score::Raw) => Some(0.0),
-        (None, Score::Raw) => None,
-    };
+    let neutral = o.score.neutral(o.minus.is_some());
     let mut heatmaps = Vec::new();
     progress.begin("heatmaps", views.len() as u64, "views");
     for f in &views {

@@ -462,6 +462,24 @@ fn feature_levels_and_object_conditioned_queries() {
         "best {best:?} off the mug"
     );
     assert!(g.level.is_none(), "a one-level run names no level");
+
+    // A difference is scored on its minus text's object the same way (a part lies on its
+    // object), under either score, and says which.
+    for score in [clipgrasp_query::Score::Raw, clipgrasp_query::Score::Lerf] {
+        let mut diff = clipgrasp_query::GroundRequest::new("the handle of a mug");
+        diff.minus = Some(format!("a {} mug", mug.colour));
+        diff.score = score;
+        let g = engine.ground(&diff).expect("ground difference");
+        let w = g.within.as_ref().expect("the minus text's object");
+        assert_eq!(Some(&w.text), diff.minus.as_ref());
+        let obb = w.obb.as_ref().expect("the object's box");
+        assert!(
+            g.points
+                .iter()
+                .all(|p| obb.contains([p[0], p[1], p[2]], clipgrasp_query::WITHIN_MARGIN)),
+            "{score}: a point off the minus text's object"
+        );
+    }
 }
 
 #[test]

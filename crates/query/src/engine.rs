@@ -77,6 +77,9 @@ impl Default for SurfaceParams {
 #[derive(Clone, Debug, PartialEq)]
 pub struct GroundRequest {
     pub text: String,
+    /// Part query as the paper's difference, scored only on the minus text's object (found
+    /// as a `within` object is; LERF: without the pointwise gate of [`Scorer`]). If the
+    /// minus text grounds nothing, everywhere (LERF: with the gate).
     pub minus: Option<String>,
     /// Empty: LERF's canonical negatives.
     pub negatives: Vec<String>,
@@ -92,13 +95,14 @@ pub struct GroundRequest {
 }
 
 impl GroundRequest {
-    /// Defaults: LERF score, product opacity, canonical negatives, level chosen per query.
+    /// Defaults: the raw score ([`Score::default`]), product opacity, canonical negatives,
+    /// level chosen per query.
     pub fn new(text: &str) -> Self {
         Self {
             text: text.to_string(),
             minus: None,
             negatives: vec![],
-            score: Score::Lerf,
+            score: Score::default(),
             opacity: Opacity::Product,
             params: GroundParams::default(),
             level: None,
@@ -118,14 +122,15 @@ pub const WITHIN_MARGIN: f64 = 0.01;
 pub const WITHIN_GROW_KEEP: f32 = 0.5;
 
 /// A query scored on a surface cloud: the chosen level and every point's relevancy (NaN
-/// outside the `within` object).
+/// outside the object it was scored inside).
 #[derive(Clone, Debug)]
 pub struct Scored {
     pub level: usize,
     pub scores: Vec<f32>,
     /// Highest relevancy at each level scored (NaN for levels not scored).
     pub level_max: Vec<f32>,
-    /// The grounding of the `within` text.
+    /// The grounding of the object scored inside: the `within` text, or a difference's
+    /// minus text.
     pub within: Option<Box<Grounding>>,
     /// The support plane whose points were left out.
     pub support: Option<SupportOut>,
@@ -322,8 +327,9 @@ impl QueryEngine {
         )?)
     }
 
-    /// Scores `q` on `cloud` as `req` asks: inside the `within` object only, at the forced
-    /// level or at the level where the query is most relevant.
+    /// Scores `q` on `cloud` as `req` asks: inside the `within` object only (for a
+    /// difference, inside the minus text's object), at the forced level or at the level
+    /// where the query is most relevant.
     pub fn score_cloud(
         &self,
         req: &GroundRequest,
@@ -346,62 +352,31 @@ impl QueryEngine {
             Some((mask, out)) => (Some(mask), Some(out)),
             None => (None, None),
         };
-        let (mask, within) = match &req.within {
-            Some(text) => {
-                let object = GroundRequest {
-                    text: text.clone(),
-                    minus: None,
-                    level: None,
-                    within: None,
-                    ..req.clone()
-                };
-                let t0 = Instant::now();
-                let qo = self.embed(text, None, &req.negatives)?;
-                let so = self.score_cloud(&object, &qo, cloud)?;
-                let scores = so.scores.clone();
-                let mut g = self.ground_scored(&object, so, cloud, 0.0, t0);
-                let nothing = || QueryError::WithinNothing {
-                    text: text.clone(),
-                    run: self.dir.clone(),
-                };
-                let core = g.clusters.first().ok_or_else(nothing)?;
-                // The object's core grown to its ends (see `grow_cluster`).
-                let high = threshold(g.relevancy_range, object.params.keep);
-                let seeds: Vec<u32> = (0..cloud.points.len() as u32)
-                    .filter(|&i| {
-                        scores[i as usize] >= high
-                            && core.obb.contains(cloud.points[i as usize], 0.0)
-                    })
-                    .collect();
-                let low = threshold(g.relevancy_range, WITHIN_GROW_KEEP);
-                if let Some(grown) = grow_cluster(
-                    &cloud.points,
-                    &scores,
-                    &seeds,
-                    low,
-                    3.0 * self.merge_voxel(),
-                ) {
-                    g.clusters[0] = grown;
-                }
-                let c = &g.clusters[0];
-                let m: Vec<bool> = cloud
-                    .points
-                    .iter()
-                    .enumerate()
-                    .map(|(i, p)| {
-                        above.as_ref().is_none_or(|a| a[i]) && c.obb.contains(*p, WITHIN_MARGIN)
-                    })
-                    .collect();
-                if !m.iter().any(|&b| b) {
-                    return Err(nothing());
-                }
-                (Some(m), Some(Box::new(g)))
+        // The object the query is scored inside: the `within` text's, or for a difference
+        // the minus text's (its part lies on it). A difference whose minus text grounds
+        // nothing is scored everywhere (LERF: with the pointwise gate).
+        let on_object = req.within.is_none() && req.minus.is_some();
+        let (mask, within) = match (&req.within, &req.minus) {
+            (Some(text), _) => {
+                let (m, g) = self.object_region(req, text, cloud, above.as_deref())?;
+                (Some(m), Some(g))
             }
-            None => (above, None),
+            (None, Some(text)) if on_object => {
+                match self.object_region(req, text, cloud, above.as_deref()) {
+                    Ok((m, g)) => (Some(m), Some(g)),
+                    Err(QueryError::WithinNothing { .. }) => (above, None),
+                    Err(e) => return Err(e),
+                }
+            }
+            _ => (above, None),
         };
+        let ungate = on_object && within.is_some();
         let mut per_level = Vec::with_capacity(candidates.len());
         for k in candidates {
-            let sc = self.scorer_at(q, req.score, k)?;
+            let mut sc = self.scorer_at(q, req.score, k)?;
+            if ungate {
+                sc = sc.on_the_object();
+            }
             per_level.push((k, sc.score_all(&cloud.features, cloud.dim)));
         }
         let (level, scores, level_max) = pick_level(levels, per_level, mask.as_deref());
@@ -412,6 +387,63 @@ impl QueryEngine {
             within,
             support,
         })
+    }
+
+    /// The surface points of the object `text` grounds on `cloud` (LERF-TOGO): its best
+    /// cluster grown to the object's ends ([`grow_cluster`]), boxed with [`WITHIN_MARGIN`],
+    /// and `above` the support plane; with the object's grounding.
+    fn object_region(
+        &self,
+        req: &GroundRequest,
+        text: &str,
+        cloud: &SurfaceCloud,
+        above: Option<&[bool]>,
+    ) -> Result<(Vec<bool>, Box<Grounding>), QueryError> {
+        let object = GroundRequest {
+            text: text.to_string(),
+            minus: None,
+            level: None,
+            within: None,
+            ..req.clone()
+        };
+        let t0 = Instant::now();
+        let qo = self.embed(text, None, &req.negatives)?;
+        let so = self.score_cloud(&object, &qo, cloud)?;
+        let scores = so.scores.clone();
+        let mut g = self.ground_scored(&object, so, cloud, 0.0, t0);
+        let nothing = || QueryError::WithinNothing {
+            text: text.to_string(),
+            run: self.dir.clone(),
+        };
+        let core = g.clusters.first().ok_or_else(nothing)?;
+        // The object's core grown to its ends (see `grow_cluster`).
+        let high = threshold(g.relevancy_range, object.params.keep);
+        let seeds: Vec<u32> = (0..cloud.points.len() as u32)
+            .filter(|&i| {
+                scores[i as usize] >= high && core.obb.contains(cloud.points[i as usize], 0.0)
+            })
+            .collect();
+        let low = threshold(g.relevancy_range, WITHIN_GROW_KEEP);
+        if let Some(grown) = grow_cluster(
+            &cloud.points,
+            &scores,
+            &seeds,
+            low,
+            3.0 * self.merge_voxel(),
+        ) {
+            g.clusters[0] = grown;
+        }
+        let c = &g.clusters[0];
+        let m: Vec<bool> = cloud
+            .points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| above.is_none_or(|a| a[i]) && c.obb.contains(*p, WITHIN_MARGIN))
+            .collect();
+        if !m.iter().any(|&b| b) {
+            return Err(nothing());
+        }
+        Ok((m, Box::new(g)))
     }
 
     /// The support plane of `cloud`, the surface cloud of `mode` (found on first use, then

@@ -245,7 +245,7 @@ pub struct EvalParams {
 impl Default for EvalParams {
     fn default() -> Self {
         Self {
-            score: Score::Lerf,
+            score: Score::default(),
             ground: GroundParams::default(),
             box_margin: 0.01,
             min_mask_pixels: 20,

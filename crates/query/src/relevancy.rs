@@ -9,16 +9,20 @@
 //!   better than a negative.
 //! - difference (part) queries, the paper's "a cup with a handle" minus "a cup": with `raw`,
 //!   `cos(text) - cos(minus)` (the paper's formula); with `lerf`, the minus text joins the
-//!   negatives, and the minus text's own relevancy gates the score:
-//!   `min(lerf(text), sigmoid(tau (s_text - s_minus)), lerf(minus))`, all at the same level.
-//!   High only where the text beats both the canonical negatives and the minus text, on a
-//!   point where the minus text beats the negatives too: a part lies on its object. Without
-//!   the gate, a point of another object or of the table where neither text fits could win;
-//!   with it, part localisation went from 44 to 48 of 65 over 20 generated seeds
-//!   (`docs/BENCHMARKS.md`; taking the gate at the coarsest level, or the highest over levels,
-//!   gave 45 and 43). (The difference of two LERF scores would be largest on unrelated
-//!   objects, where the minus score drops to 0 faster than the text's: measured, part
-//!   localisation 50 % instead of 100 % on seed 101.)
+//!   negatives, `min(lerf(text), sigmoid(tau (s_text - s_minus)))`: high only where the text
+//!   beats both the canonical negatives and the minus text. A part lies on its object, and
+//!   without a test of that a point of another object or of the table where neither text
+//!   fits could win. In 3D the test is object membership: the engine scores the difference
+//!   only on the minus text's object, found as a `within` object is
+//!   ([`crate::QueryEngine::score_cloud`], [`Scorer::on_the_object`]). Per pixel (heatmaps),
+//!   and in 3D when the minus text grounds nothing, the minus text's own relevancy gates the
+//!   score pointwise, `min(.., lerf(minus))`, at the same level. Over 30 generated seeds,
+//!   part localisation was 61 of 88 without a test, 66 with the pointwise gate (which loses
+//!   the airplanes' thin wings, where "a toy airplane" hardly beats the negatives) and 73 on
+//!   the object (`docs/BENCHMARKS.md`; the gate at the coarsest level, or the highest over
+//!   levels, gave 45 and 43 of 65 on 20 of them). (The difference of two LERF scores would be
+//!   largest on unrelated objects, where the minus score drops to 0 faster than the text's:
+//!   measured, part localisation 50 % instead of 100 % on seed 101.)
 //!
 //! Every text is projected into the scene's PCA space once ([`Pca::project_query`]); scoring a
 //! point costs a few `D`-dim dot products.
@@ -33,13 +37,29 @@ pub const CANONICAL_NEGATIVES: [&str; 4] = ["object", "things", "stuff", "textur
 pub const LERF_TEMPERATURE: f32 = 10.0;
 
 /// How a text scores a feature.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Score {
-    /// Cosine similarity (the paper).
+    /// Cosine similarity (the paper). The default since 2026-12-18 19:00: with the bundled
+    /// model it grounds objects and parts in 3D better than LERF's score (over 30 generated
+    /// seeds class 108 against 101 of 113, parts within their object 80 against 72 of 88;
+    /// `docs/BENCHMARKS.md`).
+    #[default]
     Raw,
     /// LERF's pairwise softmax against negatives, minimum over them.
     Lerf,
+}
+
+impl Score {
+    /// The score of "no preference", where a heatmap's colours turn (`None`: the map's own
+    /// range): 0.5 for LERF, 0 for a raw difference; a raw cosine has none.
+    pub fn neutral(self, difference: bool) -> Option<f32> {
+        match (self, difference) {
+            (Score::Lerf, _) => Some(0.5),
+            (Score::Raw, true) => Some(0.0),
+            (Score::Raw, false) => None,
+        }
+    }
 }
 
 impl std::str::FromStr for Score {
@@ -80,6 +100,10 @@ pub struct Scorer {
     terms: NormTerms,
     /// The channels of the scored level in a feature (the whole feature for one level).
     channels: std::ops::Range<usize>,
+    /// Whether a LERF difference takes the minus text's own relevancy as a pointwise gate
+    /// (see the module header; off where the points scored are already the minus text's
+    /// object, [`Scorer::on_the_object`]).
+    gate: bool,
 }
 
 /// LERF's pairwise preference of cosine `s_query` over cosine `s_other`,
@@ -132,7 +156,17 @@ impl Scorer {
                 .collect::<Result<_, _>>()?,
             terms: pca.norm_terms(),
             channels,
+            gate: true,
         })
+    }
+
+    /// This scorer for points already known to lie on the minus text's object (the 3D
+    /// grounding of a difference scores inside the minus text's grown cluster): a LERF
+    /// difference drops its pointwise gate, `min(lerf(text), sigmoid(tau (s_text - s_minus)))`.
+    /// Raw scores and plain queries are unchanged.
+    pub fn on_the_object(mut self) -> Self {
+        self.gate = false;
+        self
     }
 
     /// Relevancy of the compressed feature `c`.
@@ -151,7 +185,7 @@ impl Scorer {
                 for n in &self.negatives {
                     let s_n = n.cosine(c, &self.terms);
                     text_r = text_r.min(preference(s, s_n));
-                    if let Some(m) = minus {
+                    if let Some(m) = minus.filter(|_| self.gate) {
                         minus_r = minus_r.min(preference(m, s_n));
                     }
                 }
@@ -270,6 +304,25 @@ mod tests {
         // The raw difference is the paper's and has no gate: 0.8 - 0 at (4, 0, 3) / 5.
         let raw = Scorer::new(&pca, &q, Score::Raw).expect("scorer");
         assert!((raw.score(&[4.0, 0.0, 3.0]) - 0.8).abs() < 1e-6);
+        // On the object (the gate off), (4, 0, 3) scores min(sigmoid(2), sigmoid(8)) =
+        // sigmoid(2) and (3, 2, 0) min(sigmoid(30/sqrt13), sigmoid(10/sqrt13)), the same as
+        // with the gate, which did not bind there; (3, 4, 0) is still sigmoid(-2).
+        let on = sc.clone().on_the_object();
+        assert!((on.score(&[4.0, 0.0, 3.0]) - sigmoid(2.0)).abs() < 1e-6);
+        assert!((on.score(&[3.0, 2.0, 0.0]) - want).abs() < 1e-6);
+        assert!((on.score(&[3.0, 4.0, 0.0]) - sigmoid(-2.0)).abs() < 1e-6);
+        let raw_on = raw.clone().on_the_object();
+        assert!((raw_on.score(&[4.0, 0.0, 3.0]) - 0.8).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_default_is_the_raw_cosine_and_heatmaps_turn_at_no_preference() {
+        assert_eq!(Score::default(), Score::Raw);
+        assert_eq!(Score::Lerf.neutral(false), Some(0.5));
+        assert_eq!(Score::Lerf.neutral(true), Some(0.5));
+        // A raw difference of 0: the text and the minus text fit alike.
+        assert_eq!(Score::Raw.neutral(true), Some(0.0));
+        assert_eq!(Score::Raw.neutral(false), None);
     }
 
     #[test]

@@ -15,7 +15,7 @@ use clipgrasp_field::{
 };
 use clipgrasp_grasp::{Calibration, PickConfig, PickPlanFile};
 use clipgrasp_pipeline::grasp::{calibration_path, pick_config, Geometry};
-use clipgrasp_query::{blend_relevancy, GroundRequest, Grounding, QueryEngine, Score};
+use clipgrasp_query::{blend_relevancy, GroundRequest, Grounding, QueryEngine};
 use image::ImageEncoder;
 use serde::{Deserialize, Serialize};
 
@@ -478,8 +478,9 @@ impl Viewer {
                 let e = engine
                     .embed(&q.query, q.minus.as_deref(), &[])
                     .map_err(|e| ApiError::unprocessable(e.to_string()))?;
+                let score = g.score.unwrap_or_default();
                 let scorer = engine
-                    .scorer_at(&e, Score::Lerf, level)
+                    .scorer_at(&e, score, level)
                     .map_err(|e| ApiError::unprocessable(e.to_string()))?;
                 let mode = q.opacity.unwrap_or(Opacity::Product);
                 let d = &self.display;
@@ -497,14 +498,15 @@ impl Viewer {
                 } else {
                     engine.heatmap_in(&scene, &camera, &scorer, mode)
                 };
-                Some((scores, level))
+                Some((scores, level, score.neutral(q.minus.is_some())))
             }
         };
         let view = self.rgb_view(&body.camera, &camera);
         let (img, relevancy) = match scored {
-            // LERF scores: 0.5 is "no better than the negatives".
-            Some((scores, level)) => {
-                let (img, lo, hi) = blend_relevancy(&view.rgb, &scores, w, h, Some(0.5));
+            // The colours turn at the score's "no preference" (LERF: 0.5, no better than the
+            // negatives).
+            Some((scores, level, neutral)) => {
+                let (img, lo, hi) = blend_relevancy(&view.rgb, &scores, w, h, neutral);
                 (img, Some((lo, hi, level)))
             }
             None => (

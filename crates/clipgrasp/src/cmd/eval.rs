@@ -30,8 +30,8 @@ pub struct EvalGroundingArgs {
     /// Queries file (JSON list of {text, minus?, kind, targets}); default: derived from scene.json.
     #[arg(long)]
     pub queries: Option<PathBuf>,
-    /// Relevancy: lerf or raw.
-    #[arg(long, default_value = "lerf")]
+    /// Relevancy: raw (cosine, the paper) or lerf (against negatives).
+    #[arg(long, default_value = "raw")]
     pub score: clipgrasp_query::Score,
     /// Opacity modes to evaluate, comma separated.
     #[arg(long, value_delimiter = ',', default_value = "product,feature,rgb")]

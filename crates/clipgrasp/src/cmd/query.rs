@@ -19,7 +19,7 @@ pub struct QueryArgs {
     pub run: PathBuf,
     /// The text query ("the white mug").
     pub text: String,
-    /// Subtract the relevancy of this text (part queries: "the handle of a mug" --minus "a mug").
+    /// Subtract the relevancy of this text (part queries: "the handle of a mug" --minus "a mug"; with the lerf score, in 3D only on that text's object).
     #[arg(long)]
     pub minus: Option<String>,
     /// Object-conditioned part query (LERF-TOGO): score the text only inside the grounding of
@@ -36,8 +36,8 @@ pub struct QueryArgs {
     /// Opacity that renders features: product (sigma1*sigma2, the paper), feature, rgb.
     #[arg(long, default_value = "product")]
     pub opacity: Opacity,
-    /// Relevancy: lerf (against negatives) or raw (cosine).
-    #[arg(long, default_value = "lerf")]
+    /// Relevancy: raw (cosine, the paper) or lerf (against negatives).
+    #[arg(long, default_value = "raw")]
     pub score: Score,
     /// Views to draw heatmaps of: test (the transforms_test.json beside the training data),
     /// all, none, or indices like 0,3 into --transforms.
