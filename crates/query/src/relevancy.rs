@@ -7,22 +7,24 @@
 //!   `min_i exp(tau s_q) / (exp(tau s_q) + exp(tau s_i))` with `s` the cosines and `tau` the
 //!   softmax temperature (10), i.e. `min_i sigmoid(tau (s_q - s_i))`, in `[0, 1]`, 0.5 = no
 //!   better than a negative.
-//! - difference (part) queries, the paper's "a cup with a handle" minus "a cup": with `raw`,
-//!   `cos(text) - cos(minus)` (the paper's formula); with `lerf`, the minus text joins the
-//!   negatives, `min(lerf(text), sigmoid(tau (s_text - s_minus)))`: high only where the text
-//!   beats both the canonical negatives and the minus text. A part lies on its object, and
-//!   without a test of that a point of another object or of the table where neither text
-//!   fits could win. In 3D the test is object membership: the engine scores the difference
-//!   only on the minus text's object, found as a `within` object is
-//!   ([`crate::QueryEngine::score_cloud`], [`Scorer::on_the_object`]). Per pixel (heatmaps),
-//!   and in 3D when the minus text grounds nothing, the minus text's own relevancy gates the
-//!   score pointwise, `min(.., lerf(minus))`, at the same level. Over 30 generated seeds,
-//!   part localisation was 61 of 88 without a test, 66 with the pointwise gate (which loses
-//!   the airplanes' thin wings, where "a toy airplane" hardly beats the negatives) and 73 on
-//!   the object (`docs/BENCHMARKS.md`; the gate at the coarsest level, or the highest over
-//!   levels, gave 45 and 43 of 65 on 20 of them). (The difference of two LERF scores would be
-//!   largest on unrelated objects, where the minus score drops to 0 faster than the text's:
-//!   measured, part localisation 50 % instead of 100 % on seed 101.)
+//! - difference (part) queries, the paper's "a cup with a handle" minus "a cup": with `raw`
+//!   (the default, [`Score::default`]), `cos(text) - cos(minus)` (the paper's formula); with
+//!   `lerf`, the minus text joins the negatives, `min(lerf(text), sigmoid(tau (s_text -
+//!   s_minus)))`: high only where the text beats both the canonical negatives and the minus
+//!   text. A part lies on its object, and without a test of that a point of another object or
+//!   of the table could win. In 3D, under either score, the test is object membership: the
+//!   engine scores the difference only on the minus text's object, found as a `within`
+//!   object is ([`crate::QueryEngine::score_cloud`]). Per pixel (heatmaps), and in 3D when the
+//!   minus text grounds nothing, the difference is scored everywhere, and a LERF difference
+//!   is gated pointwise by the minus text's own relevancy, `min(.., lerf(minus))` at the same
+//!   level ([`Scorer::on_the_object`] drops that gate). Over 30 generated seeds the LERF
+//!   difference localised 61 of 88 parts without a test, 66 with the pointwise gate (which
+//!   loses the airplanes' thin wings, where "a toy airplane" hardly beats the negatives) and
+//!   73 on the object; the raw difference 57 everywhere and 69 on the object
+//!   (`docs/BENCHMARKS.md`; the gate at the coarsest level, or the highest over levels, gave
+//!   45 and 43 of 65 on 20 of them). (The difference of two LERF scores would be largest on
+//!   unrelated objects, where the minus score drops to 0 faster than the text's: measured,
+//!   part localisation 50 % instead of 100 % on seed 101.)
 //!
 //! Every text is projected into the scene's PCA space once ([`Pca::project_query`]); scoring a
 //! point costs a few `D`-dim dot products.
@@ -40,7 +42,7 @@ pub const LERF_TEMPERATURE: f32 = 10.0;
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Score {
-    /// Cosine similarity (the paper). The default since 2026-12-18 19:00: with the bundled
+    /// Cosine similarity (the paper). The default since 2026-12-18 18:30: with the bundled
     /// model it grounds objects and parts in 3D better than LERF's score (over 30 generated
     /// seeds class 108 against 101 of 113, parts within their object 80 against 72 of 88;
     /// `docs/BENCHMARKS.md`).
