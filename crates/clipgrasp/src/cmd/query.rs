@@ -19,7 +19,7 @@ pub struct QueryArgs {
     pub run: PathBuf,
     /// The text query ("the white mug").
     pub text: String,
-    /// Subtract the relevancy of this text (part queries: "the handle of a mug" --minus "a mug"; with the lerf score, in 3D only on that text's object).
+    /// Subtract the relevancy of this text (part queries: "the handle of a mug" --minus "a mug"; in 3D scored only on that text's object).
     #[arg(long)]
     pub minus: Option<String>,
     /// Object-conditioned part query (LERF-TOGO): score the text only inside the grounding of
