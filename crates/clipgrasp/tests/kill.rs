@@ -542,7 +542,9 @@ fn train_feature_survives_kills() {
         b["mse"].as_f64().expect("mse"),
     );
     // The killed run grounds a query where the uninterrupted one does, as strongly (see the
-    // near-best comparison below).
+    // near-best comparison below). Scored with LERF: "as strongly" is a ratio, which needs a
+    // score bounded away from 0; this test's small CLIP gives raw cosines near 0.01, where a
+    // 0.005 difference is half the value (failed once in CI so, 0.0105 against 0.0160).
     let clusters = |run: &str| {
         let out = format!("{run}-query");
         run_ok(
@@ -553,6 +555,8 @@ fn train_feature_survives_kills() {
                 run,
                 "--model",
                 &m,
+                "--score",
+                "lerf",
                 "--views",
                 "none",
                 "--out",
