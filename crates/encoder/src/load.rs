@@ -34,6 +34,9 @@ pub struct Clip {
     /// `clipgrasp train-clip`); `None` for models without one (real CLIP). See
     /// [`crate::vocab::unknown_words_in`].
     pub training_words: Option<BTreeSet<String>>,
+    /// The folder the files were read from (`None` for an in-memory model). Later stages
+    /// read their own per-model settings from it (`clipgrasp_query::QueryDefaults`).
+    pub dir: Option<PathBuf>,
 }
 
 /// Read every tensor of a checkpoint file (`.safetensors`, or a PyTorch zip `.bin`).
@@ -125,6 +128,7 @@ impl Clip {
             model_id: model_id.to_string(),
             weights_sha256,
             training_words,
+            dir: Some(dir.to_path_buf()),
         })
     }
 
@@ -138,6 +142,7 @@ impl Clip {
             model_id: model_id.to_string(),
             weights_sha256: None,
             training_words: None,
+            dir: None,
         })
     }
 

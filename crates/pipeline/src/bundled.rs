@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{create_dir, Result};
 
 /// `(file name, bytes)` of the bundled model folder.
-pub const FILES: [(&str, &[u8]); 4] = [
+pub const FILES: [(&str, &[u8]); 5] = [
     (
         "config.json",
         include_bytes!("../../../models/clipgrasp-tiny-parts/config.json"),
@@ -23,6 +23,10 @@ pub const FILES: [(&str, &[u8]); 4] = [
     (
         "training_words.json",
         include_bytes!("../../../models/clipgrasp-tiny-parts/training_words.json"),
+    ),
+    (
+        "query_defaults.json",
+        include_bytes!("../../../models/clipgrasp-tiny-parts/query_defaults.json"),
     ),
 ];
 

@@ -586,7 +586,7 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
         write_json_atomic(&dir.join("grounding.json"), &g)?;
         write_ply(&dir.join("points.ply"), &g.points)?;
         let emb = engine.embed(&q.text, q.minus.as_deref(), &[])?;
-        let score = g.score.unwrap_or_default();
+        let score = engine.score_or_default(g.score);
         let scorer = engine.scorer_at(&emb, score, g.level.as_ref().map_or(0, |l| l.index))?;
         let neutral = score.neutral(q.minus.is_some());
         let mut images = Vec::new();

@@ -110,7 +110,8 @@ pub struct GroundingEvalOptions {
     pub scene: PathBuf,
     /// Queries file (JSON list); default: derived from `scene.json`.
     pub queries: Option<PathBuf>,
-    pub score: Score,
+    /// `None`: the model's score ([`clipgrasp_query::QueryDefaults`]).
+    pub score: Option<Score>,
     /// Opacity modes to evaluate.
     pub opacity: Vec<Opacity>,
     /// Text encoder (default: the run's).

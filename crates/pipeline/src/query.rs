@@ -108,7 +108,7 @@ impl TextQuery {
     }
 }
 
-/// Grounds `q` in the opened run with the defaults (raw score, product opacity) and logs the
+/// Grounds `q` in the opened run with the defaults (the model's score, product opacity) and logs the
 /// words the text model never saw in training.
 pub fn ground(engine: &QueryEngine, q: &TextQuery, progress: &dyn Progress) -> Result<Grounding> {
     warn_unknown_words(engine, q.texts(), progress);
@@ -183,7 +183,8 @@ pub struct QueryOptions {
     /// Negatives of the LERF score (empty: LERF's canonical ones).
     pub negatives: Vec<String>,
     pub opacity: Opacity,
-    pub score: Score,
+    /// `None`: the model's score ([`clipgrasp_query::QueryDefaults`]).
+    pub score: Option<Score>,
     pub views: Views,
     /// Transforms file the views come from (default: the test views for `Test`, the training
     /// data otherwise).
@@ -345,8 +346,9 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
     write_ply(&o.out.join("points.ply"), &g.points)?;
 
     let q = engine.embed(&o.text, o.minus.as_deref(), &o.negatives)?;
-    let scorer = engine.scorer_at(&q, o.score, g.level.as_ref().map_or(0, |l| l.index))?;
-    let neutral = o.score.neutral(o.minus.is_some());
+    let score = engine.score_or_default(o.score);
+    let scorer = engine.scorer_at(&q, score, g.level.as_ref().map_or(0, |l| l.index))?;
+    let neutral = score.neutral(o.minus.is_some());
     let mut heatmaps = Vec::new();
     progress.begin("heatmaps", views.len() as u64, "views");
     for f in &views {
@@ -373,7 +375,7 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
         within: o.within.clone(),
         level: g.level.clone(),
         opacity: o.opacity,
-        score: o.score,
+        score,
         timing_ms: QueryTiming {
             load: load_ms,
             surface_cloud: cloud_ms,

@@ -423,7 +423,7 @@ fn feature_levels_and_object_conditioned_queries() {
             level: Some(5),
             negatives: vec![],
             opacity: clipgrasp_field::Opacity::Product,
-            score: clipgrasp_query::Score::Lerf,
+            score: Some(clipgrasp_query::Score::Lerf),
             views: clipgrasp_pipeline::query::Views::None,
             transforms: None,
             downscale: 1,
@@ -468,7 +468,7 @@ fn feature_levels_and_object_conditioned_queries() {
     for score in [clipgrasp_query::Score::Raw, clipgrasp_query::Score::Lerf] {
         let mut diff = clipgrasp_query::GroundRequest::new("the handle of a mug");
         diff.minus = Some(format!("a {} mug", mug.colour));
-        diff.score = score;
+        diff.score = Some(score);
         let g = engine.ground(&diff).expect("ground difference");
         let w = g.within.as_ref().expect("the minus text's object");
         assert_eq!(Some(&w.text), diff.minus.as_ref());
@@ -585,6 +585,58 @@ fn copy_tree(from: &Path, to: &Path) {
             std::fs::copy(&src, &dst).expect("copy");
         }
     }
+}
+
+/// The score a query gets without naming one is the text model's: LERF for a model folder
+/// without `query_defaults.json` (the bag-of-words CLIP here), the file's otherwise, and
+/// what a request names wins; a bad file is refused with its path.
+#[test]
+fn the_default_score_is_the_models() {
+    let f = fixture();
+    let req = clipgrasp_query::GroundRequest::new("a mug");
+    let engine = QueryEngine::open(&f.p("run"), None).expect("engine");
+    assert_eq!(engine.defaults.score, clipgrasp_query::Score::Lerf);
+    let lerf = engine.ground(&req).expect("ground");
+    assert_eq!(lerf.score, Some(clipgrasp_query::Score::Lerf));
+    // The same weights, in a folder that names the raw cosine.
+    let raw_dir = f.p("bow_raw");
+    copy_tree(&f.p("bow"), &raw_dir);
+    std::fs::write(
+        raw_dir.join(clipgrasp_query::QUERY_DEFAULTS_FILE),
+        r#"{"score": "raw"}"#,
+    )
+    .expect("write");
+    let model = raw_dir.display().to_string();
+    let engine = QueryEngine::open(&f.p("run"), Some(&model)).expect("engine");
+    let raw = engine.ground(&req).expect("ground");
+    assert_eq!(raw.score, Some(clipgrasp_query::Score::Raw));
+    // A raw cosine is at most 1; LERF's score of the same best point differs.
+    let (r, l) = (
+        raw.best.as_ref().expect("best").relevancy,
+        lerf.best.as_ref().expect("best").relevancy,
+    );
+    assert!(r <= 1.0 + 1e-5 && (r - l).abs() > 1e-4, "raw {r}, lerf {l}");
+    let mut named = req.clone();
+    named.score = Some(clipgrasp_query::Score::Lerf);
+    let again = engine.ground(&named).expect("ground");
+    assert_eq!(again.score, Some(clipgrasp_query::Score::Lerf));
+    assert_eq!(again.best, lerf.best);
+    // A file that names no known score.
+    let bad_dir = f.p("bow_bad");
+    copy_tree(&f.p("bow"), &bad_dir);
+    std::fs::write(
+        bad_dir.join(clipgrasp_query::QUERY_DEFAULTS_FILE),
+        r#"{"score": "cosine"}"#,
+    )
+    .expect("write");
+    let e = QueryEngine::open(&f.p("run"), Some(&bad_dir.display().to_string()))
+        .err()
+        .expect("a bad query_defaults.json");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("bow_bad") && msg.contains(clipgrasp_query::QUERY_DEFAULTS_FILE),
+        "{msg}"
+    );
 }
 
 /// A whole output folder moved elsewhere: its run configs store the paths beside the run

@@ -15,6 +15,7 @@ use clipgrasp_field::{
 };
 use serde::{Deserialize, Serialize};
 
+use crate::defaults::{QueryDefaults, QueryDefaultsError};
 use crate::ground::{
     ground_points, grow_cluster, threshold, GroundParams, Grounding, LevelChoice, SupportOut,
     Timing, WithinOut,
@@ -49,6 +50,8 @@ pub enum QueryError {
     },
     #[error("--within {text:?} grounds nothing in {run}: no surface point is relevant to it")]
     WithinNothing { text: String, run: PathBuf },
+    #[error(transparent)]
+    Defaults(#[from] QueryDefaultsError),
 }
 
 /// How surface clouds are extracted (serde defaults).
@@ -83,7 +86,8 @@ pub struct GroundRequest {
     pub minus: Option<String>,
     /// Empty: LERF's canonical negatives.
     pub negatives: Vec<String>,
-    pub score: Score,
+    /// `None`: the model's score ([`QueryEngine::score_or_default`]).
+    pub score: Option<Score>,
     pub opacity: Opacity,
     pub params: GroundParams,
     /// The feature level to score; `None`: the level where the text is most relevant.
@@ -95,14 +99,14 @@ pub struct GroundRequest {
 }
 
 impl GroundRequest {
-    /// Defaults: the raw score ([`Score::default`]), product opacity, canonical negatives,
-    /// level chosen per query.
+    /// Defaults: the model's score ([`QueryDefaults`]), product opacity, canonical
+    /// negatives, level chosen per query.
     pub fn new(text: &str) -> Self {
         Self {
             text: text.to_string(),
             minus: None,
             negatives: vec![],
-            score: Score::default(),
+            score: None,
             opacity: Opacity::Product,
             params: GroundParams::default(),
             level: None,
@@ -190,6 +194,8 @@ pub struct QueryEngine {
     pub dir: PathBuf,
     pub run: LoadedFeature,
     pub clip: Clip,
+    /// The text encoder's query defaults (its folder's `query_defaults.json`).
+    pub defaults: QueryDefaults,
     /// Cameras of the training frames (where the surface rays come from).
     pub cameras: Vec<Camera>,
     pub surface: SurfaceParams,
@@ -233,12 +239,17 @@ impl QueryEngine {
                 want: run.config.clip_dim,
             });
         }
+        let defaults = match &clip.dir {
+            Some(d) => QueryDefaults::read(d)?,
+            None => QueryDefaults::default(),
+        };
         let ds = clipgrasp_data::load_transforms(&run.config.data)?;
         let cameras = ds.frames.iter().map(|f| f.camera).collect();
         Ok(Self {
             dir: dir.to_path_buf(),
             run,
             clip,
+            defaults,
             cameras,
             surface: SurfaceParams::default(),
             support: SupportParams::default(),
@@ -304,6 +315,11 @@ impl QueryEngine {
             });
         }
         Ok(())
+    }
+
+    /// `score`, or the model's when `None`.
+    pub fn score_or_default(&self, score: Option<Score>) -> Score {
+        score.unwrap_or(self.defaults.score)
     }
 
     /// A scorer of the first level (the only one of a one-level run).
@@ -373,7 +389,7 @@ impl QueryEngine {
         let ungate = on_object && within.is_some();
         let mut per_level = Vec::with_capacity(candidates.len());
         for k in candidates {
-            let mut sc = self.scorer_at(q, req.score, k)?;
+            let mut sc = self.scorer_at(q, self.score_or_default(req.score), k)?;
             if ungate {
                 sc = sc.on_the_object();
             }
@@ -598,7 +614,7 @@ impl QueryEngine {
             } else {
                 req.negatives.clone()
             },
-            score: Some(req.score),
+            score: Some(self.score_or_default(req.score)),
             opacity: Some(req.opacity),
             frame: "world".into(),
             best: g.best,

@@ -226,7 +226,9 @@ pub struct EvalQuery {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EvalParams {
-    pub score: Score,
+    /// `None`: the model's score ([`crate::QueryDefaults`]); a report records the one used.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub score: Option<Score>,
     pub ground: GroundParams,
     /// Margin of the target boxes for 3D localisation (world units).
     pub box_margin: f32,
@@ -245,7 +247,7 @@ pub struct EvalParams {
 impl Default for EvalParams {
     fn default() -> Self {
         Self {
-            score: Score::default(),
+            score: None,
             ground: GroundParams::default(),
             box_margin: 0.01,
             min_mask_pixels: 20,
@@ -541,6 +543,7 @@ pub fn evaluate(
         .map(|q| engine.embed(&q.text, q.minus.as_deref(), &[]))
         .collect::<Result<_, _>>()?;
     let mut modes = Vec::new();
+    let score = engine.score_or_default(params.score);
     for &mode in &params.modes {
         let cloud = engine.surface_cloud(mode);
         progress.log(&format!(
@@ -557,7 +560,7 @@ pub fn evaluate(
             req.minus = q.minus.clone();
             req.within = q.within.clone();
             req.level = params.level;
-            req.score = params.score;
+            req.score = Some(score);
             req.opacity = mode;
             req.params = params.ground.clone();
             let t1 = Instant::now();
@@ -573,7 +576,7 @@ pub fn evaluate(
                 },
                 Err(e) => return Err(e.into()),
             };
-            let sc = engine.scorer_at(e, params.score, scored.level)?;
+            let sc = engine.scorer_at(e, score, scored.level)?;
             let level = (engine.run.level_count() > 1).then(|| engine.run.level_name(scored.level));
             let g = engine.ground_scored(&req, scored, &cloud, 0.0, t1);
             let best = g.best.as_ref().map(|b| b.point);
@@ -704,7 +707,10 @@ pub fn evaluate(
         seed: gt.seed,
         model: engine.run.config.model.clone(),
         encoder_mode: engine.run.config.encoder_mode.clone(),
-        params: params.clone(),
+        params: EvalParams {
+            score: Some(score),
+            ..params.clone()
+        },
         queries: queries.len(),
         test_views: views.len(),
         modes,
@@ -717,9 +723,15 @@ fn pct(v: Option<f32>) -> String {
 
 /// The report as a markdown table (one row per opacity mode).
 pub fn markdown(r: &EvalReport) -> String {
-    let mut s = format!(
+    let mut s =
+        format!(
         "Grounding on scene seed {} ({} queries, {} test views), features: {} ({}), score: {}\n\n",
-        r.seed, r.queries, r.test_views, r.model, r.encoder_mode, r.params.score
+        r.seed,
+        r.queries,
+        r.test_views,
+        r.model,
+        r.encoder_mode,
+        r.params.score.map_or("the model's".into(), |s| s.to_string())
     );
     s += "| opacity | 3D class | 3D colour+class | 3D attribute | 3D part | 3D part (within) | 2D loc | mIoU | boundary IoU | attr. P | attr. R | ground ms (mean/max) | heatmap ms |\n";
     s += "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";

@@ -6,6 +6,7 @@
 //! answers [`GroundRequest`]s with a [`Grounding`]. The modules are private; the root
 //! re-exports the surface, and [`testing`] holds the bag-of-words test CLIP.
 
+mod defaults;
 mod engine;
 mod eval;
 mod ground;
@@ -15,6 +16,7 @@ mod relevancy;
 mod support;
 pub mod testing;
 
+pub use defaults::{QueryDefaults, QueryDefaultsError, QUERY_DEFAULTS_FILE};
 pub use engine::{
     choose_level, GroundRequest, QueryEngine, QueryError, Scored, SurfaceParams, WITHIN_GROW_KEEP,
     WITHIN_MARGIN,

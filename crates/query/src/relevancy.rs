@@ -7,8 +7,8 @@
 //!   `min_i exp(tau s_q) / (exp(tau s_q) + exp(tau s_i))` with `s` the cosines and `tau` the
 //!   softmax temperature (10), i.e. `min_i sigmoid(tau (s_q - s_i))`, in `[0, 1]`, 0.5 = no
 //!   better than a negative.
-//! - difference (part) queries, the paper's "a cup with a handle" minus "a cup": with `raw`
-//!   (the default, [`Score::default`]), `cos(text) - cos(minus)` (the paper's formula); with
+//! - difference (part) queries, the paper's "a cup with a handle" minus "a cup": with `raw`,
+//!   `cos(text) - cos(minus)` (the paper's formula); with
 //!   `lerf`, the minus text joins the negatives, `min(lerf(text), sigmoid(tau (s_text -
 //!   s_minus)))`: high only where the text beats both the canonical negatives and the minus
 //!   text. A part lies on its object, and without a test of that a point of another object or
@@ -38,17 +38,19 @@ pub const CANONICAL_NEGATIVES: [&str; 4] = ["object", "things", "stuff", "textur
 /// Softmax temperature of the LERF score.
 pub const LERF_TEMPERATURE: f32 = 10.0;
 
-/// How a text scores a feature.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// How a text scores a feature. Which one a query gets when it names none is the model's
+/// ([`crate::QueryDefaults`]): LERF for models without a `query_defaults.json` (real CLIPs),
+/// raw for the bundled model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Score {
-    /// Cosine similarity (the paper). The default since 2026-12-18 18:30: with the bundled
-    /// model it grounds objects and parts in 3D better than LERF's score (over 30 generated
-    /// seeds class 108 against 101 of 113, parts within their object 80 against 72 of 88;
+    /// Cosine similarity (the paper). The bundled model's score since 2026-12-18: with it, it
+    /// grounds objects and parts in 3D better than with LERF's score (over 35 generated seeds
+    /// class 124 against 113 of 130, parts within their object 94 against 85 of 104;
     /// `docs/BENCHMARKS.md`).
-    #[default]
     Raw,
-    /// LERF's pairwise softmax against negatives, minimum over them.
+    /// LERF's pairwise softmax against negatives, minimum over them (the score of models that
+    /// name none).
     Lerf,
 }
 
@@ -183,11 +185,12 @@ impl Scorer {
                 // One pass over the negatives: the text against each, and for a difference
                 // the minus text against each too (a part lies on its object: the minus text
                 // must beat the negatives as well).
+                let gated = minus.filter(|_| self.gate);
                 let (mut text_r, mut minus_r) = (1.0f32, 1.0f32);
                 for n in &self.negatives {
                     let s_n = n.cosine(c, &self.terms);
                     text_r = text_r.min(preference(s, s_n));
-                    if let Some(m) = minus.filter(|_| self.gate) {
+                    if let Some(m) = gated {
                         minus_r = minus_r.min(preference(m, s_n));
                     }
                 }
@@ -318,8 +321,7 @@ mod tests {
     }
 
     #[test]
-    fn the_default_is_the_raw_cosine_and_heatmaps_turn_at_no_preference() {
-        assert_eq!(Score::default(), Score::Raw);
+    fn heatmaps_turn_at_no_preference() {
         assert_eq!(Score::Lerf.neutral(false), Some(0.5));
         assert_eq!(Score::Lerf.neutral(true), Some(0.5));
         // A raw difference of 0: the text and the minus text fit alike.

@@ -478,7 +478,7 @@ impl Viewer {
                 let e = engine
                     .embed(&q.query, q.minus.as_deref(), &[])
                     .map_err(|e| ApiError::unprocessable(e.to_string()))?;
-                let score = g.score.unwrap_or_default();
+                let score = engine.score_or_default(g.score);
                 let scorer = engine
                     .scorer_at(&e, score, level)
                     .map_err(|e| ApiError::unprocessable(e.to_string()))?;

@@ -30,9 +30,10 @@ pub struct EvalGroundingArgs {
     /// Queries file (JSON list of {text, minus?, kind, targets}); default: derived from scene.json.
     #[arg(long)]
     pub queries: Option<PathBuf>,
-    /// Relevancy: raw (cosine, the paper) or lerf (against negatives).
-    #[arg(long, default_value = "raw")]
-    pub score: clipgrasp_query::Score,
+    /// Relevancy: raw (cosine, the paper) or lerf (against negatives) [default: the model's,
+    /// from query_defaults.json in its folder; lerf without one, raw for the bundled model].
+    #[arg(long)]
+    pub score: Option<clipgrasp_query::Score>,
     /// Opacity modes to evaluate, comma separated.
     #[arg(long, value_delimiter = ',', default_value = "product,feature,rgb")]
     pub opacity: Vec<clipgrasp_field::Opacity>,

@@ -36,9 +36,10 @@ pub struct QueryArgs {
     /// Opacity that renders features: product (sigma1*sigma2, the paper), feature, rgb.
     #[arg(long, default_value = "product")]
     pub opacity: Opacity,
-    /// Relevancy: raw (cosine, the paper) or lerf (against negatives).
-    #[arg(long, default_value = "raw")]
-    pub score: Score,
+    /// Relevancy: raw (cosine, the paper) or lerf (against negatives) [default: the model's,
+    /// from query_defaults.json in its folder; lerf without one, raw for the bundled model].
+    #[arg(long)]
+    pub score: Option<Score>,
     /// Views to draw heatmaps of: test (the transforms_test.json beside the training data),
     /// all, none, or indices like 0,3 into --transforms.
     #[arg(long, default_value = "test")]
