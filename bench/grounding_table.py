@@ -12,9 +12,10 @@ def mean(vals):
     vals = [v for v in vals if v is not None]
     return sum(vals) / len(vals) if vals else None
 f = lambda v, pct=True: "-" if v is None else (f"{100*v:.0f}%" if pct else f"{v:.2f}")
-print(f"{title} ({reps[0]['model']}), seeds {' '.join(seeds)}, {sum(r['queries'] for r in reps)} queries, {sum(r['test_views'] for r in reps)} test views\n")
-print("| opacity | 3D class | 3D colour+class | 3D attribute | 3D part | 2D loc | mIoU | boundary IoU | attr. P | attr. R | ground ms (mean/max) | heatmap ms |")
-print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+scores = sorted({str(r["params"].get("score", "-")) for r in reps})
+print(f"{title} ({reps[0]['model']}, score {', '.join(scores)}), seeds {' '.join(seeds)}, {sum(r['queries'] for r in reps)} queries, {sum(r['test_views'] for r in reps)} test views\n")
+print("| opacity | 3D class | 3D colour+class | 3D attribute | 3D part | 3D part (within) | 2D loc | mIoU | boundary IoU | attr. P | attr. R | ground ms (mean/max) | heatmap ms |")
+print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 for i, m in enumerate(reps[0]["modes"]):
     ms = [r["modes"][i] for r in reps]
     g = lambda k, sub=None: mean([(x[k][sub] if sub else x[k]) for x in ms])
@@ -24,4 +25,4 @@ for i, m in enumerate(reps[0]["modes"]):
         return sum(sel) / len(sel) if sel else None
     v2 = sum(q["views_2d"] for q in qs)
     loc2 = sum(q["hits_2d"] for q in qs) / v2 if v2 else None
-    print(f"| {m['opacity']} | {f(loc3('class'))} | {f(loc3('colour_class'))} | {f(loc3('attribute'))} | {f(loc3('part'))} | {f(loc2)} | {f(g('miou'),0)} | {f(g('boundary_iou'),0)} | {f(g('attribute_precision'),0)} | {f(g('attribute_recall'),0)} | {g('ground_ms_mean'):.1f}/{max(x['ground_ms_max'] for x in ms):.1f} | {g('heatmap_ms_mean'):.0f} |")
+    print(f"| {m['opacity']} | {f(loc3('class'))} | {f(loc3('colour_class'))} | {f(loc3('attribute'))} | {f(loc3('part'))} | {f(loc3('part_within'))} | {f(loc2)} | {f(g('miou'),0)} | {f(g('boundary_iou'),0)} | {f(g('attribute_precision'),0)} | {f(g('attribute_recall'),0)} | {g('ground_ms_mean'):.1f}/{max(x['ground_ms_max'] for x in ms):.1f} | {g('heatmap_ms_mean'):.0f} |")
