@@ -253,6 +253,40 @@ fn bad_inputs_exit_2_with_one_line() {
         ],
         "24 dims",
     );
+    // A level the run does not have (its feature field has one): refused before anything in
+    // --out is written, so an earlier grounding there stays as it was.
+    let keep = f.p("q_keep");
+    ok(&[
+        "query",
+        "--run",
+        &f.p("run"),
+        "a mug",
+        "--views",
+        "none",
+        "--out",
+        &keep,
+    ]);
+    let before = std::fs::read(f.root.join("q_keep/grounding.json")).expect("grounding");
+    bad(
+        &[
+            "query",
+            "--run",
+            &f.p("run"),
+            "a bottle",
+            "--level",
+            "7",
+            "--views",
+            "none",
+            "--out",
+            &keep,
+        ],
+        "level 7 requested",
+    );
+    let after = std::fs::read(f.root.join("q_keep/grounding.json")).expect("grounding");
+    assert_eq!(
+        before, after,
+        "a refused query rewrote the earlier grounding"
+    );
     // Features of another dimension when resuming.
     ok(&[
         "encode",

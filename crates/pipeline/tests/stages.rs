@@ -567,6 +567,26 @@ fn the_table_is_left_out_of_groundings() {
     let g = engine.ground_scored(&within, scored, &tabled, 0.0, t);
     let b = g.best.as_ref().expect("best").point;
     assert!(plane.height(b) >= g.support.as_ref().expect("plane").clearance);
+    // A `within` object with nothing above the table: the table alone (its points carrying
+    // the mug's feature), so the object's box holds no point the plane keeps. The part is
+    // refused with the object's text, not scored everywhere.
+    let table_only = SurfaceCloud {
+        dim: cloud.dim,
+        points: tabled.points[..2500].to_vec(),
+        features: tabled.features[..2500 * cloud.dim].to_vec(),
+        counts: vec![1; 2500],
+    };
+    assert!(engine
+        .support_plane(Opacity::Product, &table_only)
+        .is_some());
+    let e = engine
+        .score_cloud(&within, &qh, &table_only)
+        .expect_err("a within object on the table alone grounds nothing");
+    assert!(
+        matches!(&e, clipgrasp_query::QueryError::WithinNothing { text, .. } if text == "a mug"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("grounds nothing"), "{e}");
 }
 
 fn copy_tree(from: &Path, to: &Path) {
