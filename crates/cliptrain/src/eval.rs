@@ -125,6 +125,28 @@ pub struct EvalReport {
 }
 
 impl EvalReport {
+    /// The report as the lines the command line prints: the windows, then one line a task.
+    pub fn summary(&self) -> Vec<String> {
+        let mut lines = vec![format!(
+            "zero-shot top-1 on {} windows (seeds {:?}..{:?}, window {} px):",
+            self.windows,
+            self.config.seeds.first().copied().unwrap_or(0),
+            self.config.seeds.last().map_or(0, |s| s + 1),
+            self.config.window
+        )];
+        lines.extend(self.tasks.iter().map(|t| {
+            format!(
+                "  {:<22} {:>6.1} %  ({}/{} windows, {:.1} candidates)",
+                t.task,
+                100.0 * t.accuracy,
+                t.correct,
+                t.windows,
+                t.mean_candidates
+            )
+        }));
+        lines
+    }
+
     /// The score of `task`, if it was measured.
     pub fn task(&self, task: &str) -> Option<&TaskScore> {
         self.tasks.iter().find(|t| t.task == task)

@@ -43,8 +43,8 @@ pub use grid::{trilinear_weights, GridGeom, Occupancy};
 pub use pca::{NormTerms, Pca, PcaError, ProjectedQuery};
 pub use rgb::{softplus, MarchParams, RadianceField};
 pub use run::{
-    open_rgb, read_run_config, render_view, LoadedRgb, RenderedView, RunConfig, RunError,
-    RUN_CONFIG, RUN_FORMAT,
+    open_rgb, read_run_config, render_view, rgb_loads, LoadedRgb, RenderedView, RunConfig,
+    RunError, RUN_CONFIG, RUN_FORMAT,
 };
 pub use train::{RgbConfig, StepStats, TrainError, TrainImages, Trainer};
 pub use tv::laplacian_energy;

@@ -89,8 +89,20 @@ pub struct LoadedRgb {
     pub march: MarchParams,
 }
 
+thread_local! {
+    /// Radiance fields read from disk by [`open_rgb`] on this thread.
+    static RGB_LOADS: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+/// How many radiance fields [`open_rgb`] has read on the calling thread (tests count the
+/// reads of one query-to-grasp with it, undisturbed by tests on other threads).
+pub fn rgb_loads() -> usize {
+    RGB_LOADS.with(std::cell::Cell::get)
+}
+
 /// Opens a run folder for rendering.
 pub fn open_rgb(dir: &Path) -> Result<LoadedRgb, RunError> {
+    RGB_LOADS.with(|n| n.set(n.get() + 1));
     let config = read_run_config(dir)?;
     let path = dir.join("rgb.safetensors");
     if !path.is_file() {

@@ -635,7 +635,7 @@ pub(crate) fn calibration(dir: &Path) -> Res<Vec<Input>> {
 pub(crate) fn eval_queries(dir: &Path) -> Res<Vec<Input>> {
     let scene = synth_scene(dir)?;
     let gt = clipgrasp_synth::read_scene(&scene).map_err(err("seed"))?;
-    let q = clipgrasp_query::derive_queries(&gt);
+    let q = clipgrasp_eval::derive_queries(&gt);
     let list = serde_json::to_string_pretty(&q).map_err(err("seed"))?;
     let wrapped = json!({"queries": serde_json::to_value(&q).map_err(err("seed"))?}).to_string();
     Ok(vec![

@@ -139,13 +139,13 @@ fn calibration(dir: &Path) -> Result<(), String> {
 }
 
 fn eval_queries(dir: &Path) -> Result<(), String> {
-    clipgrasp_query::read_queries(&dir.join("queries.json")).map_err(s)?;
+    clipgrasp_eval::read_queries(&dir.join("queries.json")).map_err(s)?;
     Ok(())
 }
 
 fn ros_query(dir: &Path) -> Result<(), String> {
-    let m = clipgrasp_pipeline::node::QueryMessage::parse(&text(dir, "query.json")?)?;
-    let _ = m.text_query();
+    let q = clipgrasp_pipeline::query::Query::parse(&text(dir, "query.json")?, &[]).map_err(s)?;
+    let _ = q.request();
     Ok(())
 }
 
@@ -251,7 +251,7 @@ pub fn targets() -> Vec<Target> {
         },
         Target {
             name: "ros_query",
-            about: "the ROS node's query message: QueryMessage::parse",
+            about: "the ROS node's and the viewer's query message: Query::parse",
             seeds: seeds::ros_query,
             run: ros_query,
         },

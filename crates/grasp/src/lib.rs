@@ -9,7 +9,7 @@
 //! - `grasp`: antipodal parallel-jaw candidates for the Franka Hand, scoring (relevancy,
 //!   antipodality, contact patch, clearance, top-down), collision and reachability checks.
 //! - `arm`: the Panda's links as capsules ([`ArmModel`]), checked against the occupancy and
-//!   the table at a joint configuration; used by `grasp`, `motion` and `eval`.
+//!   the table at a joint configuration; used by `grasp` and `motion`.
 //! - `motion`: pre-grasp → grasp → close → lift joint trajectory within velocity limits.
 //! - `pick`: grasps then motion in one call ([`plan_pick`]); `plan`: the plan as a file
 //!   (`grasp.json`, [`PickPlanFile`]).
@@ -17,8 +17,8 @@
 //!   `AX = XB` solver ([`solve_hand_eye`], Park & Martin 1994).
 //! - `scan`: open-world capture, N reachable Panda poses whose wrist camera looks at a target
 //!   from many directions, joined into one joint trajectory ([`plan_scan`], [`ScanPlanFile`]).
-//! - `eval`: the plan scored against a generated scene's ground truth ([`score_plan`]), the
-//!   ground truth as analytic geometry, σ1 occupancy against the true surfaces.
+//!
+//! Scoring a plan against a generated scene's ground truth lives in `clipgrasp-eval`.
 //!
 //! The grasp stage takes target points ([`TargetPoint`], world frame); turning a grounding
 //! into them is the pipeline's job (`clipgrasp-pipeline`), so this crate does not depend on
@@ -28,7 +28,6 @@
 //! metric frame shared by cameras and robot (+z up), `nerf` the run's reconstruction frame.
 
 mod arm;
-mod eval;
 mod field_scene;
 mod frames;
 mod grasp;
@@ -41,10 +40,6 @@ mod scan;
 mod scene;
 
 pub use arm::{chain_frames, ArmContact, ArmModel, ArmSamples, Capsule};
-pub use eval::{
-    analytic_scene, occupancy_agreement, score_plan, DepthAgreement, GraspCheck, GtError,
-    OccupancyRow,
-};
 pub use field_scene::{
     FieldGeometryConfig, FieldScene, FieldSceneError, FieldSceneStats, OccupancyMode,
     TableEstimate, TableSource,

@@ -1,6 +1,6 @@
 //! `grasp.json`, the pick plan as a file: the one type of it, written by `clipgrasp grasp`, the
 //! demo and the ROS node's callers, and read back by the ground-truth scorer
-//! ([`crate::score_plan`]). Poses are given in both frames (`base` = `panda_link0`, `world`),
+//! (`clipgrasp_eval::score_plan`). Poses are given in both frames (`base` = `panda_link0`, `world`),
 //! each as position, unit quaternion (x, y, z, w) and row-major homogeneous matrix.
 
 use std::path::{Path, PathBuf};

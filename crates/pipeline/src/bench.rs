@@ -3,7 +3,7 @@
 //! bundled model, radiance field, feature field: reused when already there); then every query
 //! the ground truth allows is asked as a user would type it, grounded, planned in the radiance
 //! field's σ1 geometry and the chosen grasp checked against the ground truth
-//! ([`clipgrasp_grasp::score_plan`]: centre in the target's box, width, hand and whole-arm
+//! ([`clipgrasp_eval::score_plan`]: centre in the target's box, width, hand and whole-arm
 //! collisions with every object's box and the table, joints reaching the pose).
 //!
 //! Query kinds (from `scene.json`):
@@ -23,14 +23,15 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use clipgrasp_core::{write_atomic, write_json_atomic, Progress};
-use clipgrasp_grasp::{score_plan, Calibration, GraspCheck, PickConfig, PickPlanFile};
-use clipgrasp_query::QueryEngine;
+use clipgrasp_eval::{score_plan, GraspCheck};
+use clipgrasp_grasp::PickConfig;
 use clipgrasp_synth::{with_article, SceneGt, SynthConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::demo::{build_run, in_target, DemoOptions, Stages};
 use crate::error::{create_dir, invalid, Result};
-use crate::query::TextQuery;
+use crate::query::Query;
+use crate::service::{Service, ServiceOptions};
 
 /// Settings of the grasp benchmark.
 #[derive(Clone, Debug)]
@@ -202,15 +203,18 @@ pub fn bench_grasp(o: &GraspBenchOptions, progress: &dyn Progress) -> Result<Gra
         let built = build_run(&demo, &mut st)?;
         model.clone_from(&built.model);
         st.begin("grounding and grasping every query");
-        let (calib, table_height) = Calibration::load_with_table(&built.scene.join("scene.json"))?;
-        let t = Instant::now();
-        let geometry = crate::grasp::run_geometry(&built.run, &calib, table_height, &o.pick.field)?;
-        geometry_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        let engine = QueryEngine::open(&built.run, Some(&built.model))?;
+        let service = Service::open(&ServiceOptions {
+            run: Some(built.run.clone()),
+            model: Some(built.model.clone()),
+            calib: Some(built.scene.join("scene.json")),
+            pick: o.pick.clone(),
+            ..ServiceOptions::default()
+        })?;
+        geometry_ms.push(service.planner()?.build_ms);
         let dir = demo.out.join("bench");
         create_dir(&dir)?;
         for (k, q) in queries_of(&built.gt).into_iter().enumerate() {
-            let r = ask(&engine, &geometry, &calib, &built.gt, &q, o, seed, &dir, k)?;
+            let r = ask(&service, &built.gt, &q, o, seed, &dir, k)?;
             progress.log(&format!(
                 "      {:<7} {:?}{}: {}",
                 r.kind,
@@ -235,11 +239,8 @@ pub fn bench_grasp(o: &GraspBenchOptions, progress: &dyn Progress) -> Result<Gra
     Ok(bench)
 }
 
-#[allow(clippy::too_many_arguments)]
 fn ask(
-    engine: &QueryEngine,
-    geometry: &dyn clipgrasp_grasp::SceneGeometry,
-    calib: &Calibration,
+    service: &Service,
     gt: &SceneGt,
     q: &Asked,
     o: &GraspBenchOptions,
@@ -265,14 +266,13 @@ fn ask(
         ground_ms: 0.0,
         plan_ms: 0.0,
     };
-    let tq = TextQuery {
+    let query = Query {
         text: q.text.clone(),
-        minus: None,
         within: q.within.clone(),
-        level: None,
+        ..Query::default()
     };
     let t = Instant::now();
-    let g = crate::query::ground(engine, &tq, &clipgrasp_core::Silent)?;
+    let g = service.ground(&query, &clipgrasp_core::Silent)?;
     r.ground_ms = t.elapsed().as_secs_f64() * 1e3;
     r.grounded_on_target = g
         .best
@@ -283,16 +283,15 @@ fn ask(
         return Ok(r);
     }
     let t = Instant::now();
-    let planned = crate::grasp::plan(geometry, &g, calib, &o.pick);
+    let planned = service.plan(&g);
     r.plan_ms = t.elapsed().as_secs_f64() * 1e3;
-    let plan = match planned {
-        Ok((plan, _)) => plan,
+    let (plan, file) = match planned {
+        Ok(a) => (a.plan, a.file),
         Err(e) => {
             r.failures.push(format!("no grasp: {e}"));
             return Ok(r);
         }
     };
-    let file = PickPlanFile::new(&plan, &g.query, None);
     file.write(&dir.join(format!("{k:02}_grasp.json")))?;
     let chosen = &plan.grasps[plan.chosen];
     r.width_m = Some(chosen.width);

@@ -135,6 +135,83 @@ pub struct CaptureRecord {
     pub flange_from_camera: [[f64; 4]; 4],
 }
 
+impl CaptureRecord {
+    /// What the capture kept and skipped, as the lines the command line prints (`out`: the
+    /// dataset folder).
+    pub fn summary(&self, out: &Path) -> Vec<String> {
+        let mut lines = vec![format!(
+            "{} frames kept of {} images ({} skipped), {} joint states, {:.1} s of stamps -> {}",
+            self.frames_kept,
+            self.frames_offered,
+            self.skipped.len(),
+            self.joint_states,
+            self.span_s,
+            out.join("transforms.json").display()
+        )];
+        lines.extend(
+            self.skip_reasons()
+                .into_iter()
+                .map(|(k, n)| format!("  skipped {n}: {k}")),
+        );
+        lines
+    }
+
+    /// The skipped frames counted by reason (its first 60 characters before a `:`), in the
+    /// order the reasons first came.
+    pub fn skip_reasons(&self) -> Vec<(String, usize)> {
+        let mut reasons: Vec<(String, usize)> = Vec::new();
+        for s in &self.skipped {
+            let key: String = s
+                .reason
+                .split(':')
+                .next()
+                .unwrap_or(&s.reason)
+                .chars()
+                .take(60)
+                .collect();
+            match reasons.iter_mut().find(|(k, _)| *k == key) {
+                Some((_, n)) => *n += 1,
+                None => reasons.push((key, 1)),
+            }
+        }
+        reasons
+    }
+}
+
+/// The capture settings: the `CaptureConfig` JSON at `config` (or the defaults), then the
+/// command line's overrides (`frames` 0 and `None` keep the file's value).
+pub fn capture_config(
+    config: Option<&Path>,
+    time_offset_s: Option<f64>,
+    max_joint_gap_s: Option<f64>,
+    frames: usize,
+    scene_box: Option<&[f32]>,
+) -> Result<CaptureConfig> {
+    let mut cfg: CaptureConfig = match config {
+        Some(p) => crate::read_config(p, "CaptureConfig")?,
+        None => CaptureConfig::default(),
+    };
+    if let Some(t) = time_offset_s {
+        cfg.time_offset_s = t;
+    }
+    if let Some(g) = max_joint_gap_s {
+        cfg.max_joint_gap_s = g;
+    }
+    if frames > 0 {
+        cfg.max_frames = frames;
+    }
+    if let Some(b) = scene_box {
+        let [x0, y0, z0, x1, y1, z1] = b[..] else {
+            return Err(crate::error::invalid!(
+                "--scene-box: expected 6 numbers X0 Y0 Z0 X1 Y1 Z1, got {}",
+                b.len()
+            ));
+        };
+        cfg.scene_aabb = Some([[x0, y0, z0], [x1, y1, z1]]);
+    }
+    Ok(cfg)
+}
+
 /// The capture in progress (see the module docs).
 pub struct Capture {
     cfg: CaptureConfig,

@@ -13,18 +13,17 @@ use std::time::Instant;
 use clipgrasp_core::glam::Vec3;
 use clipgrasp_core::{write_atomic, write_json_atomic, Camera, Progress};
 use clipgrasp_encoder::{DenseParams, FeatureIndex, RegionParams, WindowParams};
+use clipgrasp_eval::{markdown, score_plan, ByKind, EvalParams, EvalReport, GraspCheck};
 use clipgrasp_field::{Opacity, RenderedView};
 use clipgrasp_grasp::nalgebra::Point3;
-use clipgrasp_grasp::{score_plan, Calibration, GraspCheck, PickConfig, PickPlanFile};
-use clipgrasp_query::{
-    draw_box, draw_line, evaluate, markdown, overlay, write_ply, BestPoint, ByKind, EvalParams,
-    EvalReport, Grounding, QueryEngine,
-};
+use clipgrasp_query::{draw_box, draw_line, overlay, write_ply, BestPoint, Grounding};
 use clipgrasp_synth::{read_scene, view_camera, SceneGt, SynthConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::encode::{EncodeMode, EncodeOptions, Proposer};
 use crate::error::{create_dir, invalid, PipelineError, Result};
+use crate::query::{heatmap_scorer, Query};
+use crate::service::{Service, ServiceOptions};
 use crate::train::{Budget, FeatureOptions, RgbOptions};
 
 /// Settings of the demo.
@@ -126,19 +125,15 @@ pub struct DemoQuery {
     pub part: Option<String>,
 }
 
-/// "X minus Y" as `(X, Some(Y))`.
-pub fn split_minus(q: &str) -> (String, Option<String>) {
-    match q.split_once(" minus ") {
-        Some((a, b)) => (a.trim().to_string(), Some(b.trim().to_string())),
-        None => (q.trim().to_string(), None),
-    }
-}
-
-/// "X within Y" as `(X, Some(Y))` (an object-conditioned part query).
-pub fn split_within(q: &str) -> (String, Option<String>) {
-    match q.split_once(" within ") {
-        Some((a, b)) => (a.trim().to_string(), Some(b.trim().to_string())),
-        None => (q.trim().to_string(), None),
+impl DemoQuery {
+    /// The query it asks.
+    pub fn query(&self) -> Query {
+        Query {
+            text: self.text.clone(),
+            minus: self.minus.clone(),
+            within: self.within.clone(),
+            ..Query::default()
+        }
     }
 }
 
@@ -535,21 +530,9 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
             "--rgb-seconds, --rgb-steps and --feature-steps must be positive"
         ));
     }
-    let mut extra = Vec::new();
+    // The user's queries are checked before anything is built.
     for q in &a.queries {
-        let (text, within) = split_within(q);
-        let (text, minus) = split_minus(&text);
-        if text.is_empty() || within.as_deref() == Some("") || minus.as_deref() == Some("") {
-            return Err(invalid!("--query {q:?}: empty text"));
-        }
-        extra.push(DemoQuery {
-            kind: "user".into(),
-            text,
-            minus,
-            within,
-            targets: vec![],
-            part: None,
-        });
+        Query::parse(q, &[]).map_err(|e| invalid!("--query {q:?}: {e}"))?;
     }
     let mut st = Stages::new(progress, STAGES);
     let BuiltRun {
@@ -561,9 +544,25 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
 
     // 5. Queries.
     st.begin("answering the queries");
-    let engine = QueryEngine::open(&run_dir, Some(&model))?;
+    let service = Service::open(&ServiceOptions {
+        run: Some(run_dir.clone()),
+        model: Some(model.clone()),
+        calib: Some(scene.join("scene.json")),
+        ..ServiceOptions::default()
+    })?;
+    let engine = service.require_engine()?;
     let mut queries = default_queries(&gt);
-    queries.extend(extra);
+    for q in &a.queries {
+        let q = service.parse(q)?;
+        queries.push(DemoQuery {
+            kind: "user".into(),
+            text: q.text,
+            minus: q.minus,
+            within: q.within,
+            targets: vec![],
+            part: None,
+        });
+    }
     let cams: Vec<Camera> = (0..gt.views.len())
         .filter(|&k| gt.views[k].split == "test")
         .take(2)
@@ -574,21 +573,13 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
     create_dir(&qdir)?;
     let mut answered: Vec<(QueryAnswer, Grounding)> = Vec::new();
     for q in &queries {
-        let tq = crate::query::TextQuery {
-            text: q.text.clone(),
-            minus: q.minus.clone(),
-            within: q.within.clone(),
-            level: None,
-        };
-        let g = crate::query::ground(&engine, &tq, progress)?;
+        let query = q.query();
+        let g = service.ground(&query, progress)?;
         let dir = qdir.join(slug(&q.text));
         create_dir(&dir)?;
         write_json_atomic(&dir.join("grounding.json"), &g)?;
         write_ply(&dir.join("points.ply"), &g.points)?;
-        let emb = engine.embed(&q.text, q.minus.as_deref(), &[])?;
-        let score = engine.score_or_default(g.score);
-        let scorer = engine.scorer_at(&emb, score, g.level.as_ref().map_or(0, |l| l.index))?;
-        let neutral = score.neutral(q.minus.is_some());
+        let (scorer, _, neutral) = heatmap_scorer(engine, &query, &g)?;
         let mut images = Vec::new();
         for (k, (cam, rgb)) in cams.iter().zip(&renders).enumerate() {
             let scores = engine.heatmap(cam, &scorer, Opacity::Product);
@@ -612,13 +603,8 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
             .as_ref()
             .map(|b| in_target(&gt, &q.targets, q.part.as_deref(), b.point));
         progress.log(&format!(
-            "      {:?}{}: best point {:?}{}",
-            q.text,
-            q.minus
-                .as_ref()
-                .map(|m| format!(" minus {m:?}"))
-                .or(q.within.as_ref().map(|w| format!(" within {w:?}")))
-                .unwrap_or_default(),
+            "      {}: best point {:?}{}",
+            query.describe(),
             g.best.as_ref().map(|b| b.point),
             match hit {
                 Some(true) if !q.targets.is_empty() => " (on the target)",
@@ -643,7 +629,7 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
     // A grasp the planner cannot find (or a grounding with no points) is reported, not fatal:
     // the evaluation and the report still follow, and say why.
     let (grasp, grasp_error) = match answered.first() {
-        Some((q, g)) => match demo_grasp(&run_dir, &scene, &gt, g, &q.query.targets, &a.out) {
+        Some((q, g)) => match demo_grasp(&service, &gt, g, &q.query.targets, &a.out) {
             Ok(gr) => (Some(gr), None),
             Err(e @ (crate::PipelineError::NoPick { .. } | crate::PipelineError::Invalid(_))) => {
                 let why = e.to_string();
@@ -662,8 +648,8 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
 
     // 7. Metrics against the ground truth.
     st.begin("evaluating grounding against the ground truth");
-    let report = evaluate(
-        &engine,
+    let report = crate::eval::evaluate_grounding(
+        engine,
         &scene,
         None,
         &EvalParams::default(),
@@ -730,18 +716,15 @@ impl Progress for Indent<'_> {
 /// `grasp.json` and scores the grasp against the ground truth of the target objects (the first
 /// one whose box holds the grasp centre, else the first).
 fn demo_grasp(
-    run: &Path,
-    scene: &Path,
+    service: &Service,
     gt: &SceneGt,
     g: &Grounding,
     targets: &[u16],
     out: &Path,
 ) -> Result<DemoGrasp> {
-    let (calib, table_height) = Calibration::load_with_table(&scene.join("scene.json"))?;
-    let cfg = PickConfig::default();
-    let geometry = crate::grasp::run_geometry(run, &calib, table_height, &cfg.field)?;
-    let (plan, _) = crate::grasp::plan(&geometry, g, &calib, &cfg)?;
-    let file = PickPlanFile::new(&plan, &g.query, g.minus.as_deref());
+    let answer = service.plan(g)?;
+    let (plan, file) = (&answer.plan, &answer.file);
+    let cfg = &service.planner()?.cfg;
     let path = out.join("grasp.json");
     file.write(&path)?;
     let chosen = &plan.grasps[plan.chosen];
@@ -751,7 +734,7 @@ fn demo_grasp(
     let mut checks: Option<GraspCheck> = None;
     for &id in targets {
         let Some(o) = gt.object(id) else { continue };
-        let s = score_plan(gt, o, None, &file, &cfg.hand, &cfg.grasp.arm)?;
+        let s = score_plan(gt, o, None, file, &cfg.hand, &cfg.grasp.arm)?;
         let inside = s.inside;
         if checks.is_none() || inside {
             checks = Some(s);
@@ -919,12 +902,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn minus_splits_part_queries() {
-        assert_eq!(
-            split_minus(" the handle of a mug minus a mug "),
-            ("the handle of a mug".to_string(), Some("a mug".to_string()))
-        );
-        assert_eq!(split_minus("a red mug"), ("a red mug".to_string(), None));
+    fn slugs() {
         assert_eq!(slug("A red mug!"), "a_red_mug_");
         assert_eq!(slug(&"x".repeat(60)).len(), 48);
     }

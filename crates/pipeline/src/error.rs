@@ -33,7 +33,7 @@ pub enum PipelineError {
     #[error(transparent)]
     Query(#[from] clipgrasp_query::QueryError),
     #[error(transparent)]
-    Eval(#[from] clipgrasp_query::EvalError),
+    Eval(#[from] clipgrasp_eval::EvalError),
     #[error(transparent)]
     Grounding(#[from] clipgrasp_query::GroundingError),
     #[error(transparent)]
@@ -43,7 +43,9 @@ pub enum PipelineError {
     #[error(transparent)]
     PlanFile(#[from] clipgrasp_grasp::PlanFileError),
     #[error(transparent)]
-    GroundTruth(#[from] clipgrasp_grasp::GtError),
+    HandEye(#[from] clipgrasp_grasp::HandEyeError),
+    #[error(transparent)]
+    Scan(#[from] clipgrasp_grasp::ScanError),
     #[error(transparent)]
     Write(#[from] clipgrasp_core::WriteError),
     /// A file or folder that could not be read.
@@ -83,6 +85,9 @@ pub enum PipelineError {
         query: String,
         cause: clipgrasp_grasp::PickError,
     },
+    /// The planner cannot be built (no calibration, no geometry); the reason.
+    #[error("grasps are off: {0}")]
+    GraspsOff(String),
     /// A query that grounds nothing.
     #[error("{query:?}: nothing relevant found in {}", run.display())]
     NothingFound { query: String, run: PathBuf },

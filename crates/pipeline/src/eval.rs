@@ -6,14 +6,15 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clipgrasp_core::{write_atomic, write_json_atomic, Progress};
+use clipgrasp_eval::{markdown, read_queries, EvalParams, EvalQuery, EvalReport};
 use clipgrasp_field::metrics::{psnr, ssim};
 use clipgrasp_field::{open_rgb, Opacity};
-use clipgrasp_query::{
-    evaluate, markdown, read_queries, EvalParams, EvalReport, QueryEngine, Score,
-};
+use clipgrasp_query::{QueryEngine, Score};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{create_dir, invalid, Result};
+use crate::query::Query;
+use crate::service::Service;
 
 /// One view of [`RgbEval`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -131,7 +132,8 @@ pub fn eval_grounding(
     if o.opacity.is_empty() {
         return Err(invalid!("--opacity: give at least one mode"));
     }
-    let engine = QueryEngine::open(&o.run, o.model.as_deref())?;
+    let service = Service::open_run(&o.run, o.model.as_deref())?;
+    let engine = service.require_engine()?;
     if let Some(level) = o.level {
         engine.check_level(level)?;
     }
@@ -142,7 +144,7 @@ pub fn eval_grounding(
         level: o.level,
         ..EvalParams::default()
     };
-    let report = evaluate(&engine, &o.scene, queries, &params, progress)?;
+    let report = evaluate_grounding(engine, &o.scene, queries, &params, progress)?;
     let out = o
         .out
         .clone()
@@ -151,4 +153,31 @@ pub fn eval_grounding(
     let md = markdown(&report);
     write_atomic(&out.with_extension("md"), md.as_bytes())?;
     Ok((report, out, md))
+}
+
+/// The grounding evaluation of `clipgrasp_eval::evaluate` with each prompt asked as a
+/// [`Query`] (the one builder of grounding requests): its text, minus and within, the level
+/// and grounding settings of `params`, the score in use.
+pub fn evaluate_grounding(
+    engine: &QueryEngine,
+    scene: &Path,
+    queries: Option<Vec<EvalQuery>>,
+    params: &EvalParams,
+    progress: &dyn Progress,
+) -> Result<EvalReport> {
+    let request = |q: &EvalQuery, opacity: Opacity, score: Score| {
+        Query {
+            text: q.text.clone(),
+            minus: q.minus.clone(),
+            within: q.within.clone(),
+            level: params.level,
+            opacity: Some(opacity),
+            score: Some(score),
+            ..Query::default()
+        }
+        .request_with(params.ground.clone())
+    };
+    Ok(clipgrasp_eval::evaluate(
+        engine, scene, queries, params, &request, progress,
+    )?)
 }

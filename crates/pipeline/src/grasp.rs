@@ -13,13 +13,14 @@ use std::time::Instant;
 use clipgrasp_core::Progress;
 use clipgrasp_grasp::nalgebra::Point3;
 use clipgrasp_grasp::{
-    plan_pick, AnalyticScene, Calibration, FieldGeometryConfig, FieldScene, GeometryRecord,
-    PickConfig, PickPlan, PickPlanFile, PlanTiming, SceneGeometry, TargetPoint,
+    AnalyticScene, Calibration, FieldScene, GeometryRecord, PickConfig, PickPlanFile, PlanTiming,
+    SceneGeometry, TargetPoint,
 };
-use clipgrasp_query::{Grounding, QueryEngine};
+use clipgrasp_query::Grounding;
 
 use crate::error::{invalid, read_config, PipelineError, Result};
-use crate::query::TextQuery;
+use crate::query::Query;
+use crate::service::{Service, ServiceOptions};
 
 /// Margin (world units) of the best cluster's box when its points become target points.
 pub const TARGET_MARGIN: f64 = 0.01;
@@ -69,28 +70,6 @@ impl Geometry {
         }
     }
 
-    /// The σ1 of `run` when there is one, else `analytic`.
-    pub fn load(
-        run: Option<&Path>,
-        analytic: Option<AnalyticScene>,
-        calib: &Calibration,
-        table_height: Option<f64>,
-        cfg: &FieldGeometryConfig,
-    ) -> Result<Geometry> {
-        match (run, analytic) {
-            (Some(run), _) => Ok(Geometry::Field(Box::new(run_geometry(
-                run,
-                calib,
-                table_height,
-                cfg,
-            )?))),
-            (None, Some(a)) => Ok(Geometry::Analytic(a)),
-            (None, None) => Err(invalid!(
-                "scene geometry: pass --run <RUN> (radiance field) or --scene-geometry <geom.json>"
-            )),
-        }
-    }
-
     /// "run" or "analytic".
     pub fn source(&self) -> &'static str {
         match self {
@@ -125,40 +104,6 @@ pub fn calibration_path(calib: Option<&Path>, run: Option<&Path>) -> Result<Path
     }
 }
 
-/// σ1 of the run in `dir` as scene geometry.
-pub fn run_geometry(
-    dir: &Path,
-    calib: &Calibration,
-    table_height: Option<f64>,
-    cfg: &FieldGeometryConfig,
-) -> Result<FieldScene> {
-    let t0 = Instant::now();
-    let loaded = clipgrasp_field::open_rgb(dir)?;
-    let t_load = t0.elapsed().as_secs_f64();
-    let scene = FieldScene::new(&loaded.field, calib.world_from_nerf, table_height, cfg)?;
-    let st = scene.stats();
-    tracing::info!(
-        "σ1 geometry of {}: grid {:?}, voxel {:.4} m, {} solid points ({} floater points removed), table {} at {}; loaded in {:.2} s, built in {:.2} s",
-        dir.display(),
-        scene.geom().res,
-        st.voxel_world,
-        st.solid_points,
-        st.removed_points,
-        st.table_source,
-        st.table_z.map_or("-".to_string(), |z| format!("{z:.4}")),
-        t_load,
-        st.build_ms / 1e3
-    );
-    if let (Some(e), Some(z)) = (st.table_field, table_height) {
-        tracing::info!(
-            "σ1 table estimate {:.4} vs calibrated {z:.4} ({:+.1} mm)",
-            e.z,
-            (e.z - z) * 1e3
-        );
-    }
-    Ok(scene)
-}
-
 /// Reads and validates an analytic geometry file.
 pub fn analytic_geometry(path: &Path) -> Result<AnalyticScene> {
     let scene: AnalyticScene = read_config(path, "scene geometry")?;
@@ -173,56 +118,14 @@ pub fn pick_config(path: Option<&Path>) -> Result<PickConfig> {
     path.map_or(Ok(PickConfig::default()), |p| read_config(p, "PickConfig"))
 }
 
-/// Grounds `q` in the feature field of `run`, for the planner.
-pub fn ground_text(run: &Path, q: &TextQuery, progress: &dyn Progress) -> Result<Grounding> {
-    let engine = QueryEngine::open(run, None)?;
-    ground_for_grasp(&engine, q, progress)
-}
-
-/// Grounds `q` with an opened run; an error when nothing relevant is found.
-pub fn ground_for_grasp(
-    engine: &QueryEngine,
-    q: &TextQuery,
-    progress: &dyn Progress,
-) -> Result<Grounding> {
-    let g = crate::query::ground(engine, q, progress)?;
-    if g.clusters.is_empty() {
-        return Err(PipelineError::NothingFound {
-            query: q.text.clone(),
-            run: engine.dir.clone(),
-        });
-    }
-    Ok(g)
-}
-
-/// Plans the pick of `grounding`'s target in `geometry`.
-pub fn plan(
-    geometry: &dyn SceneGeometry,
-    grounding: &Grounding,
-    calib: &Calibration,
-    cfg: &PickConfig,
-) -> Result<(PickPlan, usize)> {
-    let target = target_points(grounding, calib, TARGET_MARGIN);
-    if target.is_empty() {
-        return Err(invalid!(
-            "grounding {:?} has no points in its best cluster",
-            grounding.query
-        ));
-    }
-    let plan = plan_pick(geometry, &target, calib, cfg).map_err(|cause| PipelineError::NoPick {
-        query: grounding.query.clone(),
-        cause,
-    })?;
-    Ok((plan, target.len()))
-}
-
 /// Where the grounding comes from.
 #[derive(Clone, Debug)]
 pub enum GroundingSource {
     /// A `grounding.json`.
     File(PathBuf),
-    /// A text query grounded by the run's feature field.
-    Text(TextQuery),
+    /// A text query grounded by the run's feature field (read with the model's nouns,
+    /// [`Query::read`]).
+    Text(Query),
 }
 
 /// `clipgrasp grasp`.
@@ -254,35 +157,41 @@ pub fn grasp(o: &GraspOptions, progress: &dyn Progress) -> Result<PickPlanFile> 
             "scene geometry: pass --run <RUN> (radiance field) or --scene-geometry <geom.json>"
         ));
     }
-    let grounding = match (&o.grounding, &o.run) {
-        (GroundingSource::File(g), _) => Grounding::load(g)?,
-        (GroundingSource::Text(q), Some(run)) => ground_text(run, q, progress)?,
-        (GroundingSource::Text(_), None) => {
-            return Err(invalid!(
-                "a text query needs --run <RUN> with a feature field (or pass --grounding)"
-            ))
+    if matches!(o.grounding, GroundingSource::Text(_)) && o.run.is_none() {
+        return Err(invalid!(
+            "a text query needs --run <RUN> with a feature field (or pass --grounding)"
+        ));
+    }
+    let mut pick = pick_config(o.config.as_deref())?;
+    pick.grasp.top_k = o.top_k;
+    let service = Service::open(&ServiceOptions {
+        run: o.run.clone(),
+        model: None,
+        geometry_only: matches!(o.grounding, GroundingSource::File(_)),
+        // An analytic geometry is the planner's only without a run.
+        scene_geometry: o.run.is_none().then(|| o.scene_geometry.clone()).flatten(),
+        calib: o.calib.clone(),
+        pick,
+    })?;
+    let grounding = match &o.grounding {
+        GroundingSource::File(g) => Grounding::load(g)?,
+        GroundingSource::Text(q) => {
+            let g = service.ground(&service.read(q.clone())?, progress)?;
+            if g.clusters.is_empty() {
+                return Err(PipelineError::NothingFound {
+                    query: q.text.clone(),
+                    run: o.run.clone().unwrap_or_default(),
+                });
+            }
+            g
         }
     };
-    let (calib, table_height) =
-        Calibration::load_with_table(&calibration_path(o.calib.as_deref(), o.run.as_deref())?)?;
-    let mut cfg = pick_config(o.config.as_deref())?;
-    cfg.grasp.top_k = o.top_k;
-    let t_geom = Instant::now();
-    let analytic = match (&o.run, &o.scene_geometry) {
-        (None, Some(g)) => Some(analytic_geometry(g)?),
-        _ => None,
-    };
-    let geometry = Geometry::load(o.run.as_deref(), analytic, &calib, table_height, &cfg.field)?;
-    let geom_ms = t_geom.elapsed().as_secs_f64() * 1e3;
-    let t_plan = Instant::now();
-    let (plan, targets) = plan(geometry.scene(), &grounding, &calib, &cfg)?;
-    let plan_ms = t_plan.elapsed().as_secs_f64() * 1e3;
-    let mut file = PickPlanFile::new(&plan, &grounding.query, grounding.minus.as_deref());
-    file.target_points = Some(targets);
-    file.geometry = Some(geometry.record());
+    let geom_ms = service.planner()?.build_ms;
+    let answer = service.plan(&grounding)?;
+    let mut file = answer.file;
     file.timing_ms = Some(PlanTiming {
         geometry: geom_ms,
-        plan: plan_ms,
+        plan: answer.plan_ms,
         total: t0.elapsed().as_secs_f64() * 1e3,
     });
     file.write(&o.out)?;

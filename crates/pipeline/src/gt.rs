@@ -1,17 +1,18 @@
 //! Ground-truth tools of generated scenes, as files (`clipgrasp grasp-gt`): a ground-truth
-//! grounding of an object or part (`clipgrasp_query::ground_truth_grounding`), the analytic
-//! geometry of the scene (`clipgrasp_grasp::analytic_scene`), a `grasp.json` scored against
-//! the truth (`clipgrasp_grasp::score_plan`), and a run's σ1 occupancy against the true
-//! surfaces (`clipgrasp_grasp::occupancy_agreement`).
+//! grounding of an object or part (`clipgrasp_eval::ground_truth_grounding`), the analytic
+//! geometry of the scene (`clipgrasp_eval::analytic_scene`), a `grasp.json` scored against
+//! the truth (`clipgrasp_eval::score_plan`), and a run's σ1 occupancy against the true
+//! surfaces (`clipgrasp_eval::occupancy_agreement`).
 
 use std::path::Path;
 
 use clipgrasp_core::write_json_atomic;
-use clipgrasp_grasp::{
-    analytic_scene, occupancy_agreement, score_plan, AnalyticScene, GraspCheck, OccupancyMode,
-    OccupancyRow, PickPlanFile,
+use clipgrasp_eval::{
+    analytic_scene, ground_truth_grounding, occupancy_agreement, score_plan, GraspCheck,
+    GtGroundingParams, OccupancyRow,
 };
-use clipgrasp_query::{ground_truth_grounding, Grounding, GtGroundingParams};
+use clipgrasp_grasp::{AnalyticScene, OccupancyMode, PickPlanFile};
+use clipgrasp_query::Grounding;
 use clipgrasp_synth::read_scene;
 
 use crate::error::Result;

@@ -85,6 +85,48 @@ pub struct ColmapImportOutcome {
     pub calibration: PathBuf,
 }
 
+impl ColmapImportOutcome {
+    /// What the import read and chose, as the lines the command line prints.
+    pub fn summary(&self) -> Vec<String> {
+        let r = &self.record;
+        let mut lines = vec![format!(
+            "{} images of {} ({:?} model, {} points) -> {}{}",
+            r.frames,
+            r.model_images,
+            r.format,
+            r.model_points,
+            self.transforms.display(),
+            if r.test_frames > 0 {
+                format!(" ({} train / {} test)", r.train_frames, r.test_frames)
+            } else {
+                String::new()
+            }
+        )];
+        lines.extend(
+            r.skipped
+                .iter()
+                .map(|(name, why)| format!("  skipped {name}: {why}")),
+        );
+        let [lo, hi] = r.scene_aabb;
+        lines.push(format!(
+            "centre from {:?}, up agreement {:.0} %, scene box {:?}..{:?} ({}), world_from_nerf scale {:.4} -> {}",
+            r.centre,
+            100.0 * r.up_agreement,
+            lo,
+            hi,
+            if r.box_points > 0 {
+                format!("from {} points", r.box_points)
+            } else {
+                "from the camera distance".to_string()
+            },
+            r.world_from_nerf.scale,
+            self.calibration.display()
+        ));
+        lines.push(format!("turn about +Z: {}", r.yaw_note));
+        lines
+    }
+}
+
 /// The image folder of a COLMAP project: `<project>/images` for `<project>/sparse/0`, or
 /// `images` beside the model folder.
 fn default_images(model: &Path) -> Option<PathBuf> {

@@ -1,5 +1,5 @@
 //! clipgrasp-pipeline: the stages of clipgrasp as one library, the layer that the command
-//! line, the demo, the ROS node and (next) the web viewer all call. Each stage is a function
+//! line, the demo, the ROS node and the web viewer all call. Each stage is a function
 //! that takes typed options and a [`Progress`] reporter and returns a typed outcome; it owns
 //! its loop, its checkpoints and the files it writes (atomically). The stage crates below
 //! hold the science; this crate wires them the way nerfstudio's `Pipeline`/`Trainer` do, so a
@@ -14,8 +14,8 @@
 //! | train the radiance field | [`train::train_rgb`] | `rgb_config.json`, `rgb.safetensors`, `train_log.jsonl` |
 //! | train the feature field | [`train::train_feature`] | `feature_config.json`, `feature.safetensors` |
 //! | query | [`query::query`], [`query::ground`] | `grounding.json`, `points.ply`, heatmaps, `query.json` |
-//! | grasp | [`grasp::grasp`], [`grasp::plan`] | `grasp.json` |
-//! | answer queries repeatedly | [`node::Node`] | (in memory) |
+//! | grasp | [`grasp::grasp`] | `grasp.json` |
+//! | answer queries: one run loaded once, text -> grounding -> grasp | [`service::Service`] | (in memory) |
 //! | score against ground truth | [`gt`], [`eval`] | `eval_*.json`, ground-truth files |
 //! | render | [`render::render_frames`] | colour, depth, opacity PNGs |
 //! | train the compact CLIP | [`train_clip::train_clip`] | model folder, checkpoint, `eval.json` |
@@ -35,10 +35,11 @@ pub mod grasp;
 pub mod gt;
 pub mod import;
 mod jsonl;
-pub mod node;
+pub mod panda;
 pub mod query;
 pub mod render;
 pub mod scene;
+pub mod service;
 pub mod train;
 pub mod train_clip;
 

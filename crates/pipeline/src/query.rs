@@ -12,26 +12,56 @@ use clipgrasp_data::Frame;
 use clipgrasp_field::Opacity;
 use clipgrasp_query::{
     overlay, write_ply, BestPoint, GroundParams, GroundRequest, Grounding, QueryEngine, Score,
+    Scorer,
 };
 use serde::{Deserialize, Serialize};
 
 use crate::error::{create_dir, invalid, PipelineError, Result};
+use crate::service::{Service, ServiceOptions};
 
-/// A text query as the front ends take it: the text, and optionally the paper's part
-/// difference (`minus`), an object to score within (`within`, LERF-TOGO), a forced level.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct TextQuery {
+/// Longest text of a query field, in characters (CLIP reads 77 tokens; this is generous).
+pub const MAX_TEXT: usize = 300;
+
+/// A query as every front end takes it (the CLI's flags, the viewer's JSON body, the ROS
+/// node's message, the demo's `--query`, the bench and the evaluation): the text, and
+/// optionally the paper's part difference (`minus`), an object to score within (`within`,
+/// LERF-TOGO), a forced level and the grounding settings. [`Query::request`] is the only
+/// builder of a [`GroundRequest`] outside the query crate.
+///
+/// Its JSON form is `{"query": "the handle of a mug", "within": "a mug", "level": 1}` (every
+/// field but `query` optional).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Query {
+    #[serde(rename = "query")]
     pub text: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub minus: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub within: Option<String>,
+    /// Force a feature level (default: the level of highest relevancy).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub level: Option<usize>,
+    /// Opacity that renders features (default: product, sigma1 * sigma2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub opacity: Option<Opacity>,
+    /// `None`: the model's score ([`clipgrasp_query::QueryDefaults`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub score: Option<Score>,
+    /// Negatives of the LERF score (empty: LERF's canonical ones).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub negatives: Vec<String>,
+    /// Relative relevancy threshold of the kept 3D points, in `[0, 1]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keep: Option<f32>,
+    /// Score the support plane's points too (default: the table is left out of the 3D
+    /// grounding, `clipgrasp_query::fit_support_plane`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub keep_support: bool,
 }
 
-impl TextQuery {
-    /// Just a text.
+impl Query {
+    /// Just a text, every setting at its default.
     pub fn new(text: &str) -> Self {
         Self {
             text: text.to_string(),
@@ -39,65 +69,101 @@ impl TextQuery {
         }
     }
 
-    /// A text as a user instructs the robot: "grasp the red mug by the handle" (also "pick up
-    /// ... by its ...", "grab", "take", "hold") becomes the object-conditioned part query "the
-    /// handle of a mug" within "a red mug"; anything else is just a text (as [`Self::new`]).
-    pub fn instruction(text: &str) -> Self {
-        Self::part_instruction(text).unwrap_or_else(|| Self::new(text))
+    /// A message as a user or a program sends it: JSON (`{"query": ...}`, see [`Query`]) or
+    /// free text, then [`Query::read`] with the model's multi-word `nouns`.
+    pub fn parse(input: &str, nouns: &[String]) -> Result<Self> {
+        let t = input.trim();
+        let q = if t.starts_with('{') {
+            serde_json::from_str(t).map_err(|e| invalid!("query JSON is invalid: {e}"))?
+        } else {
+            Self::new(t)
+        };
+        q.read(nouns)
     }
 
-    fn part_instruction(text: &str) -> Option<Self> {
-        let lower = text.trim().trim_end_matches(['.', '!']).to_lowercase();
-        let mut words: Vec<&str> = lower.split_whitespace().collect();
-        for verb in [
-            &["pick", "up"][..],
-            &["grasp"],
-            &["grab"],
-            &["take"],
-            &["hold"],
-            &["pick"],
-        ] {
-            if words.starts_with(verb) {
-                words.drain(..verb.len());
-                break;
+    /// The query as it is grounded: texts trimmed (at most [`MAX_TEXT`] characters), a blank
+    /// `minus` or `within` dropped, the settings checked. When neither `minus` nor `within`
+    /// is given, the text is read as a user types it: "X within Y", "X minus Y" (or both,
+    /// "X minus Y within Z"), or an instruction such as "grasp the red mug by the handle"
+    /// (also "pick up ... by its ...", "grab", "take", "hold"), which becomes the
+    /// object-conditioned part query "the handle of a mug" within "a red mug"; the object's
+    /// name is the longest of `nouns` it ends with, else its last word.
+    pub fn read(mut self, nouns: &[String]) -> Result<Self> {
+        let text = |name: &str, s: &str| -> Result<String> {
+            let t = s.trim();
+            let n = t.chars().count();
+            if n > MAX_TEXT {
+                return Err(invalid!("{name}: {n} characters, at most {MAX_TEXT}"));
+            }
+            Ok(t.to_string())
+        };
+        let optional = |name: &str, s: &Option<String>| -> Result<Option<String>> {
+            Ok(match s {
+                Some(s) => Some(text(name, s)?).filter(|t| !t.is_empty()),
+                None => None,
+            })
+        };
+        self.text = text("query", &self.text)?;
+        self.minus = optional("minus", &self.minus)?;
+        self.within = optional("within", &self.within)?;
+        if self.minus.is_none() && self.within.is_none() {
+            self.read_text_forms(nouns);
+        }
+        if self.text.is_empty()
+            || self.minus.as_deref() == Some("")
+            || self.within.as_deref() == Some("")
+        {
+            return Err(invalid!("empty query text"));
+        }
+        if let Some(k) = self.keep {
+            if !(0.0..=1.0).contains(&k) {
+                return Err(invalid!("keep {k}: expected a value in [0, 1]"));
             }
         }
-        let by = words.iter().position(|w| *w == "by")?;
-        let (object, rest) = (&words[..by], &words[by + 1..]);
-        let object = match object.first() {
-            Some(&("the" | "a" | "an")) => &object[1..],
-            _ => object,
+        Ok(self)
+    }
+
+    /// "X within Y", "X minus Y", or an instruction (see [`Query::read`]).
+    fn read_text_forms(&mut self, nouns: &[String]) {
+        let split = |s: &str, word: &str| match s.split_once(word) {
+            Some((a, b)) => (a.trim().to_string(), Some(b.trim().to_string())),
+            None => (s.to_string(), None),
         };
-        let part = match rest.first() {
-            Some(&("the" | "its" | "a" | "an")) => &rest[1..],
-            _ => rest,
-        };
-        let last = object.last()?;
-        if part.is_empty() {
-            return None;
+        let (text, within) = split(&self.text, " within ");
+        let (text, minus) = split(&text, " minus ");
+        if within.is_some() || minus.is_some() {
+            (self.text, self.minus, self.within) = (text, minus, within);
+        } else if let Some((part, object)) = part_instruction(&self.text, nouns) {
+            (self.text, self.within) = (part, Some(object));
         }
-        // The noun: the longest class noun of the generated world the object ends with ("toy
-        // airplane" in "the red toy airplane"), else its last word ("teapot").
-        let phrase = object.join(" ");
-        let noun = clipgrasp_synth::ClassKind::ALL
-            .iter()
-            .map(|k| k.noun())
-            .filter(|n| {
-                phrase
-                    .strip_suffix(*n)
-                    .is_some_and(|r| r.is_empty() || r.ends_with(' '))
-            })
-            .max_by_key(|n| n.len())
-            .map_or_else(|| last.to_string(), str::to_string);
-        Some(Self {
-            text: format!(
-                "the {} of {}",
-                part.join(" "),
-                clipgrasp_synth::with_article(&noun)
-            ),
-            within: Some(clipgrasp_synth::with_article(&phrase)),
-            ..Self::default()
-        })
+    }
+
+    /// The grounding request, with the default grounding settings.
+    pub fn request(&self) -> GroundRequest {
+        self.request_with(GroundParams::default())
+    }
+
+    /// The grounding request on `params` (the query's `keep` and `keep_support` on top).
+    pub fn request_with(&self, mut params: GroundParams) -> GroundRequest {
+        if let Some(k) = self.keep {
+            params.keep = k;
+        }
+        params.keep_support |= self.keep_support;
+        GroundRequest {
+            text: self.text.clone(),
+            minus: self.minus.clone(),
+            negatives: self.negatives.clone(),
+            score: self.score,
+            opacity: self.opacity.unwrap_or(Opacity::Product),
+            params,
+            level: self.level,
+            within: self.within.clone(),
+        }
+    }
+
+    /// The opacity mode it is grounded under.
+    pub fn opacity(&self) -> Opacity {
+        self.opacity.unwrap_or(Opacity::Product)
     }
 
     /// The texts to embed (for the unknown-word warning).
@@ -106,17 +172,84 @@ impl TextQuery {
             .chain(self.minus.as_deref())
             .chain(self.within.as_deref())
     }
+
+    /// One line for logs: the text, and its minus or within text.
+    pub fn describe(&self) -> String {
+        format!(
+            "{:?}{}",
+            self.text,
+            self.minus
+                .as_ref()
+                .map(|m| format!(" minus {m:?}"))
+                .or(self.within.as_ref().map(|w| format!(" within {w:?}")))
+                .unwrap_or_default()
+        )
+    }
 }
 
-/// Grounds `q` in the opened run with the defaults (the model's score, product opacity) and logs the
-/// words the text model never saw in training.
-pub fn ground(engine: &QueryEngine, q: &TextQuery, progress: &dyn Progress) -> Result<Grounding> {
+/// "a" or "an" before `words`.
+fn with_article(words: &str) -> String {
+    let vowel = words
+        .chars()
+        .next()
+        .is_some_and(|c| "aeiouAEIOU".contains(c));
+    format!("{} {words}", if vowel { "an" } else { "a" })
+}
+
+/// "grasp the red mug by the handle" as `("the handle of a mug", "a red mug")`.
+fn part_instruction(text: &str, nouns: &[String]) -> Option<(String, String)> {
+    let lower = text.trim().trim_end_matches(['.', '!']).to_lowercase();
+    let mut words: Vec<&str> = lower.split_whitespace().collect();
+    for verb in [
+        &["pick", "up"][..],
+        &["grasp"],
+        &["grab"],
+        &["take"],
+        &["hold"],
+        &["pick"],
+    ] {
+        if words.starts_with(verb) {
+            words.drain(..verb.len());
+            break;
+        }
+    }
+    let by = words.iter().position(|w| *w == "by")?;
+    let (object, rest) = (&words[..by], &words[by + 1..]);
+    let object = match object.first() {
+        Some(&("the" | "a" | "an")) => &object[1..],
+        _ => object,
+    };
+    let part = match rest.first() {
+        Some(&("the" | "its" | "a" | "an")) => &rest[1..],
+        _ => rest,
+    };
+    let last = object.last()?;
+    if part.is_empty() {
+        return None;
+    }
+    // The noun: the longest of the model's nouns the object ends with ("toy airplane" in "the
+    // red toy airplane"), else its last word ("teapot").
+    let phrase = object.join(" ");
+    let noun = nouns
+        .iter()
+        .map(|n| n.to_lowercase())
+        .filter(|n| {
+            phrase
+                .strip_suffix(n.as_str())
+                .is_some_and(|r| r.is_empty() || r.ends_with(' '))
+        })
+        .max_by_key(|n| n.len())
+        .unwrap_or_else(|| last.to_string());
+    Some((
+        format!("the {} of {}", part.join(" "), with_article(&noun)),
+        with_article(&phrase),
+    ))
+}
+
+/// Grounds `q` in the opened run and logs the words the text model never saw in training.
+pub fn ground(engine: &QueryEngine, q: &Query, progress: &dyn Progress) -> Result<Grounding> {
     warn_unknown_words(engine, q.texts(), progress);
-    let mut req = GroundRequest::new(&q.text);
-    req.minus = q.minus.clone();
-    req.within = q.within.clone();
-    req.level = q.level;
-    Ok(engine.ground(&req)?)
+    Ok(engine.ground(&q.request())?)
 }
 
 /// Logs, for each text, the words the engine's text model never saw in training.
@@ -173,29 +306,14 @@ impl FromStr for Views {
 pub struct QueryOptions {
     /// Run folder with both fields.
     pub run: PathBuf,
-    pub text: String,
-    /// Subtract the relevancy of this text (part queries).
-    pub minus: Option<String>,
-    /// Object-conditioned: score only inside the grounding of this text.
-    pub within: Option<String>,
-    /// Force a feature level (default: the level of highest relevancy).
-    pub level: Option<usize>,
-    /// Negatives of the LERF score (empty: LERF's canonical ones).
-    pub negatives: Vec<String>,
-    pub opacity: Opacity,
-    /// `None`: the model's score ([`clipgrasp_query::QueryDefaults`]).
-    pub score: Option<Score>,
+    /// The query (read with the model's nouns, [`Query::read`]).
+    pub query: Query,
     pub views: Views,
     /// Transforms file the views come from (default: the test views for `Test`, the training
     /// data otherwise).
     pub transforms: Option<PathBuf>,
     /// Downscale of the heatmap views.
     pub downscale: u32,
-    /// Relative relevancy threshold of the kept 3D points, in `[0, 1]`.
-    pub keep: Option<f32>,
-    /// Score the support plane's points too (default: the table is left out of the 3D
-    /// grounding, `clipgrasp_query::fit_support_plane`).
-    pub keep_support: bool,
     /// Text encoder (default: the model the feature maps were made with).
     pub model: Option<String>,
     pub out: PathBuf,
@@ -290,71 +408,42 @@ fn select_views(
 
 /// Runs one query (see the module header).
 pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> {
-    if o.text.trim().is_empty() {
-        return Err(invalid!("empty query text"));
-    }
-    if o.minus.as_deref().is_some_and(|m| m.trim().is_empty()) {
-        return Err(invalid!("empty --minus text"));
-    }
-    if o.within.as_deref().is_some_and(|m| m.trim().is_empty()) {
-        return Err(invalid!("empty --within text"));
-    }
     if o.downscale == 0 {
         return Err(invalid!("--downscale must be >= 1"));
     }
-    let mut params = GroundParams::default();
-    if let Some(k) = o.keep {
-        if !(0.0..=1.0).contains(&k) {
-            return Err(invalid!("--keep {k}: expected a value in [0, 1]"));
-        }
-        params.keep = k;
-    }
-    params.keep_support = o.keep_support;
+    // The texts are checked before the run is loaded; the model's nouns read them after.
+    o.query.clone().read(&[])?;
     let t_load = Instant::now();
-    let engine = QueryEngine::open(&o.run, o.model.as_deref())?;
+    let service = Service::open(&ServiceOptions {
+        run: Some(o.run.clone()),
+        model: o.model.clone(),
+        ..ServiceOptions::default()
+    })?;
+    let engine = service.require_engine()?;
     let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
+    let q = service.read(o.query.clone())?;
     // Checked before anything is written: a level the run does not have.
-    if let Some(level) = o.level {
+    if let Some(level) = q.level {
         engine.check_level(level)?;
     }
-    let views = select_views(&engine, &o.views, o.transforms.as_deref())?;
+    let views = select_views(engine, &o.views, o.transforms.as_deref())?;
     create_dir(&o.out)?;
-    warn_unknown_words(
-        &engine,
-        std::iter::once(o.text.as_str())
-            .chain(o.minus.as_deref())
-            .chain(o.within.as_deref()),
-        progress,
-    );
-    let req = GroundRequest {
-        text: o.text.clone(),
-        minus: o.minus.clone(),
-        negatives: o.negatives.clone(),
-        score: o.score,
-        opacity: o.opacity,
-        params,
-        level: o.level,
-        within: o.within.clone(),
-    };
     // The first grounding of a mode computes the surface cloud (cached in the run folder).
     let t_cloud = Instant::now();
-    engine.surface_cloud(o.opacity);
+    engine.surface_cloud(q.opacity());
     let cloud_ms = t_cloud.elapsed().as_secs_f64() * 1e3;
-    let g = engine.ground(&req)?;
+    let g = service.ground(&q, progress)?;
     let grounding_file = o.out.join("grounding.json");
     write_json_atomic(&grounding_file, &g)?;
     write_ply(&o.out.join("points.ply"), &g.points)?;
 
-    let q = engine.embed(&o.text, o.minus.as_deref(), &o.negatives)?;
-    let score = engine.score_or_default(o.score);
-    let scorer = engine.scorer_at(&q, score, g.level.as_ref().map_or(0, |l| l.index))?;
-    let neutral = score.neutral(o.minus.is_some());
+    let (scorer, score, neutral) = heatmap_scorer(engine, &q, &g)?;
     let mut heatmaps = Vec::new();
     progress.begin("heatmaps", views.len() as u64, "views");
     for f in &views {
         let cam = f.camera.downscaled(o.downscale);
         let t = Instant::now();
-        let scores = engine.heatmap(&cam, &scorer, o.opacity);
+        let scores = engine.heatmap(&cam, &scorer, q.opacity());
         let heatmap_ms = t.elapsed().as_secs_f64() * 1e3;
         let rgb = engine.render_rgb(&cam);
         let img = overlay(&rgb.rgb, &scores, cam.width, cam.height, neutral);
@@ -370,11 +459,11 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
     }
     progress.end();
     let summary = QuerySummary {
-        query: o.text.clone(),
-        minus: o.minus.clone(),
-        within: o.within.clone(),
+        query: q.text.clone(),
+        minus: q.minus.clone(),
+        within: q.within.clone(),
         level: g.level.clone(),
-        opacity: o.opacity,
+        opacity: q.opacity(),
         score,
         timing_ms: QueryTiming {
             load: load_ms,
@@ -394,30 +483,107 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
     })
 }
 
+/// The scorer of a grounded query's relevancy heatmaps (its level, the score it was grounded
+/// with), the score, and the score's "no preference" value where the heatmap's colours turn.
+pub fn heatmap_scorer(
+    engine: &QueryEngine,
+    q: &Query,
+    g: &Grounding,
+) -> Result<(Scorer, Score, Option<f32>)> {
+    let emb = engine.embed(&q.text, q.minus.as_deref(), &q.negatives)?;
+    let score = engine.score_or_default(q.score);
+    let scorer = engine.scorer_at(&emb, score, g.level.as_ref().map_or(0, |l| l.index))?;
+    Ok((scorer, score, score.neutral(q.minus.is_some())))
+}
+
 #[cfg(test)]
-mod instruction_tests {
-    use super::TextQuery;
+mod tests {
+    use super::Query;
+
+    fn read(t: &str) -> Query {
+        Query::parse(t, &["toy airplane".to_string()]).expect("a query")
+    }
 
     #[test]
     fn part_instructions_become_object_conditioned_queries() {
-        let q = TextQuery::instruction("grasp the red mug by the handle");
+        let q = read("grasp the red mug by the handle");
         assert_eq!(q.text, "the handle of a mug");
         assert_eq!(q.within.as_deref(), Some("a red mug"));
-        let q = TextQuery::instruction("Pick up the yellow banana by its stem.");
+        let q = read("Pick up the yellow banana by its stem.");
         assert_eq!(q.text, "the stem of a banana");
         assert_eq!(q.within.as_deref(), Some("a yellow banana"));
-        let q = TextQuery::instruction("the orange bottle by the cap");
+        let q = read("the orange bottle by the cap");
         assert_eq!(q.text, "the cap of a bottle");
         assert_eq!(q.within.as_deref(), Some("an orange bottle"));
-        // A noun of two words is kept whole; an unknown noun is the last word.
-        let q = TextQuery::instruction("grasp the purple toy airplane by the tail");
+        // A noun of two words the model names is kept whole; another noun is the last word.
+        let q = read("grasp the purple toy airplane by the tail");
         assert_eq!(q.text, "the tail of a toy airplane");
         assert_eq!(q.within.as_deref(), Some("a purple toy airplane"));
-        let q = TextQuery::instruction("hold the blue china teapot by its spout");
+        let q = Query::parse("grasp the purple toy airplane by the tail", &[]).expect("q");
+        assert_eq!(q.text, "the tail of an airplane");
+        let q = read("hold the blue china teapot by its spout");
         assert_eq!(q.text, "the spout of a teapot");
         // Not instructions: kept as typed.
         for t in ["the red mug", "grasp it by", "by the handle", "a mug"] {
-            assert_eq!(TextQuery::instruction(t), TextQuery::new(t), "{t}");
+            assert_eq!(read(t), Query::new(t), "{t}");
         }
+    }
+
+    #[test]
+    fn every_text_form_and_json_reads_into_one_query() {
+        let q = read("  the handle of a mug within a red mug ");
+        assert_eq!(
+            (q.text.as_str(), q.within.as_deref(), q.minus.as_deref()),
+            ("the handle of a mug", Some("a red mug"), None)
+        );
+        let q = read("the handle of a mug minus a mug");
+        assert_eq!(
+            (q.text.as_str(), q.minus.as_deref()),
+            ("the handle of a mug", Some("a mug"))
+        );
+        let q = read("the handle minus a mug within a red mug");
+        assert_eq!(
+            (q.text.as_str(), q.minus.as_deref(), q.within.as_deref()),
+            ("the handle", Some("a mug"), Some("a red mug"))
+        );
+        let q = read(r#"{"query": "the handle of a mug", "within": "a mug", "level": 1}"#);
+        assert_eq!(q.within.as_deref(), Some("a mug"));
+        assert_eq!(q.level, Some(1));
+        // A blank minus is dropped; the text forms are read only without minus and within.
+        let q = read(r#"{"query": "a mug", "minus": " "}"#);
+        assert_eq!(q, Query::new("a mug"));
+        let q = read(r#"{"query": "x within y", "minus": "z"}"#);
+        assert_eq!((q.text.as_str(), q.within), ("x within y", None));
+        // The request carries every setting.
+        let mut q =
+            read(r#"{"query": "a mug", "opacity": "feature", "keep": 0.7, "keep_support": true}"#);
+        let r = q.request();
+        assert_eq!(r.opacity, clipgrasp_field::Opacity::Feature);
+        assert_eq!(r.params.keep, 0.7);
+        assert!(r.params.keep_support);
+        q.keep = None;
+        assert_eq!(
+            q.request().params.keep,
+            clipgrasp_query::GroundParams::default().keep
+        );
+        // JSON round trip.
+        let back: Query =
+            serde_json::from_str(&serde_json::to_string(&q).expect("json")).expect("back");
+        assert_eq!(back, q);
+        // Refused.
+        for bad in [
+            "",
+            "  ",
+            r#"{"query": " "}"#,
+            "{not json",
+            r#"{"minus": "x"}"#,
+            r#"{"query": "a", "colour": "red"}"#,
+            r#"{"query": "a", "keep": 2}"#,
+        ] {
+            assert!(Query::parse(bad, &[]).is_err(), "{bad}");
+        }
+        let huge = "a".repeat(super::MAX_TEXT + 1);
+        let e = Query::parse(&huge, &[]).expect_err("huge");
+        assert!(e.to_string().contains("at most"), "{e}");
     }
 }

@@ -228,3 +228,26 @@ pub fn train_clip(o: &TrainClipOptions, progress: &dyn Progress) -> Result<Train
         report,
     })
 }
+
+/// Evaluation seeds `A..B` (`--eval-seeds 0..20`): a non-empty range below 1000, since seeds
+/// 1000..=1999 are the training range.
+pub fn eval_seed_range(s: &str) -> Result<Vec<u64>> {
+    let (a, b) = s
+        .split_once("..")
+        .ok_or_else(|| invalid!("--eval-seeds {s:?}: expected A..B, e.g. 0..20"))?;
+    let a: u64 = a
+        .trim()
+        .parse()
+        .map_err(|_| invalid!("--eval-seeds {s:?}: bad start"))?;
+    let b: u64 = b
+        .trim()
+        .parse()
+        .map_err(|_| invalid!("--eval-seeds {s:?}: bad end"))?;
+    if a >= b {
+        return Err(invalid!("--eval-seeds {s:?}: empty range"));
+    }
+    if b > 1000 {
+        return Err(invalid!("--eval-seeds {s:?}: seeds 1000..=1999 are the training range; evaluate on seeds below 1000"));
+    }
+    Ok((a..b).collect())
+}

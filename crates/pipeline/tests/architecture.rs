@@ -13,7 +13,16 @@
 //!   `name.workspace = true` or `name = { workspace = true, .. }`, with no `version`, `path` or
 //!   `git` of its own.
 //!
-//! Both are std-only text scans, not full Rust or TOML parsers. `CLIPGRASP_ROOT` points the
+//! * **One way through the code**: outside the query crate, only the pipeline's query
+//!   (`crates/pipeline/src/query.rs`, `Query::request`) builds a `GroundRequest` (a
+//!   `GroundRequest {` literal or `GroundRequest::new`) in library and binary code (tests
+//!   and examples may build their own); and no stage crate (`data`, `encoder`, `field`,
+//!   `query`, `grasp`) depends on the scene generator `clipgrasp-synth`: what compares against
+//!   generated ground truth lives in `clipgrasp-eval`.
+//! * **Small files**: no file under a crate's `src/` over 1,200 lines, and the command-line
+//!   crate (`crates/clipgrasp/src`) under 2,000 lines in all.
+//!
+//! All are std-only text scans, not full Rust or TOML parsers. `CLIPGRASP_ROOT` points the
 //! checks at another tree.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
@@ -539,6 +548,132 @@ fn dependencies_declared_once_in_the_workspace() {
     );
 }
 
+// One way through the code ---------------------------------------------------------------------
+
+/// `line` of every place in `src` that builds a `GroundRequest` (comments and literals
+/// skipped; a return type `-> GroundRequest {` or `impl GroundRequest {` is no build).
+fn ground_request_builds(src: &str) -> Vec<usize> {
+    let toks = tokens(src);
+    let before = |i: usize, k: usize| if i >= k { at(&toks, i - k) } else { "" };
+    (0..toks.len())
+        .filter(|&i| {
+            let literal = at(&toks, i + 1) == "{"
+                && !(before(i, 1) == ">" && before(i, 2) == "-")
+                && !matches!(before(i, 1), "impl" | "for");
+            at(&toks, i) == "GroundRequest"
+                && (literal || (at(&toks, i + 1) == "::" && at(&toks, i + 2) == "new"))
+        })
+        .map(|i| toks[i].line)
+        .collect()
+}
+
+/// The `.rs` files under `dir`, recursively.
+fn rust_files(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for p in list(&d) {
+            if p.is_dir() {
+                todo.push(p);
+            } else if p.extension().is_some_and(|e| e == "rs") {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn only_the_pipelines_query_builds_ground_requests() {
+    let root = workspace_root();
+    let mut offenders = Vec::new();
+    for (name, dir) in crate_dirs(&root) {
+        if name == "query" {
+            continue; // the type's own crate (a `within` query grounds its object first)
+        }
+        for f in rust_files(&dir.join("src")) {
+            let rel = f.strip_prefix(&root).unwrap_or(&f).display().to_string();
+            if rel.ends_with("crates/pipeline/src/query.rs") {
+                continue;
+            }
+            for line in ground_request_builds(&read(&f)) {
+                offenders.push(format!("{rel}:{line}"));
+            }
+        }
+    }
+    assert!(
+        offenders.is_empty(),
+        "a GroundRequest built outside clipgrasp_pipeline::query (hand a `Query` over and call \
+         `Query::request` instead):\n{}",
+        offenders.join("\n")
+    );
+}
+
+/// The names in the `[dependencies]` table of a `Cargo.toml`.
+fn normal_dependencies(toml: &str) -> Vec<String> {
+    let mut in_deps = false;
+    let mut out = Vec::new();
+    for line in toml.lines().map(strip_comment).map(str::trim) {
+        if line.starts_with('[') {
+            in_deps = line == "[dependencies]";
+            continue;
+        }
+        if let (true, Some((key, _))) = (in_deps, line.split_once('=')) {
+            let name = key.split('.').next().unwrap_or("").trim().trim_matches('"');
+            out.push(name.to_string());
+        }
+    }
+    out
+}
+
+#[test]
+fn no_stage_crate_depends_on_the_generator() {
+    let root = workspace_root();
+    let mut offenders = Vec::new();
+    for stage in ["data", "encoder", "field", "query", "grasp"] {
+        let toml = read(&root.join("crates").join(stage).join("Cargo.toml"));
+        if normal_dependencies(&toml)
+            .iter()
+            .any(|d| d == "clipgrasp-synth")
+        {
+            offenders.push(format!("crates/{stage}"));
+        }
+    }
+    assert!(
+        offenders.is_empty(),
+        "stage crates that depend on clipgrasp-synth (ground-truth comparisons belong in \
+         clipgrasp-eval): {offenders:?}"
+    );
+}
+
+#[test]
+fn files_stay_small() {
+    let root = workspace_root();
+    let lines = |f: &Path| read(f).lines().count();
+    let mut long = Vec::new();
+    for (_, dir) in crate_dirs(&root) {
+        for f in rust_files(&dir.join("src")) {
+            let n = lines(&f);
+            if n > 1200 {
+                long.push(format!(
+                    "{} ({n} lines)",
+                    f.strip_prefix(&root).unwrap_or(&f).display()
+                ));
+            }
+        }
+    }
+    assert!(long.is_empty(), "files over 1,200 lines: {long:?}");
+    let cli: usize = rust_files(&root.join("crates/clipgrasp/src"))
+        .iter()
+        .map(|f| lines(f))
+        .sum();
+    assert!(
+        cli < 2000,
+        "the command-line crate has {cli} lines: move stage logic into the pipeline"
+    );
+}
+
 // The checks' own tests ------------------------------------------------------------------------
 
 /// The modules that `src`, the file of module `file`, refers to, as `module@line`.
@@ -702,4 +837,22 @@ fn dependency_check_passes_and_fails_on_a_fake_tree() {
     let _ = fs::remove_dir_all(&root);
     let want = ["e", "f", "g", "h", "j", "k"].map(|d| format!("crates/bad/Cargo.toml: {d}"));
     assert_eq!(offenders, want);
+}
+
+#[test]
+fn builders_of_ground_requests_are_found_in_code_only() {
+    let src = "// GroundRequest::new(\"x\") in a comment\n\
+               let a = \"GroundRequest { text }\";\n\
+               fn f() -> GroundRequest { GroundRequest::new(t) }\n\
+               impl GroundRequest {}\n\
+               let r = GroundRequest {\n text };\n\
+               fn g(r: &GroundRequest) {}";
+    assert_eq!(ground_request_builds(src), vec![3, 5]);
+}
+
+#[test]
+fn normal_dependencies_are_read_from_their_table() {
+    let toml = "[package]\nname = \"x\"\n[dependencies]\nclipgrasp-core.workspace = true\n\
+                serde = { workspace = true } # a comment\n[dev-dependencies]\nclipgrasp-synth.workspace = true\n";
+    assert_eq!(normal_dependencies(toml), ["clipgrasp-core", "serde"]);
 }

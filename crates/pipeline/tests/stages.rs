@@ -8,9 +8,10 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use clipgrasp_encoder::{DenseParams, FeatureIndex, WindowParams};
-use clipgrasp_grasp::{Calibration, PickConfig, PickPlanFile};
+use clipgrasp_grasp::{PickConfig, PickPlanFile};
 use clipgrasp_pipeline::encode::{encode, EncodeMode, EncodeOptions};
-use clipgrasp_pipeline::node::{Node, NodeOptions};
+use clipgrasp_pipeline::query::Query;
+use clipgrasp_pipeline::service::{Service, ServiceOptions};
 use clipgrasp_pipeline::train::{train_feature, train_rgb, Budget, FeatureOptions, RgbOptions};
 use clipgrasp_pipeline::{Event, PipelineError, Recorder, Silent};
 use clipgrasp_query::QueryEngine;
@@ -206,7 +207,7 @@ fn training_stages_refuse_what_would_overwrite_or_mismatch() {
 
 /// The object query grounds on its object (oracle features), the plan built from that
 /// grounding without a file round trip grasps inside the object's box, and the plan file
-/// reads back equal and scores the same.
+/// reads back equal and scores the same. The radiance field is read once for all of it.
 #[test]
 fn grounding_then_grasp_inside_the_target() {
     let f = fixture();
@@ -216,13 +217,22 @@ fn grounding_then_grasp_inside_the_target() {
             .find(|o| o.class == "can")
             .expect("a can");
     let text = format!("a {} can", can.colour);
-    let engine = QueryEngine::open(&f.p("run"), None).expect("engine");
-    let g = clipgrasp_pipeline::grasp::ground_for_grasp(
-        &engine,
-        &clipgrasp_pipeline::query::TextQuery::new(&text),
-        &Silent,
-    )
-    .expect("ground");
+    let loads = clipgrasp_field::rgb_loads();
+    let service = Service::open(&ServiceOptions {
+        run: Some(f.p("run")),
+        calib: Some(f.p("scene/scene.json")),
+        ..ServiceOptions::default()
+    })
+    .expect("service");
+    let a = service
+        .answer(&Query::new(&text), &Silent)
+        .expect("an answer");
+    assert_eq!(
+        clipgrasp_field::rgb_loads() - loads,
+        1,
+        "one read of the radiance field for text -> grounding -> grasp"
+    );
+    let g = a.grounding.as_ref().expect("a grounding");
     let best = g.best.as_ref().expect("best point").point;
     assert!(
         can.obb
@@ -230,22 +240,16 @@ fn grounding_then_grasp_inside_the_target() {
         "{text}: best point {best:?} off {:?}",
         can.obb
     );
-    let (calib, table) =
-        Calibration::load_with_table(&f.p("scene/scene.json")).expect("calibration");
+    assert!(a.file.target_points.is_some_and(|n| n > 0));
     let cfg = PickConfig::default();
-    let geometry = clipgrasp_pipeline::grasp::run_geometry(&f.p("run"), &calib, table, &cfg.field)
-        .expect("σ1 geometry");
-    let (plan, targets) =
-        clipgrasp_pipeline::grasp::plan(&geometry, &g, &calib, &cfg).expect("a pick");
-    assert!(targets > 0);
-    let file = PickPlanFile::new(&plan, &g.query, None);
-    let check = clipgrasp_grasp::score_plan(&f.gt, can, None, &file, &cfg.hand, &cfg.grasp.arm)
+    let file = &a.file;
+    let check = clipgrasp_eval::score_plan(&f.gt, can, None, file, &cfg.hand, &cfg.grasp.arm)
         .expect("score");
     assert!(check.inside && check.reachable, "{check:?}");
     let path = f.p("grasp.json");
     file.write(&path).expect("write");
     let back = PickPlanFile::load(&path).expect("read back");
-    let again = clipgrasp_grasp::score_plan(&f.gt, can, None, &back, &cfg.hand, &cfg.grasp.arm)
+    let again = clipgrasp_eval::score_plan(&f.gt, can, None, &back, &cfg.hand, &cfg.grasp.arm)
         .expect("score");
     assert_eq!(again, check);
     // The file-level scorer of the ground-truth tools agrees.
@@ -254,30 +258,31 @@ fn grounding_then_grasp_inside_the_target() {
     assert_eq!(via_file, check);
 }
 
-/// The node loads the run once and answers text, JSON and bad messages.
+/// The service loads the run once and answers text, JSON and bad messages, with one summary
+/// line.
 #[test]
-fn node_answers_queries_from_the_feature_field() {
+fn the_service_answers_queries_from_the_feature_field() {
     let f = fixture();
-    let node = Node::open(&NodeOptions {
-        run: Some(f.p("run")),
-        ..NodeOptions::default()
-    })
-    .expect("node");
+    let service = Service::open_run(&f.p("run"), None).expect("service");
     let mug =
         f.gt.objects
             .iter()
             .find(|o| o.class == "mug")
             .expect("a mug");
     let text = format!("a {} mug", mug.colour);
-    let a = node.answer(&text, &Silent).expect("answer");
-    assert!(a.summary.starts_with("ok: "), "{}", a.summary);
+    let ask = |m: &str| service.parse(m).and_then(|q| service.answer(&q, &Silent));
+    let a = ask(&text).expect("answer");
+    assert!(
+        a.summary
+            .starts_with(&format!("ok: {text:?} -> cluster at (")),
+        "{}",
+        a.summary
+    );
+    assert!(a.summary.contains("in panda_link0, width"), "{}", a.summary);
     assert!(a.target.starts_with("cluster at"));
     let json = format!(r#"{{"query": "{text}"}}"#);
-    assert!(node.answer(&json, &Silent).is_ok());
-    let e = node
-        .answer("{\"query\": 3}", &Silent)
-        .err()
-        .expect("bad JSON");
+    assert!(ask(&json).is_ok());
+    let e = ask("{\"query\": 3}").err().expect("bad JSON").to_string();
     assert!(e.contains("query JSON is invalid"), "{e}");
 }
 
@@ -290,7 +295,7 @@ fn ground_truth_grounding_is_typed_and_named() {
         &f.p("scene"),
         can.id,
         None,
-        &clipgrasp_query::GtGroundingParams::default(),
+        &clipgrasp_eval::GtGroundingParams::default(),
         &out,
     )
     .expect("gt grounding");
@@ -417,18 +422,14 @@ fn feature_levels_and_object_conditioned_queries() {
     let e = clipgrasp_pipeline::query::query(
         &clipgrasp_pipeline::query::QueryOptions {
             run: f.p("run_levels"),
-            text: "a mug".into(),
-            minus: None,
-            within: None,
-            level: Some(5),
-            negatives: vec![],
-            opacity: clipgrasp_field::Opacity::Product,
-            score: Some(clipgrasp_query::Score::Lerf),
+            query: Query {
+                level: Some(5),
+                score: Some(clipgrasp_query::Score::Lerf),
+                ..Query::new("a mug")
+            },
             views: clipgrasp_pipeline::query::Views::None,
             transforms: None,
             downscale: 1,
-            keep: None,
-            keep_support: false,
             model: None,
             out: f.p("query_level5"),
         },

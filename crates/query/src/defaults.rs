@@ -9,8 +9,12 @@
 //! [`crate::GroundRequest::score`]) overrides the model's choice.
 //!
 //! ```json
-//! { "score": "raw" }
+//! { "score": "raw", "nouns": ["toy airplane"] }
 //! ```
+//!
+//! `nouns` are the model's names of things that take more than one word: an instruction such
+//! as "grasp the red toy airplane by the tail" names its object by the longest of them it ends
+//! with, else by its last word (`clipgrasp_pipeline::query::Query`).
 
 use std::path::{Path, PathBuf};
 
@@ -27,12 +31,19 @@ pub const QUERY_DEFAULTS_FILE: &str = "query_defaults.json";
 pub struct QueryDefaults {
     /// The relevancy score a query gets when it names none.
     pub score: Score,
+    /// Names of things that take more than one word ("toy airplane"), for reading
+    /// instructions; empty: an object's name is its last word.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub nouns: Vec<String>,
 }
 
 impl Default for QueryDefaults {
     /// LERF's score: the one designed for real CLIPs.
     fn default() -> Self {
-        Self { score: Score::Lerf }
+        Self {
+            score: Score::Lerf,
+            nouns: Vec::new(),
+        }
     }
 }
 

@@ -1,6 +1,7 @@
 //! Text queries on a run's CLIP feature field: relevancy (raw cosine, LERF, difference
 //! queries), per-view heatmaps, 3D grounding on the sigma1 surface (clusters, oriented boxes,
-//! `grounding.json`), PLY export, and evaluation against the ground truth of generated scenes.
+//! `grounding.json`) and PLY export. Scoring against generated ground truth lives in
+//! `clipgrasp-eval`.
 //!
 //! [`QueryEngine`] is the entry point: it opens a run (both fields + the text tower) and
 //! answers [`GroundRequest`]s with a [`Grounding`]. The modules are private; the root
@@ -8,7 +9,6 @@
 
 mod defaults;
 mod engine;
-mod eval;
 mod ground;
 mod heatmap;
 mod ply;
@@ -21,14 +21,9 @@ pub use engine::{
     choose_level, GroundRequest, QueryEngine, QueryError, Scored, SurfaceParams, WITHIN_GROW_KEEP,
     WITHIN_MARGIN,
 };
-pub use eval::{
-    derive_queries, evaluate, ground_truth_grounding, markdown, read_queries, ByKind, EvalError,
-    EvalParams, EvalQuery, EvalReport, GtGroundingParams, ModeReport, QueryKind, QueryResult,
-    TargetRef,
-};
 pub use ground::{
-    ground_points, grow_cluster, BestPoint, ClusterOut, GroundParams, GroundTruthSource, Grounding,
-    GroundingError, LevelChoice, ObbOut, SupportOut, Timing, WithinOut,
+    ground_points, grow_cluster, threshold, BestPoint, ClusterOut, GroundParams, GroundTruthSource,
+    Grounding, GroundingError, LevelChoice, ObbOut, SupportOut, Timing, WithinOut,
 };
 pub use heatmap::{blend_relevancy, draw_box, draw_line, draw_text, overlay};
 pub use ply::{ply_bytes, write_ply};

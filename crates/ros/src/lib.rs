@@ -1,5 +1,5 @@
 //! clipgrasp-ros: the ROS1 node (rosrust) that answers text queries with a grasp, over
-//! [`clipgrasp_pipeline::node::Node`] (which does the grounding and planning).
+//! [`clipgrasp_pipeline::service::Service`] (which does the grounding and planning).
 //!
 //! Subscribes `/clipgrasp/query` (std_msgs/String: plain text, or JSON
 //! `{"query": "...", "minus": "...", "within": "...", "level": K}`: a part as the paper's
@@ -22,7 +22,7 @@
 
 use clipgrasp_grasp::panda::Joints;
 use clipgrasp_pipeline::capture::{Camera, Capture, CaptureRecord};
-use clipgrasp_pipeline::node::Node;
+use clipgrasp_pipeline::service::Service;
 
 /// How the node meets ROS.
 #[derive(Clone, Debug)]
@@ -192,23 +192,23 @@ pub fn simulate_wrist_camera(
     }
 }
 
-/// Serves `node` over ROS until shut down (or `max_queries` answers); returns the number of
-/// queries answered.
-pub fn serve(opts: &RosOptions, node: &Node) -> Result<usize, RosError> {
+/// Serves `service` over ROS until shut down (or `max_queries` answers); returns the number
+/// of queries answered.
+pub fn serve(opts: &RosOptions, service: &Service) -> Result<usize, RosError> {
     if !(opts.retry_s.is_finite() && opts.retry_s > 0.0) {
         return Err(RosError::Retry(opts.retry_s));
     }
-    serve_ros(opts, node)
+    serve_ros(opts, service)
 }
 
 #[cfg(not(feature = "ros"))]
-fn serve_ros(_opts: &RosOptions, _node: &Node) -> Result<usize, RosError> {
+fn serve_ros(_opts: &RosOptions, _service: &Service) -> Result<usize, RosError> {
     Err(RosError::NotBuilt)
 }
 
 #[cfg(feature = "ros")]
-fn serve_ros(opts: &RosOptions, node: &Node) -> Result<usize, RosError> {
-    ros_node::serve(opts, node)
+fn serve_ros(opts: &RosOptions, service: &Service) -> Result<usize, RosError> {
+    ros_node::serve(opts, service)
 }
 
 /// A client of a running node: publishes on `/clipgrasp/query`, reads `/clipgrasp/status`.

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use clipgrasp_grasp::nalgebra::{Isometry3, Point3};
 use clipgrasp_grasp::panda::{self, EndFrame};
 use clipgrasp_grasp::Calibration;
-use clipgrasp_pipeline::node::{Answer, Node};
+use clipgrasp_pipeline::service::{Answer, Service};
 use rosrust_msg::{geometry_msgs, std_msgs, trajectory_msgs, visualization_msgs};
 
 use crate::{RosError, RosOptions};
@@ -405,7 +405,8 @@ impl Watchdog {
     }
 }
 
-pub(crate) fn serve(args: &RosOptions, node: &Node) -> Result<usize, RosError> {
+pub(crate) fn serve(args: &RosOptions, service: &Service) -> Result<usize, RosError> {
+    let calib = &service.planner()?.calib;
     connect(args)?;
     let (tx, rx) = mpsc::channel::<String>();
     let mut latched = Latched {
@@ -416,11 +417,7 @@ pub(crate) fn serve(args: &RosOptions, node: &Node) -> Result<usize, RosError> {
     first.send_status(&latched.status);
     let mut endpoints = Some(first);
     let mut watchdog = Watchdog::new(master_uri());
-    tracing::info!(
-        "serving {QUERY_TOPIC} (grounding: {}, geometry: {})",
-        node.grounder.describe(),
-        node.geometry.source()
-    );
+    tracing::info!("serving {QUERY_TOPIC}: {}", service.describe());
     let mut answered = 0usize;
     let mut seq = 0u32;
     while rosrust::is_ok() {
@@ -438,7 +435,7 @@ pub(crate) fn serve(args: &RosOptions, node: &Node) -> Result<usize, RosError> {
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         };
         tracing::info!("query {data:?}");
-        match node.answer(&data, &Log) {
+        match service.parse(&data).and_then(|q| service.answer(&q, &Log)) {
             Ok(a) => {
                 seq = seq.wrapping_add(1);
                 let h = header(rosrust::now(), seq);
@@ -449,7 +446,7 @@ pub(crate) fn serve(args: &RosOptions, node: &Node) -> Result<usize, RosError> {
                         pose: pose_msg(&g.base_from_tcp),
                     },
                     trajectory_msg(&a, h.clone()),
-                    markers_msg(&a, &node.calib, &h),
+                    markers_msg(&a, calib, &h),
                 ));
                 match ends.send_answer(&latched) {
                     Ok(()) => {

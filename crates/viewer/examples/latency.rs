@@ -11,7 +11,8 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use clipgrasp_viewer::state::{QueryBody, RenderBody};
+use clipgrasp_pipeline::query::Query;
+use clipgrasp_viewer::state::RenderBody;
 use clipgrasp_viewer::Viewer;
 
 /// One timed call.
@@ -94,10 +95,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     .collect();
     let failed_grasps = std::cell::Cell::new(0usize);
     for r in 0..rounds {
-        let q = QueryBody {
-            query: texts[r % texts.len()].to_string(),
-            ..QueryBody::default()
-        };
+        let q = Query::new(texts[r % texts.len()]);
         let mut cam = cam0.clone();
         // A small shift per round: every render is new.
         cam.world_from_camera[0][3] += 1e-3 * (r as f32 + 1.0);

@@ -14,7 +14,9 @@ use axum::Router;
 use serde::de::DeserializeOwned;
 use tokio::sync::Semaphore;
 
-use crate::state::{QueryBody, RenderBody, Viewer};
+use clipgrasp_pipeline::query::Query;
+
+use crate::state::{checked, RenderBody, Viewer};
 use crate::ApiError;
 
 /// Largest request body (bytes).
@@ -162,9 +164,9 @@ async fn send(State(app): State<App>, body: Result<Bytes, BytesRejection>) -> Re
 async fn answer<T: serde::Serialize + Send + 'static>(
     app: &App,
     body: Result<Bytes, BytesRejection>,
-    job: fn(&Viewer, &QueryBody) -> Result<T, ApiError>,
+    job: fn(&Viewer, &Query) -> Result<T, ApiError>,
 ) -> Response {
-    let q: QueryBody = match parse(body).and_then(|q: QueryBody| q.normalised()) {
+    let q: Query = match parse(body).and_then(checked) {
         Ok(q) => q,
         Err(e) => return e.into_response(),
     };

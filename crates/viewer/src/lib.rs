@@ -21,13 +21,19 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 pub use http::router;
-pub use state::{CameraJson, QueryBody, Viewer};
+pub use state::{CameraJson, Viewer};
 
 /// Why the viewer could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum ViewerError {
     #[error("cannot load the run {run}: {cause}")]
-    Load { run: PathBuf, cause: String },
+    Load {
+        run: PathBuf,
+        cause: Box<clipgrasp_pipeline::PipelineError>,
+    },
+    /// The robot link's failure (the ROS client's message).
+    #[error("{0}")]
+    Robot(String),
     #[error("cannot listen on {addr}: {cause}")]
     Bind { addr: String, cause: std::io::Error },
     #[error("the viewer's runtime failed: {0}")]
@@ -76,7 +82,7 @@ impl std::error::Error for ApiError {}
 /// Sends a query message to the robot (the ROS node's `/clipgrasp/query`) and returns the
 /// node's status line; the error is one line.
 pub trait RobotLink: Send + Sync {
-    fn send(&self, message: &str) -> Result<String, String>;
+    fn send(&self, message: &str) -> Result<String, ViewerError>;
 }
 
 /// Where to listen and how much work to run at once.

@@ -10,12 +10,12 @@ use std::time::Instant;
 
 use clipgrasp_core::{rigid_from_rows, Aabb, Camera};
 use clipgrasp_field::{
-    open_rgb, render_view, FeatureScene, LoadedRgb, MarchParams, Occupancy, Opacity, RenderedView,
-    FEATURE_CONFIG,
+    render_view, FeatureScene, LoadedRgb, MarchParams, Occupancy, Opacity, RenderedView,
 };
-use clipgrasp_grasp::{Calibration, PickConfig, PickPlanFile};
-use clipgrasp_pipeline::grasp::{calibration_path, pick_config, Geometry};
-use clipgrasp_query::{blend_relevancy, GroundRequest, Grounding, QueryEngine};
+use clipgrasp_grasp::PickPlanFile;
+use clipgrasp_pipeline::query::{heatmap_scorer, Query};
+use clipgrasp_pipeline::service::Service;
+use clipgrasp_query::{blend_relevancy, Grounding, QueryEngine};
 use image::ImageEncoder;
 use serde::{Deserialize, Serialize};
 
@@ -24,8 +24,6 @@ use crate::{ApiError, RobotLink, ViewerError};
 
 /// Largest image side the server renders.
 pub const MAX_SIDE: u32 = 1024;
-/// Longest text of a query field (CLIP reads 77 tokens; this is generous).
-pub const MAX_TEXT: usize = 300;
 /// Points returned for drawing, the most relevant first.
 pub const MAX_POINTS: usize = 4000;
 /// Groundings kept per server (least recently used dropped).
@@ -125,60 +123,14 @@ pub struct NamedCamera {
     pub camera: CameraJson,
 }
 
-/// A query as the API takes it.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct QueryBody {
-    pub query: String,
-    #[serde(default)]
-    pub minus: Option<String>,
-    #[serde(default)]
-    pub within: Option<String>,
-    #[serde(default)]
-    pub level: Option<usize>,
-    #[serde(default)]
-    pub opacity: Option<Opacity>,
-}
-
-impl QueryBody {
-    /// Trimmed texts, blank optional texts dropped; an error for a blank or huge text.
-    pub fn normalised(&self) -> Result<QueryBody, ApiError> {
-        let text = |name: &str, s: &str| -> Result<String, ApiError> {
-            let t = s.trim();
-            if t.chars().count() > MAX_TEXT {
-                return Err(ApiError::bad(format!(
-                    "{name}: {} characters, at most {MAX_TEXT}",
-                    t.chars().count()
-                )));
-            }
-            Ok(t.to_string())
-        };
-        let query = text("query", &self.query)?;
-        if query.is_empty() {
-            return Err(ApiError::bad("query: empty text"));
-        }
-        let opt = |name: &str, s: &Option<String>| -> Result<Option<String>, ApiError> {
-            Ok(match s {
-                Some(s) => Some(text(name, s)?).filter(|t| !t.is_empty()),
-                None => None,
-            })
-        };
-        Ok(QueryBody {
-            query,
-            minus: opt("minus", &self.minus)?,
-            within: opt("within", &self.within)?,
-            level: self.level,
-            opacity: self.opacity,
-        })
-    }
-
-    /// The message of the ROS node's `/clipgrasp/query` topic.
-    pub fn message(&self) -> String {
-        serde_json::json!({
-            "query": self.query, "minus": self.minus, "within": self.within, "level": self.level
-        })
-        .to_string()
-    }
+/// A query as the API takes it: the pipeline's [`Query`] (`{"query": ..., "minus": ...,
+/// "within": ..., "level": ..., "opacity": ...}`), checked at once: texts trimmed, a blank
+/// optional text dropped, a blank or huge text refused (400).
+pub fn checked(q: Query) -> Result<Query, ApiError> {
+    q.clone()
+        .read(&[])
+        .map_err(|e| ApiError::bad(e.to_string()))?;
+    Ok(q)
 }
 
 /// `POST /api/render`.
@@ -187,7 +139,7 @@ impl QueryBody {
 pub struct RenderBody {
     pub camera: CameraJson,
     #[serde(default)]
-    pub query: Option<QueryBody>,
+    pub query: Option<Query>,
 }
 
 impl RenderBody {
@@ -195,7 +147,7 @@ impl RenderBody {
     pub fn check(&self) -> Result<(), ApiError> {
         self.camera.camera()?;
         if let Some(q) = &self.query {
-            q.normalised()?;
+            checked(q.clone())?;
         }
         Ok(())
     }
@@ -273,22 +225,16 @@ pub struct GraspAnswer {
     pub elapsed_ms: f64,
 }
 
-/// The planner's side: geometry, calibration, settings.
-struct Planner {
-    geometry: Geometry,
-    calib: Calibration,
-    cfg: PickConfig,
-}
-
-/// One run, loaded once.
+/// One run, loaded once: the pipeline's [`Service`] (the radiance field, the feature field
+/// with its text tower, the planner built from the same field) and what the page needs.
 pub struct Viewer {
     dir: PathBuf,
-    rgb_only: Option<LoadedRgb>,
-    engine: Option<QueryEngine>,
-    planner: Result<Planner, String>,
+    service: Service,
+    /// Why grasps cannot be planned, when they cannot.
+    grasp_unavailable: Option<String>,
     cameras: Vec<NamedCamera>,
     aabb: Aabb,
-    groundings: Mutex<VecDeque<(QueryBody, Arc<Grounding>)>>,
+    groundings: Mutex<VecDeque<(Query, Arc<Grounding>)>>,
     renders: Mutex<VecDeque<(CameraJson, Arc<RenderedView>)>>,
     display: Display,
     robot: Option<Box<dyn RobotLink>>,
@@ -303,45 +249,43 @@ impl Viewer {
         quality: RenderQuality,
         robot: Option<Box<dyn RobotLink>>,
     ) -> Result<Viewer, ViewerError> {
-        let load = |e: String| ViewerError::Load {
+        let load = |cause: clipgrasp_pipeline::PipelineError| ViewerError::Load {
             run: run.to_path_buf(),
-            cause: e,
+            cause: Box::new(cause),
         };
-        let (rgb_only, engine) = if run.join(FEATURE_CONFIG).is_file() {
-            let e = QueryEngine::open(run, None).map_err(|e| load(e.to_string()))?;
-            (None, Some(e))
-        } else {
-            (Some(open_rgb(run).map_err(|e| load(e.to_string()))?), None)
-        };
-        let rgb = engine.as_ref().map_or_else(
-            || rgb_only.as_ref().expect("one of the two is loaded"),
-            |e| &e.run.rgb,
-        );
+        let service = Service::open_run(run, None).map_err(load)?;
+        let rgb = service.rgb().ok_or_else(|| {
+            load(clipgrasp_pipeline::PipelineError::Invalid(
+                "no radiance field".into(),
+            ))
+        })?;
         let aabb = rgb.config.scene_aabb;
         let march = quality.march(&rgb.march);
         let display = Display {
             occupancy: rgb.field.occupancy(march.step, march.weight_threshold),
             march,
         };
-        let data =
-            clipgrasp_data::load_transforms(&rgb.config.data).map_err(|e| load(e.to_string()))?;
+        let data = clipgrasp_data::load_transforms(&rgb.config.data).map_err(|e| load(e.into()))?;
         let cameras = data
             .frames
             .iter()
             .map(|f| CameraJson::from_camera(&f.stem, &f.camera))
             .collect();
-        let planner = match &engine {
-            None => Err("the run has no feature field to ground text".to_string()),
-            Some(_) => Self::planner(run).map_err(|e| e.to_string()),
+        let grasp_unavailable = match service.engine() {
+            None => Some("the run has no feature field to ground text".to_string()),
+            Some(_) => match service.planner() {
+                Err(clipgrasp_pipeline::PipelineError::GraspsOff(why)) => Some(why),
+                Err(e) => Some(e.to_string()),
+                Ok(_) => None,
+            },
         };
-        if let Err(why) = &planner {
+        if let Some(why) = &grasp_unavailable {
             tracing::warn!("grasps off: {why}");
         }
         Ok(Viewer {
             dir: run.to_path_buf(),
-            rgb_only,
-            engine,
-            planner,
+            service,
+            grasp_unavailable,
             cameras,
             aabb,
             groundings: Mutex::new(VecDeque::new()),
@@ -356,27 +300,12 @@ impl Viewer {
         })
     }
 
-    fn planner(run: &Path) -> clipgrasp_pipeline::Result<Planner> {
-        let (calib, table) = Calibration::load_with_table(&calibration_path(None, Some(run))?)?;
-        let cfg = pick_config(None)?;
-        let geometry = Geometry::load(Some(run), None, &calib, table, &cfg.field)?;
-        Ok(Planner {
-            geometry,
-            calib,
-            cfg,
-        })
-    }
-
-    fn rgb(&self) -> &LoadedRgb {
-        match (&self.engine, &self.rgb_only) {
-            (Some(e), _) => &e.run.rgb,
-            (None, Some(r)) => r,
-            (None, None) => unreachable!("Viewer::open loads one of the two"),
-        }
+    fn rgb(&self) -> Option<&LoadedRgb> {
+        self.service.rgb()
     }
 
     fn engine(&self) -> Result<&QueryEngine, ApiError> {
-        self.engine.as_ref().ok_or_else(|| {
+        self.service.engine().ok_or_else(|| {
             ApiError::unprocessable(format!(
                 "{} has no feature field: train one with `clipgrasp train feature` to query it",
                 self.dir.display()
@@ -394,22 +323,22 @@ impl Viewer {
             aabb: self.aabb,
             up: [0.0, 0.0, 1.0],
             cameras: self.cameras.clone(),
-            features: self.engine.is_some(),
-            levels: self.engine.as_ref().map_or_else(Vec::new, |e| {
+            features: self.service.engine().is_some(),
+            levels: self.service.engine().map_or_else(Vec::new, |e| {
                 (0..e.run.level_count())
                     .map(|k| e.run.level_name(k))
                     .collect()
             }),
             opacity_modes: vec![Opacity::Product, Opacity::Feature, Opacity::Rgb],
-            grasp: self.planner.is_ok(),
-            grasp_unavailable: self.planner.as_ref().err().cloned(),
+            grasp: self.grasp_unavailable.is_none(),
+            grasp_unavailable: self.grasp_unavailable.clone(),
             robot: self.robot.is_some(),
             sizes: self.sizes.clone(),
         }
     }
 
-    /// The grounding of `q` (normalised), from the cache or computed.
-    pub fn grounding(&self, q: &QueryBody) -> Result<Arc<Grounding>, ApiError> {
+    /// The grounding of `q` (as the API took it), from the cache or computed.
+    pub fn grounding(&self, q: &Query) -> Result<Arc<Grounding>, ApiError> {
         let engine = self.engine()?;
         {
             let mut cache = self.groundings.lock().unwrap_or_else(|e| e.into_inner());
@@ -420,19 +349,18 @@ impl Viewer {
                 return Ok(g);
             }
         }
-        if let Some(level) = q.level {
+        let read = self
+            .service
+            .read(q.clone())
+            .map_err(|e| ApiError::bad(e.to_string()))?;
+        if let Some(level) = read.level {
             engine
                 .check_level(level)
                 .map_err(|e| ApiError::bad(e.to_string()))?;
         }
-        let mut req = GroundRequest::new(&q.query);
-        req.minus = q.minus.clone();
-        req.within = q.within.clone();
-        req.level = q.level;
-        req.opacity = q.opacity.unwrap_or(Opacity::Product);
         let g = Arc::new(
-            engine
-                .ground(&req)
+            self.service
+                .ground(&read, &clipgrasp_core::Silent)
                 .map_err(|e| ApiError::unprocessable(e.to_string()))?,
         );
         let mut cache = self.groundings.lock().unwrap_or_else(|e| e.into_inner());
@@ -444,10 +372,9 @@ impl Viewer {
     }
 
     /// `POST /api/query`.
-    pub fn query(&self, q: &QueryBody) -> Result<QueryAnswer, ApiError> {
+    pub fn query(&self, q: &Query) -> Result<QueryAnswer, ApiError> {
         let t = Instant::now();
-        let q = q.normalised()?;
-        let g = self.grounding(&q)?;
+        let g = self.grounding(q)?;
         let best = g.clusters.first();
         let display = GroundingDisplay {
             points: g.points.iter().take(MAX_POINTS).copied().collect(),
@@ -468,21 +395,20 @@ impl Viewer {
         let t = Instant::now();
         let camera = body.camera.camera()?;
         let (w, h) = (camera.width, camera.height);
-        let query = body.query.as_ref().map(QueryBody::normalised).transpose()?;
+        let query = body.query.clone().map(checked).transpose()?;
         let scored = match &query {
             None => None,
             Some(q) => {
                 let engine = self.engine()?;
                 let g = self.grounding(q)?;
                 let level = g.level.as_ref().map_or(0, |l| l.index);
-                let e = engine
-                    .embed(&q.query, q.minus.as_deref(), &[])
+                let read = self
+                    .service
+                    .read(q.clone())
+                    .map_err(|e| ApiError::bad(e.to_string()))?;
+                let (scorer, _, neutral) = heatmap_scorer(engine, &read, &g)
                     .map_err(|e| ApiError::unprocessable(e.to_string()))?;
-                let score = engine.score_or_default(g.score);
-                let scorer = engine
-                    .scorer_at(&e, score, level)
-                    .map_err(|e| ApiError::unprocessable(e.to_string()))?;
-                let mode = q.opacity.unwrap_or(Opacity::Product);
+                let mode = read.opacity();
                 let d = &self.display;
                 let scene = FeatureScene {
                     rgb_occ: &d.occupancy,
@@ -498,7 +424,7 @@ impl Viewer {
                 } else {
                     engine.heatmap_in(&scene, &camera, &scorer, mode)
                 };
-                Some((scores, level, score.neutral(q.minus.is_some())))
+                Some((scores, level, neutral))
             }
         };
         let view = self.rgb_view(&body.camera, &camera);
@@ -540,12 +466,10 @@ impl Viewer {
             }
         }
         let d = &self.display;
-        let v = Arc::new(render_view(
-            &self.rgb().field,
-            &d.occupancy,
-            camera,
-            &d.march,
-        ));
+        let Some(rgb) = self.rgb() else {
+            unreachable!("Viewer::open checks that the run has a radiance field")
+        };
+        let v = Arc::new(render_view(&rgb.field, &d.occupancy, camera, &d.march));
         let mut cache = self.renders.lock().unwrap_or_else(|e| e.into_inner());
         if cache.len() >= RENDER_CACHE {
             cache.pop_front();
@@ -555,60 +479,54 @@ impl Viewer {
     }
 
     /// `POST /api/grasp`: plans on the grounding `/api/query` shows for the same body.
-    pub fn grasp(&self, q: &QueryBody) -> Result<GraspAnswer, ApiError> {
+    pub fn grasp(&self, q: &Query) -> Result<GraspAnswer, ApiError> {
         let t = Instant::now();
-        let q = q.normalised()?;
-        let p = self
-            .planner
-            .as_ref()
-            .map_err(|why| ApiError::unprocessable(format!("grasps are off: {why}")))?;
-        let g = self.grounding(&q)?;
-        let Some(best) = g.clusters.first() else {
+        if let Some(why) = &self.grasp_unavailable {
+            return Err(ApiError::unprocessable(format!("grasps are off: {why}")));
+        }
+        let g = self.grounding(q)?;
+        if g.clusters.is_empty() {
             return Err(ApiError::unprocessable(format!(
                 "{:?} grounds nothing: no surface point is relevant to it",
-                q.query
+                q.text
             )));
-        };
-        let (plan, targets) =
-            clipgrasp_pipeline::grasp::plan(p.geometry.scene(), &g, &p.calib, &p.cfg)
-                .map_err(|e| ApiError::unprocessable(e.to_string()))?;
-        let chosen = &plan.grasps[plan.chosen];
+        }
+        let a = self
+            .service
+            .plan(&g)
+            .map_err(|e| ApiError::unprocessable(e.to_string()))?;
+        let p = self
+            .service
+            .planner()
+            .map_err(|e| ApiError::unprocessable(e.to_string()))?;
+        let chosen = &a.plan.grasps[a.plan.chosen];
         let nerf_from_world = p.calib.world_from_nerf.inverse();
         let tcp = nerf_from_world.point(&chosen.world_from_tcp.translation.vector.into());
-        let c = best.centroid;
-        let target_name = format!("cluster at ({:.3}, {:.3}, {:.3})", c[0], c[1], c[2]);
-        let b = chosen.base_from_tcp.translation.vector;
-        let summary = format!(
-            "ok: {:?} -> {target_name}: grasp at ({:.3}, {:.3}, {:.3}) in panda_link0, width {:.3} m",
-            q.query, b.x, b.y, b.z, chosen.width
-        );
-        let mut file = PickPlanFile::new(&plan, &q.query, q.minus.as_deref());
-        file.target_points = Some(targets);
-        file.geometry = Some(p.geometry.record());
         Ok(GraspAnswer {
-            summary,
-            target: target_name,
             display: GraspDisplay {
                 gripper: gripper_segments(&nerf_from_world, &chosen.world_from_tcp, chosen.opening),
-                path: tcp_path(&plan, &p.calib),
+                path: tcp_path(&a.plan, &p.calib),
                 tcp: [tcp.x as f32, tcp.y as f32, tcp.z as f32],
                 width: chosen.width,
             },
-            plan: file,
+            summary: a.summary,
+            target: a.target,
+            plan: a.file,
             elapsed_ms: t.elapsed().as_secs_f64() * 1e3,
         })
     }
 
     /// `POST /api/send`: the robot link's answer (the node's status line).
-    pub fn send(&self, q: &QueryBody) -> Result<String, ApiError> {
-        let q = q.normalised()?;
+    pub fn send(&self, q: &Query) -> Result<String, ApiError> {
         let robot = self.robot.as_ref().ok_or_else(|| ApiError {
             status: 503,
             message: "the robot link is off: start `clipgrasp serve --ros` (built with the ros feature) with the ROS node `clipgrasp ros` running".into(),
         })?;
-        robot.send(&q.message()).map_err(|e| ApiError {
+        let message =
+            serde_json::to_string(q).map_err(|e| ApiError::internal(format!("query JSON: {e}")))?;
+        robot.send(&message).map_err(|e| ApiError {
             status: 503,
-            message: e,
+            message: e.to_string(),
         })
     }
 }
@@ -691,34 +609,22 @@ mod tests {
     }
 
     #[test]
-    fn query_texts_are_trimmed_and_bounded() {
-        let q = QueryBody {
-            query: "  a mug ".into(),
+    fn query_texts_are_checked_and_bounded() {
+        let q = Query {
+            text: "  a mug ".into(),
             minus: Some(" ".into()),
             within: Some(" a table ".into()),
-            ..QueryBody::default()
+            ..Query::default()
         };
-        let n = q.normalised().expect("valid");
-        assert_eq!(n.query, "a mug");
-        assert_eq!(n.minus, None);
-        assert_eq!(n.within.as_deref(), Some("a table"));
-        assert_eq!(
-            n.message(),
-            r#"{"level":null,"minus":null,"query":"a mug","within":"a table"}"#
-        );
-        let empty = QueryBody {
-            query: " \n".into(),
-            ..QueryBody::default()
-        };
-        assert_eq!(empty.normalised().expect_err("empty").status, 400);
-        let huge = QueryBody {
-            query: "a".repeat(MAX_TEXT + 1),
-            ..QueryBody::default()
-        };
-        assert!(huge
-            .normalised()
-            .expect_err("huge")
-            .message
-            .contains("at most"));
+        assert!(checked(q.clone()).is_ok());
+        // The message the robot link sends is the query's JSON, which the node reads back.
+        let back = Query::parse(&serde_json::to_string(&q).expect("json"), &[]).expect("read");
+        assert_eq!(back.text, "a mug");
+        assert_eq!(back.minus, None);
+        assert_eq!(back.within.as_deref(), Some("a table"));
+        let empty = Query::new(" \n");
+        assert_eq!(checked(empty).expect_err("empty").status, 400);
+        let huge = Query::new(&"a".repeat(clipgrasp_pipeline::query::MAX_TEXT + 1));
+        assert!(checked(huge).expect_err("huge").message.contains("at most"));
     }
 }

@@ -600,10 +600,12 @@ fn the_page_works_in_a_real_browser() {
 struct Recording(Arc<std::sync::Mutex<Vec<String>>>);
 
 impl clipgrasp_viewer::RobotLink for Recording {
-    fn send(&self, message: &str) -> Result<String, String> {
+    fn send(&self, message: &str) -> Result<String, clipgrasp_viewer::ViewerError> {
         self.0.lock().expect("lock").push(message.to_string());
         if message.contains("banana") {
-            return Err("no status from the node within 30 s".into());
+            return Err(clipgrasp_viewer::ViewerError::Robot(
+                "no status from the node within 30 s".into(),
+            ));
         }
         Ok("ok: recorded".into())
     }
@@ -642,8 +644,8 @@ fn send_to_robot_goes_through_the_robot_link() {
     assert!(r.error().contains("no status"), "{}", r.error());
     let sent = sent.lock().expect("lock").clone();
     assert_eq!(sent.len(), 2);
-    // The node's query message (`clipgrasp_pipeline::node::QueryMessage`), texts trimmed.
-    let m = clipgrasp_pipeline::node::QueryMessage::parse(&sent[0]).expect("the node parses it");
-    assert_eq!(m.query, "the handle of a mug");
+    // The node's query message (`clipgrasp_pipeline::query::Query`), texts trimmed.
+    let m = clipgrasp_pipeline::query::Query::parse(&sent[0], &[]).expect("the node parses it");
+    assert_eq!(m.text, "the handle of a mug");
     assert_eq!((m.within.as_deref(), m.level), (Some("a mug"), Some(1)));
 }

@@ -7,8 +7,8 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
-use clipgrasp_grasp::{isometry_rows, HandEye, ScanPlanFile};
-use clipgrasp_pipeline::capture::{Capture, CaptureConfig};
+use clipgrasp_grasp::{isometry_rows, HandEye};
+use clipgrasp_pipeline::capture::{capture_config, Capture};
 use clipgrasp_ros::{CaptureOptions, RosOptions, SimCameraOptions};
 
 /// The wrist camera's and the arm's topics (the same flags for `capture` and `sim-camera`).
@@ -72,22 +72,13 @@ pub struct CaptureArgs {
 /// Run `clipgrasp capture`.
 pub fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
     let hand_eye = HandEye::load(&a.hand_eye)?;
-    let mut cfg: CaptureConfig = match &a.config {
-        Some(p) => clipgrasp_pipeline::read_config(p, "CaptureConfig")?,
-        None => CaptureConfig::default(),
-    };
-    if let Some(t) = a.time_offset {
-        cfg.time_offset_s = t;
-    }
-    if let Some(g) = a.max_joint_gap {
-        cfg.max_joint_gap_s = g;
-    }
-    if a.frames > 0 {
-        cfg.max_frames = a.frames;
-    }
-    if let Some(b) = &a.scene_box {
-        cfg.scene_aabb = Some([[b[0], b[1], b[2]], [b[3], b[4], b[5]]]);
-    }
+    let cfg = capture_config(
+        a.config.as_deref(),
+        a.time_offset,
+        a.max_joint_gap,
+        a.frames,
+        a.scene_box.as_deref(),
+    )?;
     let cap = Capture::new(&a.out, hand_eye, cfg)?;
     let opts = CaptureOptions {
         ros: RosOptions {
@@ -105,32 +96,8 @@ pub fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
     };
     let r = clipgrasp_ros::capture(&opts, cap)
         .with_context(|| format!("capture into {}", a.out.display()))?;
-    println!(
-        "{} frames kept of {} images ({} skipped), {} joint states, {:.1} s of stamps -> {}",
-        r.frames_kept,
-        r.frames_offered,
-        r.skipped.len(),
-        r.joint_states,
-        r.span_s,
-        a.out.join("transforms.json").display()
-    );
-    let mut reasons: Vec<(String, usize)> = Vec::new();
-    for s in &r.skipped {
-        let key: String = s
-            .reason
-            .split(':')
-            .next()
-            .unwrap_or(&s.reason)
-            .chars()
-            .take(60)
-            .collect();
-        match reasons.iter_mut().find(|(k, _)| *k == key) {
-            Some((_, n)) => *n += 1,
-            None => reasons.push((key, 1)),
-        }
-    }
-    for (k, n) in reasons {
-        println!("  skipped {n}: {k}");
+    for line in r.summary(&a.out) {
+        println!("{line}");
     }
     Ok(())
 }
@@ -187,26 +154,7 @@ pub struct SimCameraArgs {
 /// Run `clipgrasp sim-camera`.
 pub fn run_sim_camera(a: SimCameraArgs) -> anyhow::Result<()> {
     let hand_eye = HandEye::load(&a.hand_eye)?;
-    let text = std::fs::read_to_string(&a.trajectory)
-        .with_context(|| format!("cannot read {}", a.trajectory.display()))?;
-    let plan: ScanPlanFile = serde_json::from_str(&text).with_context(|| {
-        format!(
-            "{}: not a scan plan (clipgrasp panda scan --out)",
-            a.trajectory.display()
-        )
-    })?;
-    let trajectory: Vec<(f64, [f64; 7])> = plan
-        .trajectory
-        .points
-        .iter()
-        .map(|p| (p.time_from_start, p.positions))
-        .collect();
-    if trajectory.len() < 2 {
-        anyhow::bail!(
-            "{}: the trajectory has fewer than 2 points",
-            a.trajectory.display()
-        );
-    }
+    let trajectory = clipgrasp_pipeline::panda::scan_trajectory(&a.trajectory)?;
     let synth = clipgrasp_pipeline::scene::SimScene::generate(
         a.seed,
         a.objects,

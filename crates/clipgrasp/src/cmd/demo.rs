@@ -73,7 +73,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         ..o
     };
     let done = run_demo(&o, &Bars::new())?;
-    println!("{}", clipgrasp_query::markdown(&done.report));
+    println!("{}", clipgrasp_eval::markdown(&done.report));
     println!(
         "demo done in {:.0}s: {}",
         done.summary.total_s,

@@ -17,7 +17,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 use clipgrasp_pipeline::grasp::{grasp, GraspOptions, GroundingSource};
-use clipgrasp_pipeline::query::TextQuery;
+use clipgrasp_pipeline::query::Query;
 
 use crate::progress::Bars;
 
@@ -70,18 +70,13 @@ pub fn run(a: GraspArgs) -> Result<()> {
     let grounding = match (a.grounding, a.text) {
         (Some(g), _) => GroundingSource::File(g),
         // "grasp the red mug by the handle" is a part query within the object, unless the
-        // flags say otherwise.
-        (None, Some(text)) if a.minus.is_none() && a.within.is_none() => {
-            GroundingSource::Text(TextQuery {
-                level: a.level,
-                ..TextQuery::instruction(&text)
-            })
-        }
-        (None, Some(text)) => GroundingSource::Text(TextQuery {
+        // flags say otherwise (`Query::read`).
+        (None, Some(text)) => GroundingSource::Text(Query {
             text,
             minus: a.minus,
             within: a.within,
             level: a.level,
+            ..Query::default()
         }),
         (None, None) => anyhow::bail!("pass --grounding <grounding.json> (or a text query)"),
     };

@@ -13,9 +13,9 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
+use clipgrasp_eval::GtGroundingParams;
 use clipgrasp_grasp::OccupancyMode;
 use clipgrasp_pipeline::gt;
-use clipgrasp_query::GtGroundingParams;
 
 /// `clipgrasp grasp-gt ...`
 #[derive(Subcommand, Debug)]

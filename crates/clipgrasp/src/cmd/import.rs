@@ -86,38 +86,8 @@ pub fn run(cmd: ImportCommand) -> anyhow::Result<()> {
     };
     let o = import_colmap_model(&opts, &Bars::new())
         .with_context(|| format!("import colmap {}", a.model.display()))?;
-    let r = &o.record;
-    println!(
-        "{} images of {} ({:?} model, {} points) -> {}{}",
-        r.frames,
-        r.model_images,
-        r.format,
-        r.model_points,
-        o.transforms.display(),
-        if r.test_frames > 0 {
-            format!(" ({} train / {} test)", r.train_frames, r.test_frames)
-        } else {
-            String::new()
-        }
-    );
-    for (name, why) in &r.skipped {
-        println!("  skipped {name}: {why}");
+    for line in o.summary() {
+        println!("{line}");
     }
-    let [lo, hi] = r.scene_aabb;
-    println!(
-        "centre from {:?}, up agreement {:.0} %, scene box {:?}..{:?} ({}), world_from_nerf scale {:.4} -> {}",
-        r.centre,
-        100.0 * r.up_agreement,
-        lo,
-        hi,
-        if r.box_points > 0 {
-            format!("from {} points", r.box_points)
-        } else {
-            "from the camera distance".to_string()
-        },
-        r.world_from_nerf.scale,
-        o.calibration.display()
-    );
-    println!("turn about +Z: {}", r.yaw_note);
     Ok(())
 }

@@ -1,7 +1,6 @@
 //! `clipgrasp panda fk|ik|hand-eye|scan`: Franka Panda kinematics on the command line, JSON on
-//! stdout. Kinematics: `clipgrasp_grasp::panda` (FCI documentation, "Robot and interface
-//! specifications"); the hand-eye solver (Park & Martin 1994) and the scan planner:
-//! `clipgrasp_grasp::{solve_hand_eye, plan_scan}` (see `docs/handeye.md`).
+//! stdout, over the pipeline's robot stages (`clipgrasp_pipeline::panda`; see
+//! `docs/handeye.md`).
 //!
 //! ```text
 //! clipgrasp panda hand-eye --pairs <pairs.json> --out <hand_eye.json>
@@ -10,15 +9,11 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use clap::{Args, Subcommand, ValueEnum};
-use clipgrasp_grasp::nalgebra::{
-    Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3,
-};
-use clipgrasp_grasp::panda::{self, EndFrame, IkOptions, Joints, DOF};
-use clipgrasp_grasp::{
-    load_pairs, plan_scan, solve_hand_eye, Calibration, HandEye, PoseRecord, ScanConfig,
-};
+use clipgrasp_grasp::panda::EndFrame;
+use clipgrasp_grasp::ScanConfig;
+use clipgrasp_pipeline::panda::{self as pipeline_panda, ScanOptions};
 use serde_json::{json, Value};
 
 /// `clipgrasp panda ...`
@@ -129,95 +124,23 @@ impl From<FrameArg> for EndFrame {
     }
 }
 
-fn joints(values: &[f64], what: &str) -> Result<Joints> {
-    if values.len() != DOF {
-        bail!("{what}: expected {DOF} joint angles, got {}", values.len());
-    }
-    if let Some(v) = values.iter().find(|v| !v.is_finite()) {
-        bail!("{what}: joint angle {v} is not finite");
-    }
-    let mut q = [0.0; DOF];
-    q.copy_from_slice(values);
-    Ok(q)
-}
-
-/// JSON of a pose as `grasp.json` writes poses: position, quaternion (x y z w) and
-/// row-major homogeneous matrix.
-fn pose_json(p: &Isometry3<f64>) -> Value {
-    json!(PoseRecord::new(p))
-}
-
-fn hand_eye(a: HandEyeArgs) -> Result<Value> {
-    let pairs = load_pairs(&a.pairs)?;
-    let s = solve_hand_eye(&pairs).map_err(|e| anyhow::anyhow!("{}: {e}", a.pairs.display()))?;
-    let he = HandEye {
-        flange_from_camera: s.flange_from_camera,
-        residuals: Some(s.residuals),
-    };
-    he.save(&a.out)?;
-    let r = &s.residuals;
-    tracing::info!(
-        "hand-eye from {} poses ({} motions): rotation residual {:.3} deg rms / {:.3} max, \
-         translation {:.2} mm rms / {:.2} max; board pose spread {:.3} deg / {:.2} mm -> {}",
-        r.poses,
-        r.motions,
-        r.rotation_rms_deg,
-        r.rotation_max_deg,
-        r.translation_rms_m * 1e3,
-        r.translation_max_m * 1e3,
-        r.target_rotation_max_deg,
-        r.target_translation_max_m * 1e3,
-        a.out.display()
-    );
-    Ok(json!({
-        "out": a.out,
-        "flange_from_camera": pose_json(&s.flange_from_camera),
-        "base_from_target": pose_json(&s.base_from_target),
-        "residuals": r,
-    }))
-}
-
 fn scan(a: ScanArgs) -> Result<Option<Value>> {
-    let [x, y, z] = a.target[..] else {
-        bail!("--target: expected 3 numbers x y z, got {}", a.target.len());
-    };
-    let he = HandEye::load(&a.hand_eye)?;
-    let (world_from_base, table_height) = match &a.calibration {
-        Some(p) => {
-            let (c, h) = Calibration::load_with_table(p)?;
-            (Some(c.world_from_base), h)
-        }
-        None => (None, None),
-    };
-    let cfg = ScanConfig {
-        views: a.views,
-        radius: a.radius,
-        min_elevation_deg: a.min_elevation,
-        max_elevation_deg: a.max_elevation,
-        candidates: a.candidates,
-        table_z: a.table_z.or(table_height),
-        velocity_scale: a.velocity_scale,
-        dwell_s: a.dwell,
-        ..ScanConfig::default()
-    };
-    let plan = plan_scan(&Point3::new(x, y, z), &he, world_from_base.as_ref(), &cfg)?;
-    let c = &plan.counts;
-    let summary = format!(
-        "scan: {} of {} views planned ({} candidates: {} unreachable, {} hitting the table, {} \
-         reachable, {} not connectable); trajectory {:.1} s, {} points",
-        plan.views_planned,
-        plan.views_requested,
-        c.candidates,
-        c.unreachable,
-        c.colliding,
-        c.reachable,
-        c.unconnected,
-        plan.trajectory.duration_s,
-        plan.trajectory.points.len()
-    );
-    if let Some(note) = &plan.note {
-        tracing::warn!("{note}");
-    }
+    let (plan, summary) = pipeline_panda::scan(&ScanOptions {
+        target: a.target,
+        hand_eye: a.hand_eye,
+        calibration: a.calibration,
+        table_z: a.table_z,
+        config: ScanConfig {
+            views: a.views,
+            radius: a.radius,
+            min_elevation_deg: a.min_elevation,
+            max_elevation_deg: a.max_elevation,
+            candidates: a.candidates,
+            velocity_scale: a.velocity_scale,
+            dwell_s: a.dwell,
+            ..ScanConfig::default()
+        },
+    })?;
     match a.out {
         Some(out) => {
             clipgrasp_core::write_json_atomic(&out, &plan)?;
@@ -243,62 +166,17 @@ fn scan(a: ScanArgs) -> Result<Option<Value>> {
 /// Run `clipgrasp panda`.
 pub fn run(args: PandaArgs) -> Result<()> {
     let out = match args.command {
-        PandaCommand::HandEye(a) => hand_eye(a)?,
+        PandaCommand::HandEye(a) => pipeline_panda::hand_eye(&a.pairs, &a.out)?,
         PandaCommand::Scan(a) => match scan(a)? {
             Some(v) => v,
             None => return Ok(()),
         },
-        PandaCommand::Fk { q } => {
-            let q = joints(&q, "fk")?;
-            json!({
-                "frame": "panda_link0",
-                "q": q,
-                "within_limits": panda::within_limits(&q, 0.0),
-                "flange": pose_json(&panda::fk(&q, EndFrame::Flange)),
-                "tcp": pose_json(&panda::fk(&q, EndFrame::Tcp)),
-            })
-        }
+        PandaCommand::Fk { q } => pipeline_panda::fk(&q)?,
         PandaCommand::Ik {
             pose,
             seed_q,
             frame,
-        } => {
-            if pose.len() != 7 {
-                bail!(
-                    "ik: expected 7 numbers `x y z qx qy qz qw`, got {}",
-                    pose.len()
-                );
-            }
-            if let Some(v) = pose.iter().find(|v| !v.is_finite()) {
-                bail!("ik: pose value {v} is not finite");
-            }
-            let quat = Quaternion::new(pose[6], pose[3], pose[4], pose[5]);
-            if quat.norm() < 1e-6 {
-                bail!(
-                    "ik: quaternion ({}, {}, {}, {}) has zero length",
-                    pose[3],
-                    pose[4],
-                    pose[5],
-                    pose[6]
-                );
-            }
-            let target = Isometry3::from_parts(
-                Translation3::from(Vector3::new(pose[0], pose[1], pose[2])),
-                UnitQuaternion::from_quaternion(quat),
-            );
-            let seed = seed_q
-                .as_deref()
-                .map(|s| joints(s, "--seed-q"))
-                .transpose()?;
-            let s = panda::ik(&target, frame.into(), seed.as_ref(), &IkOptions::default());
-            let mut v = serde_json::to_value(&s)?;
-            v["frame"] = json!(match frame {
-                FrameArg::Tcp => "tcp",
-                FrameArg::Flange => "flange",
-            });
-            v["reached"] = pose_json(&panda::fk(&s.q, frame.into()));
-            v
-        }
+        } => pipeline_panda::ik(&pose, seed_q.as_deref(), frame.into())?,
     };
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())

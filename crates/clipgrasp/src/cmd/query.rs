@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 use clipgrasp_field::Opacity;
-use clipgrasp_pipeline::query::{query, QueryOptions};
+use clipgrasp_pipeline::query::{query, Query, QueryOptions};
 use clipgrasp_query::Score;
 
 use crate::progress::Bars;
@@ -17,7 +17,8 @@ pub struct QueryArgs {
     /// Run folder with both fields (`train rgb` + `train feature`).
     #[arg(long)]
     pub run: PathBuf,
-    /// The text query ("the white mug").
+    /// The text query ("the white mug"; also "X minus Y", "X within Y", or "grasp the red mug
+    /// by the handle" when neither --minus nor --within is given).
     pub text: String,
     /// Subtract the relevancy of this text (part queries: "the handle of a mug" --minus "a mug"; in 3D scored only on that text's object).
     #[arg(long)]
@@ -67,20 +68,27 @@ pub struct QueryArgs {
 }
 
 pub fn run(a: QueryArgs) -> Result<()> {
+    for (flag, v) in [("--minus", &a.minus), ("--within", &a.within)] {
+        if v.as_deref().is_some_and(|t| t.trim().is_empty()) {
+            anyhow::bail!("empty {flag} text");
+        }
+    }
     let o = QueryOptions {
         views: a.views.parse()?,
         run: a.run,
-        text: a.text,
-        minus: a.minus,
-        within: a.within,
-        level: a.level,
-        negatives: a.negatives,
-        opacity: a.opacity,
-        score: a.score,
+        query: Query {
+            text: a.text,
+            minus: a.minus,
+            within: a.within,
+            level: a.level,
+            opacity: Some(a.opacity),
+            score: a.score,
+            negatives: a.negatives,
+            keep: a.keep,
+            keep_support: a.keep_support,
+        },
         transforms: a.transforms,
         downscale: a.downscale,
-        keep: a.keep,
-        keep_support: a.keep_support,
         model: a.model,
         out: a.out,
     };
@@ -89,7 +97,7 @@ pub fn run(a: QueryArgs) -> Result<()> {
     match g.clusters.first() {
         Some(c) => println!(
             "{}: best cluster at ({:.3}, {:.3}, {:.3}), {} points, score {:.3}; {} clusters; ground {:.1} ms; {}",
-            o.text,
+            done.summary.query,
             c.centroid[0],
             c.centroid[1],
             c.centroid[2],
@@ -99,7 +107,7 @@ pub fn run(a: QueryArgs) -> Result<()> {
             g.timing_ms.ground,
             done.grounding_file.display()
         ),
-        None => println!("{}: nothing found; {}", o.text, done.grounding_file.display()),
+        None => println!("{}: nothing found; {}", done.summary.query, done.grounding_file.display()),
     }
     Ok(())
 }

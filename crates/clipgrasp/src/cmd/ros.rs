@@ -1,4 +1,4 @@
-//! `clipgrasp ros`: the ROS1 node (`clipgrasp_ros` over `clipgrasp_pipeline::node`): text
+//! `clipgrasp ros`: the ROS1 node (`clipgrasp_ros` over `clipgrasp_pipeline::service`): text
 //! queries in on `/clipgrasp/query`, grasp pose, trajectory, markers and status out. Built
 //! with `--features ros` (needs `ROSRUST_MSG_PATH`, see `.ci/ros-setup.sh`); otherwise the
 //! subcommand says how to get it.
@@ -7,7 +7,8 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Args;
-use clipgrasp_pipeline::node::{Node, NodeOptions};
+use clipgrasp_pipeline::grasp::pick_config;
+use clipgrasp_pipeline::service::{Service, ServiceOptions};
 use clipgrasp_ros::RosOptions;
 
 /// `clipgrasp ros ...`
@@ -49,12 +50,16 @@ pub fn run(a: RosArgs) -> Result<()> {
         max_wait_s: a.max_wait_s,
         max_queries: a.max_queries,
     };
-    let node = Node::open(&NodeOptions {
+    let service = Service::open(&ServiceOptions {
+        pick: pick_config(a.config.as_deref())?,
         run: a.run,
         scene_geometry: a.scene_geometry,
         calib: a.calib,
-        config: a.config,
+        ..ServiceOptions::default()
     })?;
-    clipgrasp_ros::serve(&ros, &node)?;
+    // Everything a query needs is loaded before the node comes up.
+    service.require_queries()?;
+    service.planner()?;
+    clipgrasp_ros::serve(&ros, &service)?;
     Ok(())
 }

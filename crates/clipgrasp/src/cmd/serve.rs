@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use clipgrasp_ros::{QueryClient, RosOptions};
 use clipgrasp_viewer::state::RenderQuality;
-use clipgrasp_viewer::{RobotLink, ServeOptions, Server, Viewer};
+use clipgrasp_viewer::{RobotLink, ServeOptions, Server, Viewer, ViewerError};
 
 /// `clipgrasp serve ...`
 #[derive(Args, Debug)]
@@ -39,10 +39,10 @@ pub struct ServeArgs {
 struct RosLink(QueryClient);
 
 impl RobotLink for RosLink {
-    fn send(&self, message: &str) -> Result<String, String> {
+    fn send(&self, message: &str) -> Result<String, ViewerError> {
         self.0
             .ask(message, Duration::from_secs(30))
-            .map_err(|e| e.to_string())
+            .map_err(|e| ViewerError::Robot(e.to_string()))
     }
 }
 

@@ -101,27 +101,6 @@ pub struct TrainClipArgs {
     pub proj: Option<usize>,
 }
 
-fn parse_range(s: &str) -> anyhow::Result<Vec<u64>> {
-    let (a, b) = s
-        .split_once("..")
-        .with_context(|| format!("--eval-seeds {s:?}: expected A..B, e.g. 0..20"))?;
-    let a: u64 = a
-        .trim()
-        .parse()
-        .with_context(|| format!("--eval-seeds {s:?}: bad start"))?;
-    let b: u64 = b
-        .trim()
-        .parse()
-        .with_context(|| format!("--eval-seeds {s:?}: bad end"))?;
-    if a >= b {
-        bail!("--eval-seeds {s:?}: empty range");
-    }
-    if b > 1000 {
-        bail!("--eval-seeds {s:?}: seeds 1000..=1999 are the training range; evaluate on seeds below 1000");
-    }
-    Ok((a..b).collect())
-}
-
 fn config_from(args: &TrainClipArgs) -> anyhow::Result<TrainClipConfig> {
     let mut c: TrainClipConfig = match &args.config {
         Some(p) => clipgrasp_pipeline::read_config(p, "TrainClipConfig")?,
@@ -165,27 +144,13 @@ fn config_from(args: &TrainClipArgs) -> anyhow::Result<TrainClipConfig> {
 }
 
 fn print_report(r: &EvalReport) {
-    println!(
-        "zero-shot top-1 on {} windows (seeds {:?}..{:?}, window {} px):",
-        r.windows,
-        r.config.seeds.first().copied().unwrap_or(0),
-        r.config.seeds.last().map_or(0, |s| s + 1),
-        r.config.window
-    );
-    for t in &r.tasks {
-        println!(
-            "  {:<22} {:>6.1} %  ({}/{} windows, {:.1} candidates)",
-            t.task,
-            100.0 * t.accuracy,
-            t.correct,
-            t.windows,
-            t.mean_candidates
-        );
+    for line in r.summary() {
+        println!("{line}");
     }
 }
 
 pub fn run(args: TrainClipArgs) -> anyhow::Result<()> {
-    let seeds = parse_range(&args.eval_seeds)?;
+    let seeds = clipgrasp_pipeline::train_clip::eval_seed_range(&args.eval_seeds)?;
     if let Some(model) = &args.eval {
         let t0 = std::time::Instant::now();
         let r = eval_model(model, seeds).with_context(|| format!("evaluating {model}"))?;

@@ -1,5 +1,5 @@
 //! The grasp stage measured against the ground truth of a generated scene (`clipgrasp-synth`),
-//! beside the grounding evaluation of `clipgrasp-query`:
+//! beside the grounding evaluation ([`crate::evaluate`]):
 //!
 //! - [`score_plan`]: the chosen grasp of a plan against the target's true box, the hand's
 //!   opening, the other objects' shapes (one per part, as [`analytic_scene`] has them) and the table, and the joints (forward kinematics with
@@ -20,24 +20,13 @@ use nalgebra::{Isometry3, Point3, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::arm::{ArmModel, ArmSamples};
-use crate::field_scene::{FieldGeometryConfig, FieldScene, FieldSceneError, OccupancyMode};
-use crate::frames::Similarity;
-use crate::grasp::{hand_collides, HandModel, HandSamples, MAX_OPENING};
-use crate::panda::{self, EndFrame};
-use crate::plan::PickPlanFile;
-use crate::scene::{AnalyticScene, SceneGeometry, Shape};
+use clipgrasp_grasp::panda::{self, EndFrame};
+use clipgrasp_grasp::{
+    hand_collides, AnalyticScene, ArmModel, ArmSamples, FieldGeometryConfig, FieldScene, HandModel,
+    HandSamples, OccupancyMode, PickPlanFile, SceneGeometry, Shape, Similarity, MAX_OPENING,
+};
 
-/// Why a ground-truth measurement could not be made.
-#[derive(Debug, thiserror::Error)]
-pub enum GtError {
-    #[error(transparent)]
-    Synth(#[from] clipgrasp_synth::SynthError),
-    #[error(transparent)]
-    Field(#[from] FieldSceneError),
-    #[error("{0}")]
-    Invalid(String),
-}
+use crate::error::EvalError;
 
 /// The chosen grasp of a plan checked against the ground truth (`clipgrasp grasp-gt score`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -81,9 +70,9 @@ fn p3(v: clipgrasp_core::glam::Vec3) -> Point3<f64> {
 }
 
 /// Rotation about +z of an object box; an error when the box is tilted.
-fn yaw_of(b: &Obb) -> Result<f64, GtError> {
+fn yaw_of(b: &Obb) -> Result<f64, EvalError> {
     if b.axes[2].z < 0.999 {
-        return Err(GtError::Invalid(format!(
+        return Err(EvalError::Invalid(format!(
             "box axes {:?} are not upright",
             b.axes
         )));
@@ -92,7 +81,7 @@ fn yaw_of(b: &Obb) -> Result<f64, GtError> {
 }
 
 /// A box shape from an oriented box.
-fn box_shape(b: &Obb) -> Result<Shape, GtError> {
+fn box_shape(b: &Obb) -> Result<Shape, EvalError> {
     Ok(Shape::Box {
         center: p3(b.center),
         half: Vector3::new(
@@ -117,7 +106,7 @@ const ROUND: [&str; 8] = [
 ];
 
 /// The analytic scene of a generated scene: one shape per part, named after its object.
-pub fn analytic_scene(gt: &SceneGt) -> Result<AnalyticScene, GtError> {
+pub fn analytic_scene(gt: &SceneGt) -> Result<AnalyticScene, EvalError> {
     let mut shapes = Vec::new();
     let mut names = Vec::new();
     for o in &gt.objects {
@@ -134,7 +123,7 @@ pub fn analytic_scene(gt: &SceneGt) -> Result<AnalyticScene, GtError> {
 }
 
 /// One shape per part of `o`: an upright cylinder for the round parts, the part's box otherwise.
-fn object_shapes(o: &ObjectGt) -> Result<Vec<Shape>, GtError> {
+fn object_shapes(o: &ObjectGt) -> Result<Vec<Shape>, EvalError> {
     o.parts
         .iter()
         .map(|p| {
@@ -166,11 +155,11 @@ pub fn score_plan(
     plan: &PickPlanFile,
     hand: &HandModel,
     arm: &ArmModel,
-) -> Result<GraspCheck, GtError> {
+) -> Result<GraspCheck, EvalError> {
     let target = object.target(part)?;
     let obb = target.obb;
     let g = plan.chosen_grasp().ok_or_else(|| {
-        GtError::Invalid(format!(
+        EvalError::Invalid(format!(
             "the plan's `chosen` {} is not an index of its {} grasps",
             plan.chosen,
             plan.grasps.len()
@@ -207,10 +196,10 @@ pub fn score_plan(
     // Reachability: the joints are within limits and reach the pose, mapped to the base by
     // the scene's own world_from_base.
     let base = Similarity::from_rows(&gt.world_from_base.map(|r| r.map(|v| v as f64)))
-        .map_err(|e| GtError::Invalid(format!("scene.json world_from_base {e}")))?;
+        .map_err(|e| EvalError::Invalid(format!("scene.json world_from_base {e}")))?;
     let world_from_base: Isometry3<f64> = base
         .to_isometry()
-        .ok_or_else(|| GtError::Invalid("scene.json world_from_base is not rigid".into()))?;
+        .ok_or_else(|| EvalError::Invalid("scene.json world_from_base is not rigid".into()))?;
     let want = world_from_base.inverse() * world_from_tcp;
     let got = panda::fk(&q, EndFrame::Tcp);
     let pos_err = (got.translation.vector - want.translation.vector).norm();
@@ -279,7 +268,7 @@ fn arm_contacts(
     plan: &PickPlanFile,
     arm: &ArmModel,
     world_from_base: &Isometry3<f64>,
-) -> Result<Vec<String>, GtError> {
+) -> Result<Vec<String>, EvalError> {
     // The real arm: nominal radii, without the planner's safety margin.
     let samples = ArmSamples::new(&ArmModel {
         margin: 0.0,
@@ -412,9 +401,9 @@ pub fn occupancy_agreement(
     mode: OccupancyMode,
     thresholds: &[f32],
     pixel_stride: u32,
-) -> Result<Vec<OccupancyRow>, GtError> {
+) -> Result<Vec<OccupancyRow>, EvalError> {
     if pixel_stride == 0 {
-        return Err(GtError::Invalid(
+        return Err(EvalError::Invalid(
             "the pixel stride must be at least 1".into(),
         ));
     }

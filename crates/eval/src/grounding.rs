@@ -35,37 +35,12 @@ use clipgrasp_synth::{read_scene, read_view, ObjectGt, SceneGt, ViewGt};
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
-use crate::engine::{GroundRequest, QueryEngine, QueryError};
-use crate::ground::{
-    threshold, ClusterOut, GroundParams, GroundTruthSource, Grounding, ObbOut, Timing,
+use clipgrasp_query::{
+    threshold, ClusterOut, GroundParams, GroundRequest, GroundTruthSource, Grounding, ObbOut,
+    QueryEngine, QueryError, Score, Scored, Timing,
 };
-use crate::relevancy::Score;
 
-#[derive(Debug, thiserror::Error)]
-pub enum EvalError {
-    #[error(transparent)]
-    Query(#[from] QueryError),
-    #[error(transparent)]
-    Synth(#[from] clipgrasp_synth::SynthError),
-    #[error("{path}: {message}")]
-    Queries { path: PathBuf, message: String },
-    #[error("the run {run} was not trained on the scene {scene}: {missing} of its {total} training images are not among the scene's views")]
-    OtherScene {
-        run: PathBuf,
-        scene: PathBuf,
-        missing: usize,
-        total: usize,
-    },
-    #[error("{path}: cannot read: {cause}")]
-    Io {
-        path: PathBuf,
-        cause: std::io::Error,
-    },
-    #[error("{scene}: {message}")]
-    Scene { scene: PathBuf, message: String },
-    #[error("{0}")]
-    Invalid(String),
-}
+use crate::error::EvalError;
 
 /// Settings of [`ground_truth_grounding`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -226,7 +201,7 @@ pub struct EvalQuery {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EvalParams {
-    /// `None`: the model's score ([`crate::QueryDefaults`]); a report records the one used.
+    /// `None`: the model's score ([`clipgrasp_query::QueryDefaults`]); a report records the one used.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub score: Option<Score>,
     pub ground: GroundParams,
@@ -520,12 +495,18 @@ pub fn check_scene(engine: &QueryEngine, scene_dir: &Path, gt: &SceneGt) -> Resu
     Ok(())
 }
 
-/// Runs the evaluation; `progress` gets a line per finished stage.
+/// How a prompt becomes a grounding request: the pipeline's query builds it (it is the only
+/// builder of a [`GroundRequest`]), given the prompt, the opacity mode and the score in use.
+pub type RequestFor<'a> = dyn Fn(&EvalQuery, Opacity, Score) -> GroundRequest + 'a;
+
+/// Runs the evaluation; `request` turns each prompt into its grounding request (see
+/// [`RequestFor`]); `progress` gets a line per finished stage.
 pub fn evaluate(
     engine: &QueryEngine,
     scene_dir: &Path,
     queries: Option<Vec<EvalQuery>>,
     params: &EvalParams,
+    request: &RequestFor<'_>,
     progress: &dyn Progress,
 ) -> Result<EvalReport, EvalError> {
     let gt = read_scene(scene_dir)?;
@@ -556,18 +537,12 @@ pub fn evaluate(
         // The scorer of each query at the level it chose under this mode (for the 2D maps).
         let mut scorers = Vec::new();
         for (q, e) in queries.iter().zip(&embedded) {
-            let mut req = GroundRequest::new(&q.text);
-            req.minus = q.minus.clone();
-            req.within = q.within.clone();
-            req.level = params.level;
-            req.score = Some(score);
-            req.opacity = mode;
-            req.params = params.ground.clone();
+            let req = request(q, mode, score);
             let t1 = Instant::now();
             let scored = match engine.score_cloud(&req, e, &cloud) {
                 Ok(s) => s,
                 // A `within` text that grounds nothing is a miss of that query.
-                Err(crate::QueryError::WithinNothing { .. }) => crate::engine::Scored {
+                Err(QueryError::WithinNothing { .. }) => Scored {
                     level: 0,
                     scores: vec![f32::NAN; cloud.points.len()],
                     level_max: vec![],
