@@ -167,8 +167,8 @@ fn hand_eye_pairs(dir: &Path) -> Result<(), String> {
 }
 
 fn geometry(dir: &Path) -> Result<(), String> {
-    let a = clipgrasp_pipeline::grasp::analytic_geometry(&dir.join("geometry.json"));
-    let b = clipgrasp_pipeline::grasp::pick_config(Some(&dir.join("pick.json")));
+    let a = clipgrasp_pipeline::planner::analytic_geometry(&dir.join("geometry.json"));
+    let b = clipgrasp_pipeline::planner::pick_config(Some(&dir.join("pick.json")));
     a.map_err(s)?;
     b.map_err(s)?;
     Ok(())

@@ -52,7 +52,7 @@ pub fn score(
     let gt = read_scene(scene)?;
     let o = gt.find_object(object)?;
     let plan = PickPlanFile::load(plan)?;
-    let cfg = crate::grasp::pick_config(config)?;
+    let cfg = crate::planner::pick_config(config)?;
     Ok(score_plan(&gt, o, part, &plan, &cfg.hand, &cfg.grasp.arm)?)
 }
 
@@ -67,7 +67,7 @@ pub fn occupancy(
 ) -> Result<Vec<OccupancyRow>> {
     let gt = read_scene(scene)?;
     let loaded = clipgrasp_field::open_rgb(run)?;
-    let base = crate::grasp::pick_config(config)?.field;
+    let base = crate::planner::pick_config(config)?.field;
     Ok(occupancy_agreement(
         scene,
         &gt,

@@ -13,7 +13,8 @@
 //! | encode | [`encode::encode`] | feature maps + `index.json` |
 //! | train the radiance field | [`train::train_rgb`] | `rgb_config.json`, `rgb.safetensors`, `train_log.jsonl` |
 //! | train the feature field | [`train::train_feature`] | `feature_config.json`, `feature.safetensors` |
-//! | query | [`query::query`], [`query::ground`] | `grounding.json`, `points.ply`, heatmaps, `query.json` |
+//! | read a query (text, minus, within, instruction, JSON) | [`query::Query`] | |
+//! | query | [`query_stage::query`] | `grounding.json`, `points.ply`, heatmaps, `query.json` |
 //! | grasp | [`grasp::grasp`] | `grasp.json` |
 //! | answer queries: one run loaded once, text -> grounding -> grasp | [`service::Service`] | (in memory) |
 //! | score against ground truth | [`gt`], [`eval`] | `eval_*.json`, ground-truth files |
@@ -36,7 +37,9 @@ pub mod gt;
 pub mod import;
 mod jsonl;
 pub mod panda;
+pub mod planner;
 pub mod query;
+pub mod query_stage;
 pub mod render;
 pub mod scene;
 pub mod service;

@@ -25,7 +25,7 @@ use clipgrasp_grasp::{
 use clipgrasp_query::{Grounding, QueryEngine};
 
 use crate::error::{invalid, PipelineError, Result};
-use crate::grasp::{analytic_geometry, calibration_path, target_points, Geometry, TARGET_MARGIN};
+use crate::planner::{analytic_geometry, calibration_path, target_points, Geometry, TARGET_MARGIN};
 use crate::query::Query;
 
 /// What [`Service::open`] loads.
@@ -239,9 +239,11 @@ impl Service {
                 Geometry::Field(Box::new(scene))
             }
             (None, Some(a)) => Geometry::Analytic(a.clone()),
-            (None, None) => return Err(invalid!(
+            (None, None) => {
+                return Err(invalid!(
                 "scene geometry: pass --run <RUN> (radiance field) or --scene-geometry <geom.json>"
-            )),
+            ))
+            }
         };
         Ok(Planner {
             geometry,

@@ -419,15 +419,15 @@ fn feature_levels_and_object_conditioned_queries() {
         "{e}"
     );
     // The CLI's query stage refuses it before creating its output folder.
-    let e = clipgrasp_pipeline::query::query(
-        &clipgrasp_pipeline::query::QueryOptions {
+    let e = clipgrasp_pipeline::query_stage::query(
+        &clipgrasp_pipeline::query_stage::QueryOptions {
             run: f.p("run_levels"),
             query: Query {
                 level: Some(5),
                 score: Some(clipgrasp_query::Score::Lerf),
                 ..Query::new("a mug")
             },
-            views: clipgrasp_pipeline::query::Views::None,
+            views: clipgrasp_pipeline::query_stage::Views::None,
             transforms: None,
             downscale: 1,
             model: None,

@@ -52,7 +52,7 @@ pub fn run(c: BenchCommand) -> Result<()> {
                     feature_steps: a.feature_steps,
                     ..DemoOptions::default()
                 },
-                pick: clipgrasp_pipeline::grasp::pick_config(a.config.as_deref())?,
+                pick: clipgrasp_pipeline::planner::pick_config(a.config.as_deref())?,
             };
             let b = bench_grasp(&o, &Bars::new())?;
             println!("{}", markdown(&b));

@@ -7,7 +7,8 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 use clipgrasp_field::Opacity;
-use clipgrasp_pipeline::query::{query, Query, QueryOptions};
+use clipgrasp_pipeline::query::Query;
+use clipgrasp_pipeline::query_stage::{query, QueryOptions};
 use clipgrasp_query::Score;
 
 use crate::progress::Bars;

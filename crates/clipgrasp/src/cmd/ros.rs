@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Args;
-use clipgrasp_pipeline::grasp::pick_config;
+use clipgrasp_pipeline::planner::pick_config;
 use clipgrasp_pipeline::service::{Service, ServiceOptions};
 use clipgrasp_ros::RosOptions;
 
