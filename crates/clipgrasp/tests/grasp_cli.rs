@@ -375,7 +375,7 @@ fn grasp_on_a_trained_radiance_field() {
         );
     }
     // Within the hand. (On this coarse field, 6.5 mm voxels, the best grasp may pinch the
-    // rounded rim of the can rather than close across it: docs/bench-grasp2.md.)
+    // rounded rim of the can rather than close across it: docs/history/benchmarks-log.md, "Grasps against the radiance field".)
     assert!(
         f(&best["width_m"]) <= 0.08 && f(&best["width_m"]) >= 0.004,
         "{best}"

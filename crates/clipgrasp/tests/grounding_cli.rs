@@ -136,7 +136,7 @@ fn oracle_features_ground_objects_and_parts() {
         .as_f64()
         .expect("colour+class");
     let loc2d = product["loc_2d"]["all"].as_f64().expect("2d");
-    // Measured on this fixture (2026-12-14): class 1.0, colour + class 0.75, 2D 1.0.
+    // Measured on this fixture: class 1.0, colour + class 0.75, 2D 1.0.
     assert!(class >= 0.66, "3D class localisation {class}");
     assert!(colour >= 0.5, "3D colour+class localisation {colour}");
     assert!(loc2d >= 0.75, "2D localisation {loc2d}");

@@ -88,10 +88,10 @@ impl Default for DemoOptions {
 }
 
 /// Radiance-field steps of the demo (and of `clipgrasp bench grasp`) by default: 800, 2-3.5
-/// min on the 2-core VM on 2026-12-18 (the seed-0 demo 367 s in all). Against 400 steps on
+/// min on the 2-core VM (docs/BENCHMARKS.md, "Demo end to end"). Against 400 steps on
 /// the grasp benchmark's ten held-out seeds, the sharper σ1 (chair legs, a tail, a banana
 /// stem; bowl openings without haze) took part grasps from 17 to 21 of 33 and colour grasps
-/// from 37 to 40 of 45 (docs/BENCHMARKS.md, "A radiance field trained twice as long").
+/// from 37 to 40 of 45 (docs/history/benchmarks-log.md, "A radiance field trained twice as long").
 pub const DEFAULT_RGB_STEPS: u64 = 800;
 
 /// The demo's scene of `seed`: five objects, 60 views of 256 x 256 px, 4 rays per pixel.

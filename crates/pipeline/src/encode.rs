@@ -215,11 +215,9 @@ pub fn encode(o: &EncodeOptions, progress: &dyn Progress) -> Result<EncodeOutcom
     // The cache key names the weights by their content, not by where they lie: new weights
     // in the same folder (a newer bundled model written into a demo's folder) are encoded
     // again, and a demo folder that was moved (its model folder with it) still hits its
-    // cache. (The folder's path was part of the key before 2026-12-18; caches written then
-    // miss once.) An in-memory model has no weights file: its id is the key. The crops'
+    // cache. An in-memory model has no weights file: its id is the key. The crops'
     // normalisation (`preprocessor_config.json`'s mean and std) is part of the key too, so two
-    // folders with the same weights but other preprocessing do not share maps (since
-    // 2026-12-18 15:00; caches written before miss once).
+    // folders with the same weights but other preprocessing do not share maps.
     let weights_key = match &clip.weights_sha256 {
         Some(h) => format!("sha256:{h}"),
         None => clip.model_id.clone(),
