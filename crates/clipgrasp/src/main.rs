@@ -1,7 +1,8 @@
 //! `clipgrasp`: the command line of the whole pipeline, a thin binary over
 //! `clipgrasp_pipeline`. Each subcommand lives in its own module under `cmd/` (its arguments
-//! and what it prints); `progress` draws the pipeline's progress as bars; this file parses
-//! arguments and maps errors to exit codes.
+//! and what it prints), except the ROS front end's (`ros`, `capture`, `sim-camera`), which
+//! `clipgrasp_ros::cli` owns; `progress` draws the pipeline's progress as bars; this file
+//! parses arguments and maps errors to exit codes.
 //!
 //! Exit codes: 0 success, 2 bad input or any other error (one line on stderr, never a panic).
 
@@ -38,10 +39,10 @@ enum Command {
     Eval(cmd::eval::EvalCommand),
     /// Record a wrist camera posed by the arm's joint states (ROS1) into a dataset in the
     /// robot base frame.
-    Capture(cmd::capture::CaptureArgs),
+    Capture(clipgrasp_ros::cli::CaptureArgs),
     /// Simulated wrist camera: a generated scene rendered along a `panda scan` trajectory,
     /// published as Image + CameraInfo + JointState (ROS1).
-    SimCamera(cmd::capture::SimCameraArgs),
+    SimCamera(clipgrasp_ros::cli::SimCameraArgs),
     /// Import posed images made elsewhere: `import colmap --model sparse/0 --out DIR`.
     #[command(subcommand)]
     Import(cmd::import::ImportCommand),
@@ -60,7 +61,7 @@ enum Command {
     /// Web viewer of a run: type a phrase, see it in 3D, orbit, plan and send the grasp.
     Serve(cmd::serve::ServeArgs),
     /// ROS1 node: text queries in, grasp pose / trajectory / markers out (`--features ros`).
-    Ros(cmd::ros::RosArgs),
+    Ros(clipgrasp_ros::cli::RosArgs),
     /// CLIP embeddings of texts or images (JSON lines).
     Clip(cmd::clip::ClipArgs),
     /// Per-pixel CLIP feature maps of a dataset (sliding window or dense MaskCLIP), cached.
@@ -81,13 +82,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(c) => cmd::eval::run(c),
         Command::Synth(args) => cmd::synth::run(args),
         Command::Import(c) => cmd::import::run(c),
-        Command::Capture(a) => cmd::capture::run_capture(a),
-        Command::SimCamera(a) => cmd::capture::run_sim_camera(a),
+        Command::Capture(a) => Ok(clipgrasp_ros::cli::run_capture(a)?),
+        Command::SimCamera(a) => Ok(clipgrasp_ros::cli::run_sim_camera(a)?),
         Command::Panda(a) => cmd::panda::run(a),
         Command::Grasp(a) => cmd::grasp::run(a),
         Command::Bench(c) => cmd::bench::run(c),
         Command::GraspGt(c) => cmd::grasp_gt::run(c),
-        Command::Ros(a) => cmd::ros::run(a),
+        Command::Ros(a) => Ok(clipgrasp_ros::cli::run_ros(a)?),
         Command::Serve(a) => cmd::serve::run(a),
         Command::Clip(a) => cmd::clip::run(a),
         Command::Encode(a) => cmd::encode::run_encode(a),

@@ -577,9 +577,9 @@ pub fn camera_from_info(
     k: &[f64],
     distortion_model: &str,
     d: &[f64],
-) -> std::result::Result<Camera, String> {
+) -> Result<Camera> {
     if k.len() != 9 {
-        return Err(format!("K has {} entries, expected 9", k.len()));
+        return Err(invalid!("K has {} entries, expected 9", k.len()));
     }
     let (fx, fy, cx, cy) = (k[0], k[4], k[2], k[5]);
     if !(fx > 0.0
@@ -589,15 +589,15 @@ pub fn camera_from_info(
         && cx.is_finite()
         && cy.is_finite())
     {
-        return Err(format!("K = {k:?} has no positive focal length"));
+        return Err(invalid!("K = {k:?} has no positive focal length"));
     }
     if width == 0 || height == 0 {
-        return Err(format!("image size {width}x{height} is empty"));
+        return Err(invalid!("image size {width}x{height} is empty"));
     }
     let distortion = match distortion_model {
         "" | "plumb_bob" | "rational_polynomial" => {
             if d.iter().skip(4).any(|v| *v != 0.0) || d.iter().any(|v| !v.is_finite()) {
-                return Err(format!(
+                return Err(invalid!(
                     "distortion D = {d:?}: only k1 k2 p1 p2 are supported (rectify the images, e.g. image_proc's image_rect)"
                 ));
             }
@@ -611,7 +611,7 @@ pub fn camera_from_info(
             (!dist.is_identity()).then_some(dist)
         }
         other => {
-            return Err(format!(
+            return Err(invalid!(
                 "distortion model {other:?} is not supported (plumb_bob; or rectify the images)"
             ))
         }

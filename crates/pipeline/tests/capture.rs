@@ -209,11 +209,16 @@ fn camera_info_intrinsics_and_their_errors() {
         .expect("camera");
     assert_eq!((c.fx, c.fy, c.cx, c.cy), (500.0, 501.0, 320.0, 240.0));
     assert_eq!(c.distortion.map(|d| d.k2), Some(-0.05));
-    let e = camera_from_info(640, 480, &k, "equidistant", &[]).expect_err("fisheye");
+    let e = camera_from_info(640, 480, &k, "equidistant", &[])
+        .expect_err("fisheye")
+        .to_string();
     assert!(e.contains("\"equidistant\" is not supported"), "{e}");
-    let e =
-        camera_from_info(640, 480, &k, "plumb_bob", &[0.0, 0.0, 0.0, 0.0, 0.3]).expect_err("k3");
+    let e = camera_from_info(640, 480, &k, "plumb_bob", &[0.0, 0.0, 0.0, 0.0, 0.3])
+        .expect_err("k3")
+        .to_string();
     assert!(e.contains("only k1 k2 p1 p2"), "{e}");
-    let e = camera_from_info(640, 480, &[0.0; 9], "plumb_bob", &[]).expect_err("K");
+    let e = camera_from_info(640, 480, &[0.0; 9], "plumb_bob", &[])
+        .expect_err("K")
+        .to_string();
     assert!(e.contains("no positive focal length"), "{e}");
 }

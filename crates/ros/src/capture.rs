@@ -24,7 +24,7 @@ enum Msg {
         height: u32,
         rgb: Result<Vec<u8>, String>,
     },
-    Info(Result<Camera, String>),
+    Info(Result<Camera, clipgrasp_pipeline::PipelineError>),
 }
 
 fn stamp_s(t: &rosrust::Time) -> f64 {
@@ -136,7 +136,7 @@ pub(crate) fn capture(opts: &CaptureOptions, mut cap: Capture) -> Result<Capture
     );
 
     let start = Instant::now();
-    let mut info: Option<Result<Camera, String>> = None;
+    let mut info: Option<Result<Camera, clipgrasp_pipeline::PipelineError>> = None;
     let mut pending: VecDeque<(CameraImage, Instant)> = VecDeque::new();
     let mut first_image: Option<Instant> = None;
     let wait = Duration::from_secs_f64(opts.wait_for_joints_s);

@@ -17,8 +17,12 @@
 //! `sensor_msgs/JointState` into a dataset in the base frame; [`simulate_wrist_camera`]
 //! publishes those three topics from rendered views along a joint trajectory.
 //!
+//! [`cli`] holds the command line of all three (`clipgrasp ros`, `capture`, `sim-camera`).
+//!
 //! The node itself is built only with the feature `ros` (needs `ROSRUST_MSG_PATH`, see
 //! `.ci/ros-setup.sh`); without it, [`serve`] says how to get it.
+
+pub mod cli;
 
 use clipgrasp_grasp::panda::Joints;
 use clipgrasp_pipeline::capture::{Camera, Capture, CaptureRecord};
@@ -65,6 +69,9 @@ pub enum RosError {
     Ros(String),
     #[error(transparent)]
     Pipeline(#[from] clipgrasp_pipeline::PipelineError),
+    /// What was being done when `cause` happened ("capture into data/scan").
+    #[error("{what}: {cause}")]
+    Into { what: String, cause: Box<RosError> },
 }
 
 /// Topics and limits of [`capture`].

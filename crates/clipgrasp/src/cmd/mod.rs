@@ -2,7 +2,6 @@
 //! `clipgrasp_pipeline`.
 
 pub mod bench;
-pub mod capture;
 pub mod clip;
 pub mod demo;
 pub mod encode;
@@ -13,7 +12,6 @@ pub mod import;
 pub mod panda;
 pub mod query;
 pub mod render;
-pub mod ros;
 pub mod serve;
 pub mod synth;
 pub mod train;

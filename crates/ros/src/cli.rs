@@ -1,15 +1,25 @@
-//! `clipgrasp capture`: record a wrist camera posed by the arm's joint states over ROS1 into a
-//! dataset in the robot base frame (`clipgrasp_ros::capture` over
-//! `clipgrasp_pipeline::capture`). `clipgrasp sim-camera`: the simulated wrist camera, a
-//! generated scene rendered along a `panda scan` trajectory and published on the same topics.
+//! The ROS front end's command line, as the `clipgrasp` binary mounts it (rerun's way: the
+//! front-end crate owns its arguments; the binary dispatches):
+//!
+//! - `clipgrasp ros`: the ROS1 node over the pipeline's [`Service`]: text queries in on
+//!   `/clipgrasp/query`, grasp pose, trajectory, markers and status out;
+//! - `clipgrasp capture`: record a wrist camera posed by the arm's joint states into a dataset
+//!   in the robot base frame ([`crate::capture`] over `clipgrasp_pipeline::capture`);
+//! - `clipgrasp sim-camera`: the simulated wrist camera, a generated scene rendered along a
+//!   `panda scan` trajectory and published on the same topics.
+//!
+//! Without the `ros` feature each says how to get it ([`RosError::NotBuilt`]).
 
 use std::path::PathBuf;
 
-use anyhow::Context;
 use clap::Args;
 use clipgrasp_grasp::{isometry_rows, HandEye};
 use clipgrasp_pipeline::capture::{capture_config, Capture};
-use clipgrasp_ros::{CaptureOptions, RosOptions, SimCameraOptions};
+use clipgrasp_pipeline::planner::pick_config;
+use clipgrasp_pipeline::service::{Service, ServiceOptions};
+use clipgrasp_pipeline::PipelineError;
+
+use crate::{CaptureOptions, RosError, RosOptions, SimCameraOptions};
 
 /// The wrist camera's and the arm's topics (the same flags for `capture` and `sim-camera`).
 #[derive(Args, Debug)]
@@ -70,8 +80,8 @@ pub struct CaptureArgs {
 }
 
 /// Run `clipgrasp capture`.
-pub fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
-    let hand_eye = HandEye::load(&a.hand_eye)?;
+pub fn run_capture(a: CaptureArgs) -> Result<(), RosError> {
+    let hand_eye = HandEye::load(&a.hand_eye).map_err(PipelineError::from)?;
     let cfg = capture_config(
         a.config.as_deref(),
         a.time_offset,
@@ -94,8 +104,10 @@ pub fn run_capture(a: CaptureArgs) -> anyhow::Result<()> {
         joint_timeout_s: a.joint_timeout,
         ..CaptureOptions::default()
     };
-    let r = clipgrasp_ros::capture(&opts, cap)
-        .with_context(|| format!("capture into {}", a.out.display()))?;
+    let r = crate::capture(&opts, cap).map_err(|cause| RosError::Into {
+        what: format!("capture into {}", a.out.display()),
+        cause: Box::new(cause),
+    })?;
     for line in r.summary(&a.out) {
         println!("{line}");
     }
@@ -152,8 +164,8 @@ pub struct SimCameraArgs {
 }
 
 /// Run `clipgrasp sim-camera`.
-pub fn run_sim_camera(a: SimCameraArgs) -> anyhow::Result<()> {
-    let hand_eye = HandEye::load(&a.hand_eye)?;
+pub fn run_sim_camera(a: SimCameraArgs) -> Result<(), RosError> {
+    let hand_eye = HandEye::load(&a.hand_eye).map_err(PipelineError::from)?;
     let trajectory = clipgrasp_pipeline::panda::scan_trajectory(&a.trajectory)?;
     let synth = clipgrasp_pipeline::scene::SimScene::generate(
         a.seed,
@@ -180,7 +192,7 @@ pub fn run_sim_camera(a: SimCameraArgs) -> anyhow::Result<()> {
         ..SimCameraOptions::default()
     };
     let render = |q: &[f64; 7]| synth.render_base_camera(&hand_eye.base_from_camera(q));
-    let published = clipgrasp_ros::simulate_wrist_camera(&opts, &trajectory, &render)?;
+    let published = crate::simulate_wrist_camera(&opts, &trajectory, &render)?;
     if let Some(p) = &a.truth_out {
         let list: Vec<serde_json::Value> = published
             .iter()
@@ -192,7 +204,7 @@ pub fn run_sim_camera(a: SimCameraArgs) -> anyhow::Result<()> {
                 })
             })
             .collect();
-        clipgrasp_core::write_json_atomic(p, &list)?;
+        clipgrasp_core::write_json_atomic(p, &list).map_err(PipelineError::from)?;
     }
     println!(
         "published {} images along {:.1} s of trajectory (scene seed {})",
@@ -200,5 +212,57 @@ pub fn run_sim_camera(a: SimCameraArgs) -> anyhow::Result<()> {
         trajectory.last().map_or(0.0, |t| t.0),
         a.seed
     );
+    Ok(())
+}
+
+/// `clipgrasp ros ...`
+#[derive(Args, Debug)]
+pub struct RosArgs {
+    /// Radiance-field run folder: its σ1 is the scene geometry.
+    #[arg(long)]
+    run: Option<PathBuf>,
+    /// Scene geometry with object `names` (world frame): the ground-truth grounding stand-in
+    /// when the run has no feature field, and the geometry when no --run is given.
+    #[arg(long)]
+    scene_geometry: Option<PathBuf>,
+    /// Calibration with `world_from_base` (and optional `world_from_nerf`, `table_height`);
+    /// with --run it defaults to the `scene.json` beside the run's training data.
+    #[arg(long)]
+    calib: Option<PathBuf>,
+    /// Planner settings (`PickConfig` JSON).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// ROS node name.
+    #[arg(long, default_value = "clipgrasp")]
+    name: String,
+    /// Seconds between attempts to reach the ROS master.
+    #[arg(long, default_value_t = 1.0)]
+    retry_s: f64,
+    /// Give up when no master answered for this many seconds (0: keep trying).
+    #[arg(long, default_value_t = 0.0)]
+    max_wait_s: f64,
+    /// Exit after answering this many queries (0: serve until shut down).
+    #[arg(long, default_value_t = 0)]
+    max_queries: usize,
+}
+
+/// Run `clipgrasp ros`: everything a query needs is loaded before the node comes up.
+pub fn run_ros(a: RosArgs) -> Result<(), RosError> {
+    let ros = RosOptions {
+        name: a.name,
+        retry_s: a.retry_s,
+        max_wait_s: a.max_wait_s,
+        max_queries: a.max_queries,
+    };
+    let service = Service::open(&ServiceOptions {
+        pick: pick_config(a.config.as_deref())?,
+        run: a.run,
+        scene_geometry: a.scene_geometry,
+        calib: a.calib,
+        ..ServiceOptions::default()
+    })?;
+    service.require_queries()?;
+    service.planner()?;
+    crate::serve(&ros, &service)?;
     Ok(())
 }
