@@ -21,7 +21,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::arm::{ArmModel, ArmSamples};
-use crate::field_scene::{FieldGeometryConfig, FieldScene, FieldSceneError, OccupancyMode};
+use crate::error::GraspError;
+use crate::field_scene::{FieldGeometryConfig, FieldScene, OccupancyMode};
 use crate::frames::Similarity;
 use crate::grasp::{hand_collides, HandModel, HandSamples, MAX_OPENING};
 use crate::panda::{self, EndFrame};
@@ -34,7 +35,7 @@ pub enum GtError {
     #[error(transparent)]
     Synth(#[from] clipgrasp_synth::SynthError),
     #[error(transparent)]
-    Field(#[from] FieldSceneError),
+    Field(#[from] GraspError),
     #[error("{0}")]
     Invalid(String),
 }

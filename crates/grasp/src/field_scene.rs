@@ -32,6 +32,7 @@ use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::error::GraspError;
 use crate::frames::Similarity;
 use crate::scene::{Plane, SceneGeometry};
 
@@ -121,28 +122,6 @@ impl Default for FieldGeometryConfig {
     }
 }
 
-/// Errors building a [`FieldScene`].
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum FieldSceneError {
-    /// The threshold is not a probability.
-    #[error("alpha_threshold {0} must lie strictly between 0 and 1")]
-    BadThreshold(f32),
-    /// The normal step is not positive.
-    #[error("normal_step_voxels {0} must be a positive number")]
-    BadNormalStep(f32),
-    /// The field's grid is unusable.
-    #[error("the radiance field's grid {res:?} (voxel {voxel}) is not usable")]
-    BadGrid {
-        /// Points per axis.
-        res: [usize; 3],
-        /// Voxel size.
-        voxel: f32,
-    },
-    /// The table source is `calibration` but the calibration has no `table_height`.
-    #[error("table source is `calibration` but the calibration has no table_height")]
-    NoCalibratedTable,
-}
-
 /// How the table plane was found.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TableEstimate {
@@ -218,26 +197,26 @@ impl FieldScene {
         world_from_nerf: Similarity,
         calibrated_table_z: Option<f64>,
         cfg: &FieldGeometryConfig,
-    ) -> Result<Self, FieldSceneError> {
+    ) -> Result<Self, GraspError> {
         let t0 = std::time::Instant::now();
         let a = cfg.alpha_threshold;
         if !(a > 0.0 && a < 1.0) {
-            return Err(FieldSceneError::BadThreshold(a));
+            return Err(GraspError::BadThreshold(a));
         }
         let vt = cfg.visibility_threshold;
         if !(vt > 0.0 && vt < 1.0) {
-            return Err(FieldSceneError::BadThreshold(vt));
+            return Err(GraspError::BadThreshold(vt));
         }
         let h = cfg.normal_step_voxels;
         if !(h.is_finite() && h > 0.0) {
-            return Err(FieldSceneError::BadNormalStep(h));
+            return Err(GraspError::BadNormalStep(h));
         }
         let geom = field.geom;
         if geom.res.iter().any(|&r| r < 2)
             || !(geom.voxel.is_finite() && geom.voxel > 0.0)
             || field.density.len() != geom.len()
         {
-            return Err(FieldSceneError::BadGrid {
+            return Err(GraspError::BadGrid {
                 res: geom.res,
                 voxel: geom.voxel,
             });
@@ -308,7 +287,7 @@ impl FieldScene {
         scene.stats.table_field = est;
         let (z, source) = match (cfg.table, calibrated_table_z) {
             (TableSource::None, _) => (None, "none"),
-            (TableSource::Calibration, None) => return Err(FieldSceneError::NoCalibratedTable),
+            (TableSource::Calibration, None) => return Err(GraspError::NoCalibratedTable),
             (TableSource::Calibration | TableSource::Auto, Some(z)) => (Some(z), "calibration"),
             (TableSource::Auto | TableSource::Field, _) => match est {
                 Some(e) => (Some(e.z), "field"),
@@ -883,7 +862,7 @@ mod tests {
             };
             assert!(matches!(
                 FieldScene::new(&f, Similarity::identity(), None, &cfg),
-                Err(FieldSceneError::BadThreshold(_))
+                Err(GraspError::BadThreshold(_))
             ));
         }
         let cfg = FieldGeometryConfig {
@@ -892,7 +871,7 @@ mod tests {
         };
         assert!(matches!(
             FieldScene::new(&f, Similarity::identity(), None, &cfg),
-            Err(FieldSceneError::NoCalibratedTable)
+            Err(GraspError::NoCalibratedTable)
         ));
     }
 }

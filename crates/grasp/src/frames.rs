@@ -14,51 +14,14 @@
 //! (row-major, last row 0 0 0 1, the upper 3x3 a rotation times a positive scale). The keys are looked up at the top level
 //! of the JSON or under `"calibration"`.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use nalgebra::{
     Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
 };
 use serde::{Deserialize, Serialize};
 
-/// Errors of frame handling, carrying the path or value at fault.
-#[derive(Debug, thiserror::Error)]
-pub enum FrameError {
-    /// The file could not be read.
-    #[error("cannot read calibration {path}: {cause}")]
-    Io {
-        /// File at fault.
-        path: PathBuf,
-        /// Underlying error.
-        cause: std::io::Error,
-    },
-    /// The file is not valid JSON.
-    #[error("calibration {path} is not valid JSON: {cause}")]
-    Json {
-        /// File at fault.
-        path: PathBuf,
-        /// Underlying error.
-        cause: serde_json::Error,
-    },
-    /// A required transform is absent.
-    #[error("calibration {path} has no `{key}` (top level or under `calibration`)")]
-    Missing {
-        /// File at fault.
-        path: PathBuf,
-        /// Missing key.
-        key: &'static str,
-    },
-    /// A transform is malformed.
-    #[error("calibration {path}: `{key}` {reason}")]
-    Bad {
-        /// File at fault.
-        path: PathBuf,
-        /// Key of the transform.
-        key: &'static str,
-        /// What is wrong with it.
-        reason: String,
-    },
-}
+use crate::error::GraspError;
 
 /// A similarity transform `x -> scale * rotation * x + translation`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -152,10 +115,10 @@ impl Similarity {
     }
 
     /// From a row-major homogeneous matrix whose 3x3 block is a rotation times a positive
-    /// scale (tolerance 1e-4 relative); the error string says what is wrong.
-    pub fn from_rows(rows: &[[f64; 4]; 4]) -> Result<Similarity, String> {
+    /// scale (tolerance 1e-4 relative); the error says what is wrong.
+    pub fn from_rows(rows: &[[f64; 4]; 4]) -> Result<Similarity, GraspError> {
         if rows.iter().flatten().any(|v| !v.is_finite()) {
-            return Err("has a non-finite entry".into());
+            return Err(GraspError::NonFiniteMatrix);
         }
         let last = rows[3];
         if last[0].abs() > 1e-9
@@ -163,23 +126,19 @@ impl Similarity {
             || last[2].abs() > 1e-9
             || (last[3] - 1.0).abs() > 1e-9
         {
-            return Err(format!("last row is {last:?}, expected [0, 0, 0, 1]"));
+            return Err(GraspError::BadLastRow { last });
         }
         let a = Matrix3::from_fn(|r, c| rows[r][c]);
         let det = a.determinant();
         if det <= 1e-12 {
-            return Err(format!(
-                "3x3 block has determinant {det}, expected a positive scale cubed"
-            ));
+            return Err(GraspError::BadDeterminant { det });
         }
         let scale = det.cbrt();
         let r = a / scale;
         let ortho = (r.transpose() * r - Matrix3::identity()).abs().max();
         // NaN (from entries near f64::MAX) fails too: `from_matrix` below never converges on it.
         if ortho.is_nan() || ortho > 1e-4 {
-            return Err(format!(
-                "3x3 block is not a scaled rotation (|R^T R - I| = {ortho:.2e})"
-            ));
+            return Err(GraspError::NotScaledRotation { ortho });
         }
         let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r));
         Ok(Similarity {
@@ -219,7 +178,7 @@ fn one() -> f64 {
 
 impl SimilarityJson {
     /// Validate and convert.
-    pub fn to_similarity(&self) -> Result<Similarity, String> {
+    pub fn to_similarity(&self) -> Result<Similarity, GraspError> {
         match self {
             SimilarityJson::Matrix { matrix } | SimilarityJson::Rows(matrix) => {
                 Similarity::from_rows(matrix)
@@ -230,11 +189,14 @@ impl SimilarityJson {
                 translation: t,
             } => {
                 if !(scale.is_finite() && *scale > 0.0) {
-                    return Err(format!("scale {scale} is not a positive number"));
+                    return Err(GraspError::BadScale { scale: *scale });
                 }
                 let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
                 if !n.is_finite() || n < 1e-6 || t.iter().any(|v| !v.is_finite()) {
-                    return Err(format!("rotation {q:?} / translation {t:?} is not usable"));
+                    return Err(GraspError::BadParts {
+                        rotation_xyzw: *q,
+                        translation: *t,
+                    });
                 }
                 let rotation = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
                     q[3], q[0], q[1], q[2],
@@ -280,18 +242,18 @@ impl Calibration {
     }
 
     /// Parse from JSON text; `path` only names the source in errors.
-    pub fn from_json_str(text: &str, path: &Path) -> Result<Calibration, FrameError> {
+    pub fn from_json_str(text: &str, path: &Path) -> Result<Calibration, GraspError> {
         let v: serde_json::Value =
-            serde_json::from_str(text).map_err(|cause| FrameError::Json {
+            serde_json::from_str(text).map_err(|cause| GraspError::CalibrationJson {
                 path: path.to_path_buf(),
                 cause,
             })?;
-        let get = |key: &'static str| -> Result<Option<Similarity>, FrameError> {
+        let get = |key: &'static str| -> Result<Option<Similarity>, GraspError> {
             let found = v
                 .get(key)
                 .or_else(|| v.get("calibration").and_then(|c| c.get(key)));
             let Some(found) = found else { return Ok(None) };
-            let bad = |reason: String| FrameError::Bad {
+            let bad = |reason: String| GraspError::CalibrationBad {
                 path: path.to_path_buf(),
                 key,
                 reason,
@@ -301,18 +263,20 @@ impl Calibration {
                     "is neither {{matrix}}, a 4x4 array nor {{scale, rotation_xyzw, translation}}: {e}"
                 ))
             })?;
-            j.to_similarity().map(Some).map_err(bad)
+            j.to_similarity().map(Some).map_err(|e| bad(e.to_string()))
         };
         let world_from_nerf = get("world_from_nerf")?.unwrap_or_default();
-        let base = get("world_from_base")?.ok_or(FrameError::Missing {
+        let base = get("world_from_base")?.ok_or(GraspError::CalibrationMissing {
             path: path.to_path_buf(),
             key: "world_from_base",
         })?;
-        let world_from_base = base.to_isometry().ok_or_else(|| FrameError::Bad {
-            path: path.to_path_buf(),
-            key: "world_from_base",
-            reason: format!("has scale {}, a robot base must be rigid", base.scale),
-        })?;
+        let world_from_base = base
+            .to_isometry()
+            .ok_or_else(|| GraspError::CalibrationBad {
+                path: path.to_path_buf(),
+                key: "world_from_base",
+                reason: format!("has scale {}, a robot base must be rigid", base.scale),
+            })?;
         Ok(Calibration {
             world_from_nerf,
             world_from_base,
@@ -321,9 +285,9 @@ impl Calibration {
 
     /// The table-top height (world z) of a calibration text: `table_height` at the top level
     /// or under `calibration` (a generated scene's `scene.json` has it); `None` when absent.
-    pub fn table_height_from_json_str(text: &str, path: &Path) -> Result<Option<f64>, FrameError> {
+    pub fn table_height_from_json_str(text: &str, path: &Path) -> Result<Option<f64>, GraspError> {
         let v: serde_json::Value =
-            serde_json::from_str(text).map_err(|cause| FrameError::Json {
+            serde_json::from_str(text).map_err(|cause| GraspError::CalibrationJson {
                 path: path.to_path_buf(),
                 cause,
             })?;
@@ -335,7 +299,7 @@ impl Calibration {
         };
         match h.as_f64() {
             Some(z) if z.is_finite() => Ok(Some(z)),
-            _ => Err(FrameError::Bad {
+            _ => Err(GraspError::CalibrationBad {
                 path: path.to_path_buf(),
                 key: "table_height",
                 reason: format!("is {h}, expected a finite number"),
@@ -344,8 +308,8 @@ impl Calibration {
     }
 
     /// Read a calibration (or `scene.json`) file and its optional `table_height`.
-    pub fn load_with_table(path: &Path) -> Result<(Calibration, Option<f64>), FrameError> {
-        let text = std::fs::read_to_string(path).map_err(|cause| FrameError::Io {
+    pub fn load_with_table(path: &Path) -> Result<(Calibration, Option<f64>), GraspError> {
+        let text = std::fs::read_to_string(path).map_err(|cause| GraspError::CalibrationRead {
             path: path.to_path_buf(),
             cause,
         })?;
@@ -356,8 +320,8 @@ impl Calibration {
     }
 
     /// Read a calibration (or `scene.json`) file.
-    pub fn load(path: &Path) -> Result<Calibration, FrameError> {
-        let text = std::fs::read_to_string(path).map_err(|cause| FrameError::Io {
+    pub fn load(path: &Path) -> Result<Calibration, GraspError> {
+        let text = std::fs::read_to_string(path).map_err(|cause| GraspError::CalibrationRead {
             path: path.to_path_buf(),
             cause,
         })?;
@@ -441,7 +405,7 @@ mod tests {
         );
         assert!(matches!(
             missing,
-            Err(FrameError::Missing {
+            Err(GraspError::CalibrationMissing {
                 key: "world_from_base",
                 ..
             })
@@ -452,7 +416,7 @@ mod tests {
         );
         assert!(matches!(
             scaled,
-            Err(FrameError::Bad {
+            Err(GraspError::CalibrationBad {
                 key: "world_from_base",
                 ..
             })
@@ -461,10 +425,13 @@ mod tests {
             r#"{"world_from_base": {"matrix": [[1,0.3,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}"#,
             path,
         );
-        assert!(matches!(shear, Err(FrameError::Bad { .. })), "{shear:?}");
+        assert!(
+            matches!(shear, Err(GraspError::CalibrationBad { .. })),
+            "{shear:?}"
+        );
         assert!(matches!(
             Calibration::from_json_str("{", path),
-            Err(FrameError::Json { .. })
+            Err(GraspError::CalibrationJson { .. })
         ));
         assert_eq!(
             Calibration::table_height_from_json_str(text, path).ok(),
@@ -491,7 +458,7 @@ mod tests {
         );
         assert!(matches!(
             Calibration::table_height_from_json_str(r#"{"table_height": "low"}"#, path),
-            Err(FrameError::Bad {
+            Err(GraspError::CalibrationBad {
                 key: "table_height",
                 ..
             })

@@ -18,6 +18,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::arm::{ArmModel, ArmSamples};
+use crate::error::GraspError;
 use crate::panda::{self, EndFrame, IkOptions, IkSolution, Joints};
 use crate::scene::{Plane, SceneGeometry, TargetPoint};
 
@@ -348,34 +349,6 @@ pub struct Grasp {
     pub patch: f64,
     /// The arm configuration reaching it (collision-free for the arm model).
     pub ik: IkSolution,
-}
-
-/// Why no grasp came out.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum GraspError {
-    /// The target region is empty.
-    #[error("the target region has no points")]
-    NoTargetPoints,
-    /// No antipodal contact pair fits the hand.
-    #[error("no antipodal contact pair within {max_opening} m among {seeds} target points")]
-    NoContactPairs {
-        /// Target points tried.
-        seeds: usize,
-        /// The hand's opening (m).
-        max_opening: f64,
-    },
-    /// Every candidate collides or is out of reach.
-    #[error("{candidates} candidates, none collision-free and reachable ({colliding} collide, {arm_colliding} reachable only with the arm in collision, {unreachable} unreachable)")]
-    NoneFeasible {
-        /// Candidates checked.
-        candidates: usize,
-        /// How many collided (the hand).
-        colliding: usize,
-        /// How many had a free hand and joint solutions, all with the arm in collision.
-        arm_colliding: usize,
-        /// How many were collision-free but unreachable.
-        unreachable: usize,
-    },
 }
 
 #[derive(Clone, Copy)]

@@ -29,15 +29,16 @@
 //! `(R_A - I) t_X = R_X t_B - t_A`, solved by least squares (nalgebra SVD). The rotation is
 //! observable only when the relative rotation axes span more than one direction; input whose
 //! rotation vectors are (nearly) parallel, or fewer than 3 poses, is rejected with a
-//! [`HandEyeSolveError`].
+//! [`GraspError`].
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use nalgebra::{
     DMatrix, DVector, Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3,
 };
 use serde::{Deserialize, Serialize};
 
+use crate::error::GraspError;
 use crate::frames::SimilarityJson;
 use crate::panda::{self, EndFrame, Joints, DOF};
 
@@ -57,75 +58,6 @@ pub const MIN_AXIS_SPREAD_DEG: f64 = 5.0;
 
 /// Smallest largest relative rotation (degrees): below it nothing rotated.
 pub const MIN_ROTATION_DEG: f64 = 1.0;
-
-/// Errors of the hand-eye file and of the pairs file, naming the file and the key at fault.
-#[derive(Debug, thiserror::Error)]
-pub enum HandEyeError {
-    /// The file could not be read.
-    #[error("cannot read hand-eye file {path}: {cause}")]
-    Io {
-        /// File at fault.
-        path: PathBuf,
-        /// Underlying error.
-        cause: std::io::Error,
-    },
-    /// The file is not valid JSON (NaN and Infinity are not JSON either).
-    #[error("hand-eye file {path} is not valid JSON: {cause}")]
-    Json {
-        /// File at fault.
-        path: PathBuf,
-        /// Underlying error.
-        cause: serde_json::Error,
-    },
-    /// A required key is absent.
-    #[error("hand-eye file {path} has no `{key}`")]
-    Missing {
-        /// File at fault.
-        path: PathBuf,
-        /// Missing key (`flange_from_camera`, `pairs[3].target_from_camera`).
-        key: String,
-    },
-    /// A value is malformed.
-    #[error("hand-eye file {path}: `{key}` {reason}")]
-    Bad {
-        /// File at fault.
-        path: PathBuf,
-        /// Key of the value.
-        key: String,
-        /// What is wrong with it.
-        reason: String,
-    },
-}
-
-/// Why [`solve_hand_eye`] cannot solve.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum HandEyeSolveError {
-    /// Fewer than [`MIN_POSES`] poses.
-    #[error("hand-eye needs at least {MIN_POSES} poses, got {poses}")]
-    TooFewPoses {
-        /// Poses given.
-        poses: usize,
-    },
-    /// A pose has a non-finite entry.
-    #[error("hand-eye pose {index} has a non-finite entry")]
-    NonFinite {
-        /// Index of the pair.
-        index: usize,
-    },
-    /// The rotation is not observable: the relative rotations are (nearly) about one axis, or
-    /// do not rotate at all.
-    #[error(
-        "hand-eye rotation is not observable: the relative rotations (largest {largest_deg:.2} deg) \
-         are about one axis (spread {spread_deg:.2} deg, need {MIN_AXIS_SPREAD_DEG} deg); \
-         record poses that also turn the wrist about other axes"
-    )]
-    Degenerate {
-        /// Spread of the rotation axes (degrees, see [`MIN_AXIS_SPREAD_DEG`]).
-        spread_deg: f64,
-        /// Largest relative rotation (degrees).
-        largest_deg: f64,
-    },
-}
 
 /// Residuals of a hand-eye solution.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -193,19 +125,14 @@ struct HandEyeFileOut<'a> {
 }
 
 /// A rigid pose from any [`SimilarityJson`] form; the error says what is wrong.
-pub fn rigid_from_json(v: &serde_json::Value) -> Result<Isometry3<f64>, String> {
-    let j: SimilarityJson = serde_json::from_value(v.clone()).map_err(|_| {
-        format!(
-            "is {}, neither {{\"matrix\": 4x4}}, a 4x4 array nor {{\"rotation_xyzw\", \"translation\"}}",
-            abbreviate(v)
-        )
-    })?;
+pub fn rigid_from_json(v: &serde_json::Value) -> Result<Isometry3<f64>, GraspError> {
+    let j: SimilarityJson =
+        serde_json::from_value(v.clone()).map_err(|_| GraspError::NotAPose {
+            value: abbreviate(v),
+        })?;
     let s = j.to_similarity()?;
     if (s.scale - 1.0).abs() > 1e-6 {
-        return Err(format!(
-            "has scale {}, a camera or flange pose must be rigid (scale 1 within 1e-6)",
-            s.scale
-        ));
+        return Err(GraspError::NotRigid { scale: s.scale });
     }
     Ok(Isometry3::from_parts(
         Translation3::from(s.translation),
@@ -222,12 +149,12 @@ fn abbreviate(v: &serde_json::Value) -> String {
     }
 }
 
-fn read_json(path: &Path) -> Result<serde_json::Value, HandEyeError> {
-    let text = std::fs::read_to_string(path).map_err(|cause| HandEyeError::Io {
+fn read_json(path: &Path) -> Result<serde_json::Value, GraspError> {
+    let text = std::fs::read_to_string(path).map_err(|cause| GraspError::HandEyeRead {
         path: path.to_path_buf(),
         cause,
     })?;
-    serde_json::from_str(&text).map_err(|cause| HandEyeError::Json {
+    serde_json::from_str(&text).map_err(|cause| GraspError::HandEyeJson {
         path: path.to_path_buf(),
         cause,
     })
@@ -253,8 +180,8 @@ impl HandEye {
     }
 
     /// Parse a file's JSON value; `path` only names the source in errors.
-    pub fn from_json_value(v: &serde_json::Value, path: &Path) -> Result<HandEye, HandEyeError> {
-        let bad = |key: &str, reason: String| HandEyeError::Bad {
+    pub fn from_json_value(v: &serde_json::Value, path: &Path) -> Result<HandEye, GraspError> {
+        let bad = |key: &str, reason: String| GraspError::HandEyeBad {
             path: path.to_path_buf(),
             key: key.into(),
             reason,
@@ -281,12 +208,12 @@ impl HandEye {
         }
         let found = v
             .get(FLANGE_FROM_CAMERA_KEY)
-            .ok_or_else(|| HandEyeError::Missing {
+            .ok_or_else(|| GraspError::HandEyeMissing {
                 path: path.to_path_buf(),
                 key: FLANGE_FROM_CAMERA_KEY.into(),
             })?;
         let flange_from_camera =
-            rigid_from_json(found).map_err(|r| bad(FLANGE_FROM_CAMERA_KEY, r))?;
+            rigid_from_json(found).map_err(|r| bad(FLANGE_FROM_CAMERA_KEY, r.to_string()))?;
         let residuals = match v.get("residuals") {
             None | Some(serde_json::Value::Null) => None,
             Some(r) => Some(
@@ -301,7 +228,7 @@ impl HandEye {
     }
 
     /// Read a hand-eye file.
-    pub fn load(path: &Path) -> Result<HandEye, HandEyeError> {
+    pub fn load(path: &Path) -> Result<HandEye, GraspError> {
         Self::from_json_value(&read_json(path)?, path)
     }
 
@@ -330,8 +257,8 @@ impl HandEye {
 pub fn pairs_from_json_value(
     v: &serde_json::Value,
     path: &Path,
-) -> Result<Vec<HandEyePair>, HandEyeError> {
-    let bad = |key: String, reason: String| HandEyeError::Bad {
+) -> Result<Vec<HandEyePair>, GraspError> {
+    let bad = |key: String, reason: String| GraspError::HandEyeBad {
         path: path.to_path_buf(),
         key,
         reason,
@@ -381,9 +308,11 @@ pub fn pairs_from_json_value(
                 }
                 panda::fk(&qa, EndFrame::Flange)
             }
-            (None, Some(p)) => rigid_from_json(p).map_err(|r| bad(key("base_from_flange"), r))?,
+            (None, Some(p)) => {
+                rigid_from_json(p).map_err(|r| bad(key("base_from_flange"), r.to_string()))?
+            }
             (None, None) => {
-                return Err(HandEyeError::Missing {
+                return Err(GraspError::HandEyeMissing {
                     path: path.to_path_buf(),
                     key: format!("{} (or `base_from_flange`)", key("joints")),
                 })
@@ -391,12 +320,12 @@ pub fn pairs_from_json_value(
         };
         let t = e
             .get("target_from_camera")
-            .ok_or_else(|| HandEyeError::Missing {
+            .ok_or_else(|| GraspError::HandEyeMissing {
                 path: path.to_path_buf(),
                 key: key("target_from_camera"),
             })?;
         let target_from_camera =
-            rigid_from_json(t).map_err(|r| bad(key("target_from_camera"), r))?;
+            rigid_from_json(t).map_err(|r| bad(key("target_from_camera"), r.to_string()))?;
         out.push(HandEyePair {
             base_from_flange,
             target_from_camera,
@@ -406,7 +335,7 @@ pub fn pairs_from_json_value(
 }
 
 /// Read a pairs file (see [`pairs_from_json_value`]).
-pub fn load_pairs(path: &Path) -> Result<Vec<HandEyePair>, HandEyeError> {
+pub fn load_pairs(path: &Path) -> Result<Vec<HandEyePair>, GraspError> {
     pairs_from_json_value(&read_json(path)?, path)
 }
 
@@ -431,15 +360,15 @@ fn project_rotation(m: &Matrix3<f64>) -> Rotation3<f64> {
 /// Solve `A X = X B` for `X = flange_from_camera` from recorded pose pairs (see the module
 /// docs: Park & Martin 1994 for the rotation, linear least squares for the translation) and
 /// average `base_from_target`.
-pub fn solve_hand_eye(pairs: &[HandEyePair]) -> Result<HandEyeSolution, HandEyeSolveError> {
+pub fn solve_hand_eye(pairs: &[HandEyePair]) -> Result<HandEyeSolution, GraspError> {
     if pairs.len() < MIN_POSES {
-        return Err(HandEyeSolveError::TooFewPoses { poses: pairs.len() });
+        return Err(GraspError::TooFewPoses { poses: pairs.len() });
     }
     if let Some(index) = pairs
         .iter()
         .position(|p| !finite(&p.base_from_flange) || !finite(&p.target_from_camera))
     {
-        return Err(HandEyeSolveError::NonFinite { index });
+        return Err(GraspError::NonFinitePose { index });
     }
     // Relative motions between every pair of poses.
     let mut motions: Vec<(Isometry3<f64>, Isometry3<f64>)> = Vec::new();
@@ -477,7 +406,7 @@ pub fn solve_hand_eye(pairs: &[HandEyePair]) -> Result<HandEyeSolution, HandEyeS
         .fold(0.0, f64::max)
         .to_degrees();
     if largest_deg < MIN_ROTATION_DEG || spread_deg < MIN_AXIS_SPREAD_DEG {
-        return Err(HandEyeSolveError::Degenerate {
+        return Err(GraspError::Degenerate {
             spread_deg,
             largest_deg,
         });

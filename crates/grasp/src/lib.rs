@@ -17,6 +17,8 @@
 //!   `AX = XB` solver ([`solve_hand_eye`], Park & Martin 1994).
 //! - `scan`: open-world capture, N reachable Panda poses whose wrist camera looks at a target
 //!   from many directions, joined into one joint trajectory ([`plan_scan`], [`ScanPlanFile`]).
+//! - `error`: the crate's one error type, [`GraspError`] (the file, key or value at fault in
+//!   each variant); `eval` keeps its own.
 //! - `eval`: the plan scored against a generated scene's ground truth ([`score_plan`]), the
 //!   ground truth as analytic geometry, σ1 occupancy against the true surfaces.
 //!
@@ -28,6 +30,7 @@
 //! metric frame shared by cameras and robot (+z up), `nerf` the run's reconstruction frame.
 
 mod arm;
+mod error;
 mod eval;
 mod field_scene;
 mod frames;
@@ -41,36 +44,34 @@ mod scan;
 mod scene;
 
 pub use arm::{chain_frames, ArmContact, ArmModel, ArmSamples, Capsule};
+pub use error::GraspError;
 pub use eval::{
     analytic_scene, occupancy_agreement, score_plan, DepthAgreement, GraspCheck, GtError,
     OccupancyRow,
 };
 pub use field_scene::{
-    FieldGeometryConfig, FieldScene, FieldSceneError, FieldSceneStats, OccupancyMode,
-    TableEstimate, TableSource,
+    FieldGeometryConfig, FieldScene, FieldSceneStats, OccupancyMode, TableEstimate, TableSource,
 };
-pub use frames::{Calibration, FrameError, Similarity, SimilarityJson};
+pub use frames::{Calibration, Similarity, SimilarityJson};
 pub use grasp::{
     approach_opening, contact_patch, deepen, densify_target, hand_collides, held_object_bounds,
-    joint_distance, plan_grasps, plan_grasps_widened, Grasp, GraspConfig, GraspError, HandBox,
-    HandModel, HandSamples, MAX_OPENING,
+    joint_distance, plan_grasps, plan_grasps_widened, Grasp, GraspConfig, HandBox, HandModel,
+    HandSamples, MAX_OPENING,
 };
 pub use handeye::{
-    load_pairs, pairs_from_json_value, rigid_from_json, solve_hand_eye, HandEye, HandEyeError,
-    HandEyePair, HandEyeResiduals, HandEyeSolution, HandEyeSolveError, CAMERA_CONVENTION,
-    FLANGE_FROM_CAMERA_KEY, MIN_AXIS_SPREAD_DEG, MIN_POSES, MIN_ROTATION_DEG,
+    load_pairs, pairs_from_json_value, rigid_from_json, solve_hand_eye, HandEye, HandEyePair,
+    HandEyeResiduals, HandEyeSolution, CAMERA_CONVENTION, FLANGE_FROM_CAMERA_KEY,
+    MIN_AXIS_SPREAD_DEG, MIN_POSES, MIN_ROTATION_DEG,
 };
-pub use motion::{
-    plan_motion, Motion, MotionConfig, MotionError, TrajectoryPoint, Waypoint, JOINT_NAMES,
-};
+pub use motion::{plan_motion, Motion, MotionConfig, TrajectoryPoint, Waypoint, JOINT_NAMES};
 pub use nalgebra;
-pub use pick::{plan_pick, PickConfig, PickError, PickPlan};
+pub use pick::{plan_pick, PickConfig, PickPlan};
 pub use plan::{
-    GeometryRecord, GraspRecord, PickPlanFile, PlanFileError, PlanTiming, PoseRecord,
-    TrajectoryPointRecord, TrajectoryRecord, WaypointRecord,
+    GeometryRecord, GraspRecord, PickPlanFile, PlanTiming, PoseRecord, TrajectoryPointRecord,
+    TrajectoryRecord, WaypointRecord,
 };
 pub use scan::{
-    isometry_rows, plan_scan, ScanConfig, ScanCounts, ScanError, ScanPlanFile, ScanTrajectory,
+    isometry_rows, plan_scan, ScanConfig, ScanCounts, ScanPlanFile, ScanTrajectory,
     ScanTrajectoryPoint, ScanView,
 };
 pub use scene::{AnalyticScene, Plane, SceneGeometry, Shape, TargetPoint};

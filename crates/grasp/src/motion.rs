@@ -13,6 +13,7 @@ use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::arm::ArmSamples;
+use crate::error::GraspError;
 use crate::grasp::{hand_collides, Grasp, GraspConfig, HandModel, HandSamples};
 use crate::panda::{self, EndFrame, IkOptions, Joints, DOF, DQ_MAX};
 use crate::scene::SceneGeometry;
@@ -107,51 +108,6 @@ pub struct Motion {
     pub peak_velocity_fraction: f64,
 }
 
-/// Why a motion could not be planned.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum MotionError {
-    /// A Cartesian sample has no IK solution.
-    #[error("{segment}: pose {step}/{steps} is unreachable (error {position_error_m:.4} m)")]
-    Unreachable {
-        /// Segment name.
-        segment: &'static str,
-        /// Sample index.
-        step: usize,
-        /// Samples in the segment.
-        steps: usize,
-        /// Position error of the best IK attempt.
-        position_error_m: f64,
-    },
-    /// The IK jumped branches between samples.
-    #[error("{segment}: joint jump of {jump:.3} rad between samples")]
-    Discontinuous {
-        /// Segment name.
-        segment: &'static str,
-        /// Largest joint jump.
-        jump: f64,
-    },
-    /// The hand hits something.
-    #[error("{segment}: the hand collides at {position:?} (world)")]
-    Collision {
-        /// Segment name.
-        segment: &'static str,
-        /// TCP position at the collision (world).
-        position: [f64; 3],
-    },
-    /// A link of the arm hits the scene or the table on a path sample.
-    #[error("{segment}: the arm's {link} hits {what} at ({:.3}, {:.3}, {:.3})", position[0], position[1], position[2])]
-    ArmCollision {
-        /// Segment name.
-        segment: &'static str,
-        /// The capsule of the arm model.
-        link: String,
-        /// "the table" or "the scene".
-        what: &'static str,
-        /// The colliding sample (world).
-        position: [f64; 3],
-    },
-}
-
 struct Segment {
     name: &'static str,
     path: Vec<Joints>,
@@ -167,7 +123,7 @@ fn cartesian_path(
     q_from: &Joints,
     cfg: &MotionConfig,
     ik: &IkOptions,
-) -> Result<Vec<Joints>, MotionError> {
+) -> Result<Vec<Joints>, GraspError> {
     let steps = cfg.cartesian_steps.max(1);
     let mut path = vec![*q_from];
     let mut q = *q_from;
@@ -187,7 +143,7 @@ fn cartesian_path(
             },
         );
         if !s.reachable {
-            return Err(MotionError::Unreachable {
+            return Err(GraspError::Unreachable {
                 segment: name,
                 step: k,
                 steps,
@@ -196,7 +152,7 @@ fn cartesian_path(
         }
         let jump = crate::grasp::joint_distance(&s.q, &q);
         if jump > cfg.max_joint_jump {
-            return Err(MotionError::Discontinuous {
+            return Err(GraspError::Discontinuous {
                 segment: name,
                 jump,
             });
@@ -289,7 +245,7 @@ pub(crate) fn check_path(
     cfg: &MotionConfig,
     table_clearance: f64,
     ignore: Option<&(Point3<f64>, Point3<f64>)>,
-) -> Result<(), MotionError> {
+) -> Result<(), GraspError> {
     for w in path.windows(2) {
         let jump = crate::grasp::joint_distance(&w[0], &w[1]);
         let sub = ((jump / cfg.check_step).ceil() as usize).max(1);
@@ -302,13 +258,13 @@ pub(crate) fn check_path(
             let pose = world_from_base * panda::fk(&q, EndFrame::Tcp);
             if hand_collides(scene, hand, gripper, &pose, table_clearance, ignore) {
                 let p = pose.translation.vector;
-                return Err(MotionError::Collision {
+                return Err(GraspError::Collision {
                     segment: name,
                     position: [p.x, p.y, p.z],
                 });
             }
             if let Some(c) = arm.contact(scene, &q, world_from_base, table_clearance, ignore) {
-                return Err(MotionError::ArmCollision {
+                return Err(GraspError::ArmCollision {
                     segment: name,
                     link: c.link,
                     what: if c.table { "the table" } else { "the scene" },
@@ -331,7 +287,7 @@ pub fn plan_motion(
     hand_model: &HandModel,
     grasp_cfg: &GraspConfig,
     cfg: &MotionConfig,
-) -> Result<Motion, MotionError> {
+) -> Result<Motion, GraspError> {
     let hand = HandSamples::new(hand_model, 0.0);
     let arm = ArmSamples::new(&grasp_cfg.arm);
     let base_from_world = world_from_base.inverse();
@@ -347,7 +303,7 @@ pub fn plan_motion(
     // Pre-grasp: solved near the grasp solution so the approach stays on one branch.
     let pre = panda::ik(&pre_pose, EndFrame::Tcp, Some(&grasp.ik.q), ik);
     if !pre.reachable {
-        return Err(MotionError::Unreachable {
+        return Err(GraspError::Unreachable {
             segment: "pregrasp",
             step: 1,
             steps: 1,

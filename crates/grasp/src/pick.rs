@@ -4,12 +4,11 @@
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::error::GraspError;
 use crate::field_scene::FieldGeometryConfig;
 use crate::frames::Calibration;
-use crate::grasp::{
-    held_object_bounds, plan_grasps_widened, Grasp, GraspConfig, GraspError, HandModel,
-};
-use crate::motion::{plan_motion, Motion, MotionConfig, MotionError};
+use crate::grasp::{held_object_bounds, plan_grasps_widened, Grasp, GraspConfig, HandModel};
+use crate::motion::{plan_motion, Motion, MotionConfig};
 use crate::panda::Q_READY;
 use crate::scene::{SceneGeometry, TargetPoint};
 
@@ -44,22 +43,6 @@ pub struct PickPlan {
     pub widened: bool,
 }
 
-/// Why no pick came out.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum PickError {
-    /// No grasp.
-    #[error(transparent)]
-    Grasp(#[from] GraspError),
-    /// Grasps exist but none has a feasible motion; the reason of the best one.
-    #[error("{grasps} grasps, none with a feasible motion; best: {first}")]
-    Motion {
-        /// Grasps tried.
-        grasps: usize,
-        /// Motion error of the best grasp.
-        first: MotionError,
-    },
-}
-
 /// Lattice spacing of the held object's flood fill (m, see [`held_object_bounds`]).
 const HELD_OBJECT_SPACING: f64 = 0.004;
 
@@ -69,7 +52,7 @@ pub fn plan_pick(
     target: &[TargetPoint],
     calib: &Calibration,
     cfg: &PickConfig,
-) -> Result<PickPlan, PickError> {
+) -> Result<PickPlan, GraspError> {
     let (grasps, widened) =
         plan_grasps_widened(scene, target, &calib.world_from_base, &cfg.hand, &cfg.grasp)?;
     // Bounds of the grasped object, for the lift check: the high-relevancy half of the region.
@@ -125,11 +108,11 @@ pub fn plan_pick(
             }
         }
     }
-    Err(PickError::Motion {
+    Err(GraspError::NoFeasibleMotion {
         grasps: grasps.len(),
-        first: first_err.unwrap_or(MotionError::Discontinuous {
+        first: Box::new(first_err.unwrap_or(GraspError::Discontinuous {
             segment: "none",
             jump: 0.0,
-        }),
+        })),
     })
 }

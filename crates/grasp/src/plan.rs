@@ -3,11 +3,12 @@
 //! ([`crate::score_plan`]). Poses are given in both frames (`base` = `panda_link0`, `world`),
 //! each as position, unit quaternion (x, y, z, w) and row-major homogeneous matrix.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
+use crate::error::GraspError;
 use crate::field_scene::FieldSceneStats;
 use crate::grasp::Grasp;
 use crate::panda::Joints;
@@ -170,27 +171,6 @@ pub struct PickPlanFile {
     pub timing_ms: Option<PlanTiming>,
 }
 
-/// Why a `grasp.json` cannot be used, with the file at fault.
-#[derive(Debug, thiserror::Error)]
-pub enum PlanFileError {
-    #[error("cannot read {}: {cause}", path.display())]
-    Io {
-        path: PathBuf,
-        cause: std::io::Error,
-    },
-    #[error("{} is not a valid grasp.json: {cause}", path.display())]
-    Json {
-        path: PathBuf,
-        cause: serde_json::Error,
-    },
-    #[error("{}: `chosen` is {chosen} but there are {grasps} grasps", path.display())]
-    Chosen {
-        path: PathBuf,
-        chosen: usize,
-        grasps: usize,
-    },
-}
-
 impl PickPlanFile {
     /// The file of a plan for `query` (`minus`: the subtracted text of a part query).
     pub fn new(plan: &PickPlan, query: &str, minus: Option<&str>) -> Self {
@@ -236,13 +216,13 @@ impl PickPlanFile {
     }
 
     /// Parses `grasp.json` text; `path` names the source in errors.
-    pub fn from_json_str(text: &str, path: &Path) -> Result<Self, PlanFileError> {
-        let p: PickPlanFile = serde_json::from_str(text).map_err(|cause| PlanFileError::Json {
+    pub fn from_json_str(text: &str, path: &Path) -> Result<Self, GraspError> {
+        let p: PickPlanFile = serde_json::from_str(text).map_err(|cause| GraspError::PlanJson {
             path: path.to_path_buf(),
             cause,
         })?;
         if p.chosen >= p.grasps.len() {
-            return Err(PlanFileError::Chosen {
+            return Err(GraspError::PlanChosen {
                 path: path.to_path_buf(),
                 chosen: p.chosen,
                 grasps: p.grasps.len(),
@@ -252,8 +232,8 @@ impl PickPlanFile {
     }
 
     /// Reads a `grasp.json`.
-    pub fn load(path: &Path) -> Result<Self, PlanFileError> {
-        let text = std::fs::read_to_string(path).map_err(|cause| PlanFileError::Io {
+    pub fn load(path: &Path) -> Result<Self, GraspError> {
+        let text = std::fs::read_to_string(path).map_err(|cause| GraspError::PlanRead {
             path: path.to_path_buf(),
             cause,
         })?;

@@ -33,6 +33,7 @@ use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaterni
 use serde::{Deserialize, Serialize};
 
 use crate::arm::{ArmModel, ArmSamples};
+use crate::error::GraspError;
 use crate::grasp::{HandModel, HandSamples, MAX_OPENING};
 use crate::handeye::HandEye;
 use crate::motion::{append_timed, check_path, path_duration, MotionConfig, JOINT_NAMES};
@@ -106,48 +107,6 @@ impl Default for ScanConfig {
             dwell_s: 0.5,
         }
     }
-}
-
-/// Why no scan could be planned.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum ScanError {
-    /// A setting is unusable.
-    #[error("scan: {reason}")]
-    Config {
-        /// What is wrong.
-        reason: String,
-    },
-    /// No camera position at `radius` from the target is within the arm's reach.
-    #[error(
-        "scan target ({:.3}, {:.3}, {:.3}) (base frame) is out of reach: cameras at {radius_m} m \
-         from it put the flange at least {flange_distance_m:.3} m from the shoulder, the arm \
-         reaches {reach_m:.3} m", target_base[0], target_base[1], target_base[2]
-    )]
-    OutOfReach {
-        /// The target in the base frame.
-        target_base: [f64; 3],
-        /// The camera distance asked for (m).
-        radius_m: f64,
-        /// Lower bound on the shoulder-to-flange distance of any view (m).
-        flange_distance_m: f64,
-        /// Longest shoulder-to-flange distance of the Panda (m).
-        reach_m: f64,
-    },
-    /// Every candidate was unreachable, hit the table or could not be connected.
-    #[error(
-        "scan: no view of the target can be planned ({candidates} candidates: {unreachable} \
-         unreachable, {colliding} hitting the table, {unconnected} not connectable)"
-    )]
-    NoView {
-        /// Candidates tried.
-        candidates: usize,
-        /// Candidates with no IK solution.
-        unreachable: usize,
-        /// Candidates whose solutions all hit the table.
-        colliding: usize,
-        /// Selected views no collision-free segment reached.
-        unconnected: usize,
-    },
 }
 
 /// How the candidates fared.
@@ -400,8 +359,8 @@ pub fn plan_scan(
     hand_eye: &HandEye,
     world_from_base: Option<&Isometry3<f64>>,
     cfg: &ScanConfig,
-) -> Result<ScanPlanFile, ScanError> {
-    let config = |reason: String| ScanError::Config { reason };
+) -> Result<ScanPlanFile, GraspError> {
+    let config = |reason: String| GraspError::BadScanConfig { reason };
     if !target.coords.iter().all(|v| v.is_finite()) {
         return Err(config(format!("target {target} is not finite")));
     }
@@ -459,7 +418,7 @@ pub fn plan_scan(
     let flange_distance = (target_base - shoulder).norm() - cfg.radius - offset;
     let reach = panda::max_reach_flange();
     if flange_distance > reach {
-        return Err(ScanError::OutOfReach {
+        return Err(GraspError::ScanOutOfReach {
             target_base: [target_base.x, target_base.y, target_base.z],
             radius_m: cfg.radius,
             flange_distance_m: flange_distance,
@@ -664,7 +623,7 @@ pub fn plan_scan(
     }
     counts.planned = views.len();
     if views.is_empty() {
-        return Err(ScanError::NoView {
+        return Err(GraspError::NoScanView {
             candidates: counts.candidates,
             unreachable: counts.unreachable,
             colliding: counts.colliding,

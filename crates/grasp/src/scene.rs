@@ -8,6 +8,8 @@
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::error::GraspError;
+
 /// A point of the grounded region (world frame) with its relevancy.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TargetPoint {
@@ -245,7 +247,7 @@ pub struct AnalyticScene {
 
 impl AnalyticScene {
     /// Check that every size is positive and finite; the message names the shape at fault.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), GraspError> {
         for (i, s) in self.shapes.iter().enumerate() {
             let ok = match *s {
                 Shape::Box { center, half, yaw } => {
@@ -266,20 +268,20 @@ impl AnalyticScene {
                 }
             };
             if !ok {
-                return Err(format!(
-                    "shape {i} ({s:?}) has a non-positive or non-finite size"
-                ));
+                return Err(GraspError::BadShape {
+                    index: i,
+                    shape: *s,
+                });
             }
         }
-        if self.table_z.is_some_and(|z| !z.is_finite()) {
-            return Err("table_z is not finite".into());
+        if let Some(table_z) = self.table_z.filter(|z| !z.is_finite()) {
+            return Err(GraspError::TableNotFinite { table_z });
         }
         if !self.names.is_empty() && self.names.len() != self.shapes.len() {
-            return Err(format!(
-                "{} names for {} shapes",
-                self.names.len(),
-                self.shapes.len()
-            ));
+            return Err(GraspError::NameCount {
+                names: self.names.len(),
+                shapes: self.shapes.len(),
+            });
         }
         Ok(())
     }
@@ -291,7 +293,7 @@ impl AnalyticScene {
         &self,
         query: &str,
         spacing: f64,
-    ) -> Result<(usize, Vec<TargetPoint>), String> {
+    ) -> Result<(usize, Vec<TargetPoint>), GraspError> {
         let words = |t: &str| -> Vec<String> {
             t.to_lowercase()
                 .split(|c: char| !c.is_alphanumeric())
@@ -301,7 +303,9 @@ impl AnalyticScene {
         };
         let q = words(query);
         if q.is_empty() {
-            return Err(format!("query {query:?} has no words"));
+            return Err(GraspError::QueryNoWords {
+                query: query.into(),
+            });
         }
         let scores: Vec<usize> = self
             .names
@@ -310,18 +314,17 @@ impl AnalyticScene {
             .collect();
         let best = scores.iter().copied().max().unwrap_or(0);
         if best == 0 {
-            return Err(format!(
-                "no object matches {query:?} (known: {})",
-                self.names.join(", ")
-            ));
+            return Err(GraspError::NoMatch {
+                query: query.into(),
+                known: self.names.clone(),
+            });
         }
         let hits: Vec<usize> = (0..scores.len()).filter(|&i| scores[i] == best).collect();
         if hits.len() > 1 {
-            let names: Vec<&str> = hits.iter().map(|&i| self.names[i].as_str()).collect();
-            return Err(format!(
-                "query {query:?} is ambiguous between {}",
-                names.join(", ")
-            ));
+            return Err(GraspError::Ambiguous {
+                query: query.into(),
+                names: hits.iter().map(|&i| self.names[i].clone()).collect(),
+            });
         }
         let i = hits[0];
         let pts = self.shapes[i]
@@ -404,11 +407,11 @@ mod tests {
         assert!(scene
             .ground_truth_target("the red can", 0.01)
             .err()
-            .is_some_and(|e| e.contains("ambiguous")));
+            .is_some_and(|e| e.to_string().contains("ambiguous")));
         assert!(scene
             .ground_truth_target("a banana", 0.01)
             .err()
-            .is_some_and(|e| e.contains("no object")));
+            .is_some_and(|e| e.to_string().contains("no object")));
         assert!(scene.ground_truth_target("  ", 0.01).is_err());
     }
 }

@@ -9,7 +9,7 @@ use clipgrasp_grasp::panda::{self, EndFrame, DQ_MAX, Q_READY};
 use clipgrasp_grasp::{
     plan_grasps, Grasp, GraspConfig, GraspError, HandModel, TargetPoint, MAX_OPENING,
 };
-use clipgrasp_grasp::{plan_motion, MotionConfig, MotionError};
+use clipgrasp_grasp::{plan_motion, MotionConfig};
 use clipgrasp_grasp::{AnalyticScene, Shape};
 
 /// Robot base 0.45 m behind the table centre, facing +x, on the table top (z = 0).
@@ -149,7 +149,7 @@ fn too_wide_object_has_no_grasp() {
         &HandModel::default(),
         &GraspConfig::default(),
     );
-    assert_eq!(r.err(), Some(GraspError::NoTargetPoints));
+    assert!(matches!(r, Err(GraspError::NoTargetPoints)), "{r:?}");
 }
 
 #[test]
@@ -380,7 +380,7 @@ fn motion_respects_limits_and_geometry() {
         &cfg,
         &mcfg,
     );
-    assert!(matches!(r, Err(MotionError::Collision { .. })), "{r:?}");
+    assert!(matches!(r, Err(GraspError::Collision { .. })), "{r:?}");
     eprintln!(
         "blocked motion: {}",
         r.err().map(|e| e.to_string()).unwrap_or_default()

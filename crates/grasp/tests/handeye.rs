@@ -8,9 +8,7 @@ use clipgrasp_grasp::nalgebra::{
     Isometry3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3,
 };
 use clipgrasp_grasp::panda::{self, EndFrame, Joints, DOF};
-use clipgrasp_grasp::{
-    load_pairs, solve_hand_eye, HandEye, HandEyeError, HandEyePair, HandEyeSolveError,
-};
+use clipgrasp_grasp::{load_pairs, solve_hand_eye, GraspError, HandEye, HandEyePair};
 
 fn iso(rows: [[f64; 4]; 4]) -> Isometry3<f64> {
     let m = Matrix4::from_fn(|r, c| rows[r][c]);
@@ -200,10 +198,10 @@ fn degenerate_input_is_rejected() {
         pair(Isometry3::identity()),
         pair(Isometry3::rotation(Vector3::x())),
     ];
-    assert_eq!(
-        solve_hand_eye(&two).err(),
-        Some(HandEyeSolveError::TooFewPoses { poses: 2 })
-    );
+    assert!(matches!(
+        solve_hand_eye(&two),
+        Err(GraspError::TooFewPoses { poses: 2 })
+    ));
     // Rotations about one axis only (the base z axis: joint 1 alone), translations varied.
     let one_axis: Vec<HandEyePair> = (0..6)
         .map(|i| {
@@ -214,7 +212,7 @@ fn degenerate_input_is_rejected() {
         .collect();
     let e = solve_hand_eye(&one_axis).expect_err("one axis");
     assert!(
-        matches!(e, HandEyeSolveError::Degenerate { spread_deg, .. } if spread_deg < 1.0),
+        matches!(e, GraspError::Degenerate { spread_deg, .. } if spread_deg < 1.0),
         "{e:?}"
     );
     assert!(e.to_string().contains("not observable"), "{e}");
@@ -224,7 +222,7 @@ fn degenerate_input_is_rejected() {
         .collect();
     assert!(matches!(
         solve_hand_eye(&still),
-        Err(HandEyeSolveError::Degenerate { largest_deg, .. }) if largest_deg < 1e-9
+        Err(GraspError::Degenerate { largest_deg, .. }) if largest_deg < 1e-9
     ));
 }
 
@@ -277,7 +275,7 @@ fn file_round_trip_and_bad_files() {
     }
 
     // Errors: each names the file, the key, and reads once.
-    let once = |e: &HandEyeError, p: &Path, key: &str| {
+    let once = |e: &GraspError, p: &Path, key: &str| {
         let msg = e.to_string();
         assert_eq!(msg.matches(&p.display().to_string()).count(), 1, "{msg}");
         if !key.is_empty() {
@@ -288,7 +286,7 @@ fn file_round_trip_and_bad_files() {
     };
     let p = write(dir.path(), "not.json", "flange_from_camera = 1");
     let e = HandEye::load(&p).expect_err("not JSON");
-    assert!(matches!(e, HandEyeError::Json { .. }), "{e:?}");
+    assert!(matches!(e, GraspError::HandEyeJson { .. }), "{e:?}");
     once(&e, &p, "");
     let p = write(
         dir.path(),
@@ -297,7 +295,7 @@ fn file_round_trip_and_bad_files() {
     );
     let e = HandEye::load(&p).expect_err("missing");
     assert!(
-        matches!(&e, HandEyeError::Missing { key, .. } if key == "flange_from_camera"),
+        matches!(&e, GraspError::HandEyeMissing { key, .. } if key == "flange_from_camera"),
         "{e:?}"
     );
     once(&e, &p, "flange_from_camera");
@@ -308,7 +306,7 @@ fn file_round_trip_and_bad_files() {
     );
     let e = HandEye::load(&p).expect_err("scaled");
     assert!(
-        matches!(&e, HandEyeError::Bad { key, .. } if key == "flange_from_camera"),
+        matches!(&e, GraspError::HandEyeBad { key, .. } if key == "flange_from_camera"),
         "{e:?}"
     );
     assert!(once(&e, &p, "flange_from_camera").contains("rigid"));
@@ -319,7 +317,7 @@ fn file_round_trip_and_bad_files() {
     );
     let e = HandEye::load(&p).expect_err("scaled matrix");
     assert!(
-        matches!(&e, HandEyeError::Bad { .. }) && e.to_string().contains("rigid"),
+        matches!(&e, GraspError::HandEyeBad { .. }) && e.to_string().contains("rigid"),
         "{e}"
     );
     let p = write(
@@ -328,7 +326,7 @@ fn file_round_trip_and_bad_files() {
         r#"{"flange_from_camera": [[NaN,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}"#,
     );
     let e = HandEye::load(&p).expect_err("NaN");
-    assert!(matches!(e, HandEyeError::Json { .. }), "{e:?}");
+    assert!(matches!(e, GraspError::HandEyeJson { .. }), "{e:?}");
     once(&e, &p, "");
     let p = write(
         dir.path(),
@@ -337,7 +335,7 @@ fn file_round_trip_and_bad_files() {
     );
     let e = HandEye::load(&p).expect_err("null");
     assert!(
-        matches!(&e, HandEyeError::Bad { key, .. } if key == "flange_from_camera"),
+        matches!(&e, GraspError::HandEyeBad { key, .. } if key == "flange_from_camera"),
         "{e:?}"
     );
     let p = write(
@@ -347,11 +345,11 @@ fn file_round_trip_and_bad_files() {
     );
     let e = HandEye::load(&p).expect_err("opencv");
     assert!(
-        matches!(&e, HandEyeError::Bad { key, .. } if key == "camera_convention"),
+        matches!(&e, GraspError::HandEyeBad { key, .. } if key == "camera_convention"),
         "{e:?}"
     );
     let e = HandEye::load(&dir.path().join("absent.json")).expect_err("absent");
-    assert!(matches!(e, HandEyeError::Io { .. }), "{e:?}");
+    assert!(matches!(e, GraspError::HandEyeRead { .. }), "{e:?}");
 
     // Pairs file errors.
     let p = write(
@@ -361,7 +359,7 @@ fn file_round_trip_and_bad_files() {
     );
     let e = load_pairs(&p).expect_err("short joints");
     assert!(
-        matches!(&e, HandEyeError::Bad { key, .. } if key == "pairs[0].joints"),
+        matches!(&e, GraspError::HandEyeBad { key, .. } if key == "pairs[0].joints"),
         "{e:?}"
     );
     let q = [0.0, -0.5, 0.0, -2.0, 0.0, 1.5, 0.7];
@@ -372,7 +370,7 @@ fn file_round_trip_and_bad_files() {
     );
     let e = load_pairs(&p).expect_err("no camera");
     assert!(
-        matches!(&e, HandEyeError::Missing { key, .. } if key == "pairs[0].target_from_camera"),
+        matches!(&e, GraspError::HandEyeMissing { key, .. } if key == "pairs[0].target_from_camera"),
         "{e:?}"
     );
     let p = write(

@@ -6,7 +6,7 @@ use std::time::Instant;
 use clipgrasp_grasp::nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use clipgrasp_grasp::panda::{Joints, DOF, DQ_MAX};
 use clipgrasp_grasp::{
-    plan_scan, AnalyticScene, ArmModel, ArmSamples, HandEye, ScanConfig, ScanError, ScanPlanFile,
+    plan_scan, AnalyticScene, ArmModel, ArmSamples, GraspError, HandEye, ScanConfig, ScanPlanFile,
 };
 
 /// A wrist camera 5 cm off the flange axis, looking along the flange's +z (camera -Z).
@@ -188,12 +188,15 @@ fn out_of_reach_and_bad_settings_are_typed_errors() {
         ..ScanConfig::default()
     };
     let e = plan_scan(&Point3::new(2.0, 0.0, 0.0), &he, None, &cfg).expect_err("far");
-    assert!(matches!(e, ScanError::OutOfReach { .. }), "{e:?}");
+    assert!(matches!(e, GraspError::ScanOutOfReach { .. }), "{e:?}");
     assert!(e.to_string().contains("out of reach"), "{e}");
     // Within the bound but not reachable at these elevations: no view at all.
     let e = plan_scan(&Point3::new(0.0, 0.0, 1.5), &he, None, &cfg).expect_err("above");
     assert!(
-        matches!(e, ScanError::NoView { .. } | ScanError::OutOfReach { .. }),
+        matches!(
+            e,
+            GraspError::NoScanView { .. } | GraspError::ScanOutOfReach { .. }
+        ),
         "{e:?}"
     );
     for bad in [
@@ -216,7 +219,7 @@ fn out_of_reach_and_bad_settings_are_typed_errors() {
         },
     ] {
         let e = plan_scan(&Point3::new(0.5, 0.0, 0.1), &he, None, &bad).expect_err("bad");
-        assert!(matches!(e, ScanError::Config { .. }), "{e:?}");
+        assert!(matches!(e, GraspError::BadScanConfig { .. }), "{e:?}");
     }
 }
 
@@ -263,7 +266,7 @@ fn views_that_put_the_hand_on_the_table_count_as_colliding() {
             check_trajectory(&plan, 0.0, &Isometry3::identity());
             plan.counts
         }
-        Err(ScanError::NoView { colliding, .. }) => {
+        Err(GraspError::NoScanView { colliding, .. }) => {
             assert!(colliding > 0);
             return;
         }

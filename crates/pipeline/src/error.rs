@@ -37,11 +37,7 @@ pub enum PipelineError {
     #[error(transparent)]
     Grounding(#[from] clipgrasp_query::GroundingError),
     #[error(transparent)]
-    Frame(#[from] clipgrasp_grasp::FrameError),
-    #[error(transparent)]
-    FieldScene(#[from] clipgrasp_grasp::FieldSceneError),
-    #[error(transparent)]
-    PlanFile(#[from] clipgrasp_grasp::PlanFileError),
+    Grasp(#[from] clipgrasp_grasp::GraspError),
     #[error(transparent)]
     GroundTruth(#[from] clipgrasp_grasp::GtError),
     #[error(transparent)]
@@ -81,7 +77,7 @@ pub enum PipelineError {
     #[error("no pick for {query:?}: {cause}")]
     NoPick {
         query: String,
-        cause: clipgrasp_grasp::PickError,
+        cause: clipgrasp_grasp::GraspError,
     },
     /// A query that grounds nothing.
     #[error("{query:?}: nothing relevant found in {}", run.display())]

@@ -191,7 +191,9 @@ impl Node {
                             .into(),
                     );
                 }
-                let (object, target) = names.ground_truth_target(text, 0.008)?;
+                let (object, target) = names
+                    .ground_truth_target(text, 0.008)
+                    .map_err(|e| e.to_string())?;
                 let name = names
                     .names
                     .get(object)
