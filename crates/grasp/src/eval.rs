@@ -24,7 +24,7 @@ use crate::arm::{ArmModel, ArmSamples};
 use crate::error::GraspError;
 use crate::field_scene::{FieldGeometryConfig, FieldScene, OccupancyMode};
 use crate::frames::Similarity;
-use crate::grasp::{hand_collides, HandModel, HandSamples, MAX_OPENING};
+use crate::hand::{hand_collides, HandModel, HandSamples, MAX_OPENING};
 use crate::panda::{self, EndFrame};
 use crate::plan::PickPlanFile;
 use crate::scene::{AnalyticScene, SceneGeometry, Shape};

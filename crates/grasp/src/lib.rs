@@ -6,8 +6,13 @@
 //!   table) and an analytic implementation (boxes, cylinders) for ground truth and tests.
 //! - `field_scene`: the trained radiance field's σ1 as a [`SceneGeometry`] (occupancy
 //!   by opacity per voxel, normals from ∇σ1, table plane from the σ1 surface).
-//! - `grasp`: antipodal parallel-jaw candidates for the Franka Hand, scoring (relevancy,
-//!   antipodality, contact patch, clearance, top-down), collision and reachability checks.
+//! - `hand`: the Franka Hand's collision model ([`HandModel`], sampled as [`HandSamples`]),
+//!   its collision check ([`hand_collides`]) and the bounds of the object a grasp holds.
+//! - `candidates`: antipodal contact pairs in the friction cone and the parallel-jaw poses
+//!   around them (closing directions, contact patch, [`deepen`], [`densify_target`]).
+//! - `grasp`: the planner ([`plan_grasps`], [`GraspConfig`], [`Grasp`]): candidates scored
+//!   (relevancy, antipodality, contact patch, clearance, top-down), collision and
+//!   reachability checks.
 //! - `arm`: the Panda's links as capsules ([`ArmModel`]), checked against the occupancy and
 //!   the table at a joint configuration; used by `grasp`, `motion` and `eval`.
 //! - `motion`: pre-grasp → grasp → close → lift joint trajectory within velocity limits.
@@ -30,11 +35,13 @@
 //! metric frame shared by cameras and robot (+z up), `nerf` the run's reconstruction frame.
 
 mod arm;
+mod candidates;
 mod error;
 mod eval;
 mod field_scene;
 mod frames;
 mod grasp;
+mod hand;
 mod handeye;
 mod motion;
 pub mod panda;
@@ -44,6 +51,7 @@ mod scan;
 mod scene;
 
 pub use arm::{chain_frames, ArmContact, ArmModel, ArmSamples, Capsule};
+pub use candidates::{contact_patch, deepen, densify_target};
 pub use error::GraspError;
 pub use eval::{
     analytic_scene, occupancy_agreement, score_plan, DepthAgreement, GraspCheck, GtError,
@@ -53,10 +61,10 @@ pub use field_scene::{
     FieldGeometryConfig, FieldScene, FieldSceneStats, OccupancyMode, TableEstimate, TableSource,
 };
 pub use frames::{Calibration, Similarity, SimilarityJson};
-pub use grasp::{
-    approach_opening, contact_patch, deepen, densify_target, hand_collides, held_object_bounds,
-    joint_distance, plan_grasps, plan_grasps_widened, Grasp, GraspConfig, HandBox, HandModel,
-    HandSamples, MAX_OPENING,
+pub use grasp::{joint_distance, plan_grasps, plan_grasps_widened, Grasp, GraspConfig};
+pub use hand::{
+    approach_opening, hand_collides, held_object_bounds, HandBox, HandModel, HandSamples,
+    MAX_OPENING,
 };
 pub use handeye::{
     load_pairs, pairs_from_json_value, rigid_from_json, solve_hand_eye, HandEye, HandEyePair,

@@ -14,7 +14,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::arm::ArmSamples;
 use crate::error::GraspError;
-use crate::grasp::{hand_collides, Grasp, GraspConfig, HandModel, HandSamples};
+use crate::grasp::{Grasp, GraspConfig};
+use crate::hand::{hand_collides, HandModel, HandSamples};
 use crate::panda::{self, EndFrame, IkOptions, Joints, DOF, DQ_MAX};
 use crate::scene::SceneGeometry;
 

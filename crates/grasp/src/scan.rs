@@ -34,7 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::arm::{ArmModel, ArmSamples};
 use crate::error::GraspError;
-use crate::grasp::{HandModel, HandSamples, MAX_OPENING};
+use crate::hand::{HandModel, HandSamples, MAX_OPENING};
 use crate::handeye::HandEye;
 use crate::motion::{append_timed, check_path, path_duration, MotionConfig, JOINT_NAMES};
 use crate::panda::{self, EndFrame, IkOptions, Joints, DOF, DQ_MAX};
