@@ -225,7 +225,7 @@ fn small_clip_config(vocab: usize) -> serde_json::Value {
 /// test CLIP's, the seeds' small one, and the empty object (ViT-B/32 defaults).
 pub(crate) fn clip_config(dir: &Path) -> Res<Vec<Input>> {
     let bow = dir.join("bow");
-    clipgrasp_query::testing::write_bag_of_words_clip(&bow, 8, 1)?;
+    clipgrasp_query::testing::write_bag_of_words_clip(&bow, 8, 1).map_err(|e| e.to_string())?;
     let mut out = vec![
         Input::single(
             "config.json",

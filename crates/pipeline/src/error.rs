@@ -35,8 +35,6 @@ pub enum PipelineError {
     #[error(transparent)]
     Eval(#[from] clipgrasp_query::EvalError),
     #[error(transparent)]
-    Grounding(#[from] clipgrasp_query::GroundingError),
-    #[error(transparent)]
     Grasp(#[from] clipgrasp_grasp::GraspError),
     #[error(transparent)]
     GroundTruth(#[from] clipgrasp_grasp::GtError),

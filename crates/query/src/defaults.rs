@@ -12,10 +12,11 @@
 //! { "score": "raw" }
 //! ```
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::QueryError;
 use crate::relevancy::Score;
 
 /// The file name in a model folder.
@@ -36,32 +37,16 @@ impl Default for QueryDefaults {
     }
 }
 
-/// A `query_defaults.json` that cannot be read.
-#[derive(Debug, thiserror::Error)]
-#[error("{path}: {msg}")]
-pub struct QueryDefaultsError {
-    pub path: PathBuf,
-    pub msg: String,
-}
-
 impl QueryDefaults {
     /// Reads `<dir>/query_defaults.json`; the defaults when there is none.
-    pub fn read(dir: &Path) -> Result<Self, QueryDefaultsError> {
+    pub fn read(dir: &Path) -> Result<Self, QueryError> {
         let path = dir.join(QUERY_DEFAULTS_FILE);
         let bytes = match std::fs::read(&path) {
             Ok(b) => b,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Self::default()),
-            Err(e) => {
-                return Err(QueryDefaultsError {
-                    path,
-                    msg: e.to_string(),
-                })
-            }
+            Err(cause) => return Err(QueryError::DefaultsRead { path, cause }),
         };
-        serde_json::from_slice(&bytes).map_err(|e| QueryDefaultsError {
-            path,
-            msg: format!("not a valid {QUERY_DEFAULTS_FILE} ({e}; expected {{\"score\": \"raw\"}} or {{\"score\": \"lerf\"}})"),
-        })
+        serde_json::from_slice(&bytes).map_err(|cause| QueryError::DefaultsJson { path, cause })
     }
 }
 

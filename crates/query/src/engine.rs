@@ -10,49 +10,18 @@ use std::time::Instant;
 use clipgrasp_core::Camera;
 use clipgrasp_encoder::Clip;
 use clipgrasp_field::{
-    open_feature, FeatureRunError, FeatureScene, LoadedFeature, Opacity, PcaError, RenderedView,
-    SurfaceCloud,
+    open_feature, FeatureScene, LoadedFeature, Opacity, RenderedView, SurfaceCloud,
 };
 use serde::{Deserialize, Serialize};
 
-use crate::defaults::{QueryDefaults, QueryDefaultsError};
+use crate::defaults::QueryDefaults;
+use crate::error::QueryError;
 use crate::ground::{
     ground_points, grow_cluster, threshold, GroundParams, Grounding, LevelChoice, SupportOut,
     Timing, WithinOut,
 };
 use crate::relevancy::{QueryEmbeddings, Score, Scorer, CANONICAL_NEGATIVES};
 use crate::support::{fit_support_plane, SupportParams, SupportPlane};
-
-#[derive(Debug, thiserror::Error)]
-pub enum QueryError {
-    #[error(transparent)]
-    Run(#[from] FeatureRunError),
-    #[error(transparent)]
-    Encoder(#[from] clipgrasp_encoder::EncoderError),
-    #[error(transparent)]
-    Data(#[from] clipgrasp_data::DataError),
-    #[error("empty query text")]
-    EmptyText,
-    #[error("model {model} embeds text in {got} dims but the feature field of {run} was trained on {want}-dim features (another model?)")]
-    Dim {
-        model: String,
-        run: PathBuf,
-        got: usize,
-        want: usize,
-    },
-    #[error(transparent)]
-    Pca(#[from] PcaError),
-    #[error("level {level} requested, but the feature field of {run} has {levels} level(s) (0..{levels})")]
-    Level {
-        level: usize,
-        levels: usize,
-        run: PathBuf,
-    },
-    #[error("--within {text:?} grounds nothing in {run}: no surface point is relevant to it")]
-    WithinNothing { text: String, run: PathBuf },
-    #[error(transparent)]
-    Defaults(#[from] QueryDefaultsError),
-}
 
 /// How surface clouds are extracted (serde defaults).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -35,7 +35,8 @@ use clipgrasp_synth::{read_scene, read_view, ObjectGt, SceneGt, ViewGt};
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
-use crate::engine::{GroundRequest, QueryEngine, QueryError};
+use crate::engine::{GroundRequest, QueryEngine};
+use crate::error::QueryError;
 use crate::ground::{
     threshold, ClusterOut, GroundParams, GroundTruthSource, Grounding, ObbOut, Timing,
 };

@@ -16,6 +16,7 @@ use std::collections::{HashMap, HashSet};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::error::QueryError;
 use crate::relevancy::Score;
 use clipgrasp_field::Opacity;
 
@@ -199,35 +200,16 @@ pub struct WithinOut {
     pub best: Option<BestPoint>,
 }
 
-/// Why a `grounding.json` cannot be used, with the file at fault.
-#[derive(Debug, thiserror::Error)]
-pub enum GroundingError {
-    #[error("cannot read grounding {}: {cause}", path.display())]
-    Io {
-        path: std::path::PathBuf,
-        cause: std::io::Error,
-    },
-    #[error("grounding {} is not a valid grounding.json: {cause}", path.display())]
-    Json {
-        path: std::path::PathBuf,
-        cause: serde_json::Error,
-    },
-    #[error("grounding {}: point {point:?} is not finite", path.display())]
-    NotFinite {
-        path: std::path::PathBuf,
-        point: [f32; 4],
-    },
-}
-
 impl Grounding {
     /// Parses `grounding.json` text; `path` names the source in errors.
-    pub fn from_json_str(text: &str, path: &std::path::Path) -> Result<Self, GroundingError> {
-        let g: Grounding = serde_json::from_str(text).map_err(|cause| GroundingError::Json {
-            path: path.to_path_buf(),
-            cause,
-        })?;
+    pub fn from_json_str(text: &str, path: &std::path::Path) -> Result<Self, QueryError> {
+        let g: Grounding =
+            serde_json::from_str(text).map_err(|cause| QueryError::GroundingJson {
+                path: path.to_path_buf(),
+                cause,
+            })?;
         if let Some(p) = g.points.iter().find(|p| p.iter().any(|v| !v.is_finite())) {
-            return Err(GroundingError::NotFinite {
+            return Err(QueryError::GroundingNotFinite {
                 path: path.to_path_buf(),
                 point: *p,
             });
@@ -236,8 +218,8 @@ impl Grounding {
     }
 
     /// Reads a `grounding.json`.
-    pub fn load(path: &std::path::Path) -> Result<Self, GroundingError> {
-        let text = std::fs::read_to_string(path).map_err(|cause| GroundingError::Io {
+    pub fn load(path: &std::path::Path) -> Result<Self, QueryError> {
+        let text = std::fs::read_to_string(path).map_err(|cause| QueryError::GroundingRead {
             path: path.to_path_buf(),
             cause,
         })?;

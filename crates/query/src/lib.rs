@@ -4,10 +4,12 @@
 //!
 //! [`QueryEngine`] is the entry point: it opens a run (both fields + the text tower) and
 //! answers [`GroundRequest`]s with a [`Grounding`]. The modules are private; the root
-//! re-exports the surface, and [`testing`] holds the bag-of-words test CLIP.
+//! re-exports the surface, and [`testing`] holds the bag-of-words test CLIP. [`QueryError`]
+//! is the crate's one error type (the evaluation keeps its own, `EvalError`).
 
 mod defaults;
 mod engine;
+mod error;
 mod eval;
 mod ground;
 mod heatmap;
@@ -16,11 +18,12 @@ mod relevancy;
 mod support;
 pub mod testing;
 
-pub use defaults::{QueryDefaults, QueryDefaultsError, QUERY_DEFAULTS_FILE};
+pub use defaults::{QueryDefaults, QUERY_DEFAULTS_FILE};
 pub use engine::{
-    choose_level, GroundRequest, QueryEngine, QueryError, Scored, SurfaceParams, WITHIN_GROW_KEEP,
+    choose_level, GroundRequest, QueryEngine, Scored, SurfaceParams, WITHIN_GROW_KEEP,
     WITHIN_MARGIN,
 };
+pub use error::QueryError;
 pub use eval::{
     derive_queries, evaluate, ground_truth_grounding, markdown, read_queries, ByKind, EvalError,
     EvalParams, EvalQuery, EvalReport, GtGroundingParams, ModeReport, QueryKind, QueryResult,
@@ -28,7 +31,7 @@ pub use eval::{
 };
 pub use ground::{
     ground_points, grow_cluster, BestPoint, ClusterOut, GroundParams, GroundTruthSource, Grounding,
-    GroundingError, LevelChoice, ObbOut, SupportOut, Timing, WithinOut,
+    LevelChoice, ObbOut, SupportOut, Timing, WithinOut,
 };
 pub use heatmap::{blend_relevancy, draw_box, draw_line, draw_text, overlay};
 pub use ply::{ply_bytes, write_ply};

@@ -32,6 +32,8 @@
 use clipgrasp_field::{NormTerms, Pca, PcaError, ProjectedQuery};
 use serde::{Deserialize, Serialize};
 
+use crate::error::QueryError;
+
 /// LERF's canonical negatives.
 pub const CANONICAL_NEGATIVES: [&str; 4] = ["object", "things", "stuff", "texture"];
 
@@ -67,12 +69,12 @@ impl Score {
 }
 
 impl std::str::FromStr for Score {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = QueryError;
+    fn from_str(s: &str) -> Result<Self, QueryError> {
         match s {
             "raw" => Ok(Score::Raw),
             "lerf" => Ok(Score::Lerf),
-            _ => Err(format!("unknown score {s:?} (expected raw or lerf)")),
+            _ => Err(QueryError::UnknownScore { text: s.into() }),
         }
     }
 }

@@ -18,10 +18,15 @@ use std::path::Path;
 use candle_core::{Device, Tensor};
 use clipgrasp_encoder::{ClipConfig, ClipModel};
 
+use crate::error::QueryError;
+
 /// Writes the model (config.json + model.safetensors) into `dir`; `dim` is the text width and
 /// the embedding dimension.
-pub fn write_bag_of_words_clip(dir: &Path, dim: usize, seed: u64) -> Result<(), String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+pub fn write_bag_of_words_clip(dir: &Path, dim: usize, seed: u64) -> Result<(), QueryError> {
+    std::fs::create_dir_all(dir).map_err(|cause| QueryError::CreateDir {
+        path: dir.to_path_buf(),
+        cause,
+    })?;
     let config = serde_json::json!({
         "architectures": ["CLIPModel"],
         "model_type": "clip",
@@ -40,16 +45,13 @@ pub fn write_bag_of_words_clip(dir: &Path, dim: usize, seed: u64) -> Result<(), 
         }
     });
     let cfg_path = dir.join("config.json");
-    clipgrasp_core::write_atomic(&cfg_path, config.to_string().as_bytes())
-        .map_err(|e| e.to_string())?;
-    let cfg = ClipConfig::from_file(&cfg_path).map_err(|e| e.to_string())?;
-    let mut map: HashMap<String, Tensor> =
-        ClipModel::random_tensors(&cfg, seed).map_err(|e| e.to_string())?;
+    clipgrasp_core::write_atomic(&cfg_path, config.to_string().as_bytes())?;
+    let cfg = ClipConfig::from_file(&cfg_path)?;
+    let mut map: HashMap<String, Tensor> = ClipModel::random_tensors(&cfg, seed)?;
     let dev = Device::Cpu;
-    let err = |e: candle_core::Error| e.to_string();
-    let zeros = |shape: &[usize]| Tensor::zeros(shape, candle_core::DType::F32, &dev).map_err(err);
-    let eye = || Tensor::eye(dim, candle_core::DType::F32, &dev).map_err(err);
-    let ones = || Tensor::ones(dim, candle_core::DType::F32, &dev).map_err(err);
+    let zeros = |shape: &[usize]| Tensor::zeros(shape, candle_core::DType::F32, &dev);
+    let eye = || Tensor::eye(dim, candle_core::DType::F32, &dev);
+    let ones = || Tensor::ones(dim, candle_core::DType::F32, &dev);
     let l = "text_model.encoder.layers.0";
     for n in ["q_proj", "k_proj"] {
         map.insert(format!("{l}.self_attn.{n}.weight"), zeros(&[dim, dim])?);
@@ -74,8 +76,8 @@ pub fn write_bag_of_words_clip(dir: &Path, dim: usize, seed: u64) -> Result<(), 
     map.insert("text_projection.weight".into(), eye()?);
     clipgrasp_core::write_atomic_with(&dir.join("model.safetensors"), |tmp| {
         candle_core::safetensors::save(&map, tmp).map_err(std::io::Error::other)
-    })
-    .map_err(|e| e.to_string())
+    })?;
+    Ok(())
 }
 
 /// An empty folder at `dir`, emptied first when an earlier run left it there. For test
