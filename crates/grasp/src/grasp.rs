@@ -70,8 +70,8 @@ pub struct GraspConfig {
     /// Safety margin (m): the hand model is inflated by this much for the collision check, for
     /// a reconstruction that places surfaces a few millimetres off. 0 by default: the approach
     /// opening already leaves 1 cm on either side of the object, and on the grasp benchmark
-    /// (seeds 0, 22-24, 2026-12-17) 2 mm and 4 mm lost two of 20 object grasps (a toy
-    /// airplane, a box: floaters and a bumpy table slab close to them) and gained none.
+    /// (seeds 0, 22-24) 2 mm and 4 mm lost two of 20 object grasps (a toy airplane, a box:
+    /// floaters and a bumpy table slab close to them) and gained none.
     pub collision_margin: f64,
     /// Inflation of the hand model for the clearance score (m).
     pub clearance_margin: f64,

@@ -46,10 +46,10 @@ pub const LERF_TEMPERATURE: f32 = 10.0;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Score {
-    /// Cosine similarity (the paper). The bundled model's score since 2026-12-18: with it, it
-    /// grounds objects and parts in 3D better than with LERF's score (over 35 generated seeds
-    /// class 124 against 113 of 130, parts within their object 94 against 85 of 104;
-    /// `docs/BENCHMARKS.md`).
+    /// Cosine similarity (the paper). The bundled model's score (its `query_defaults.json`
+    /// names it): with it, it grounds objects and parts in 3D better than with LERF's score
+    /// (over 35 generated seeds class 124 against 113 of 130, parts within their object 94
+    /// against 85 of 104; `docs/BENCHMARKS.md`).
     Raw,
     /// LERF's pairwise softmax against negatives, minimum over them (the score of models that
     /// name none).
