@@ -10,7 +10,7 @@ pub enum EvalError {
     #[error(transparent)]
     Synth(#[from] clipgrasp_synth::SynthError),
     #[error(transparent)]
-    FieldScene(#[from] clipgrasp_grasp::FieldSceneError),
+    Grasp(#[from] clipgrasp_grasp::GraspError),
     #[error("{path}: {message}")]
     Queries { path: PathBuf, message: String },
     #[error("the run {run} was not trained on the scene {scene}: {missing} of its {total} training images are not among the scene's views")]

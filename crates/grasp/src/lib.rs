@@ -6,8 +6,13 @@
 //!   table) and an analytic implementation (boxes, cylinders) for ground truth and tests.
 //! - `field_scene`: the trained radiance field's σ1 as a [`SceneGeometry`] (occupancy
 //!   by opacity per voxel, normals from ∇σ1, table plane from the σ1 surface).
-//! - `grasp`: antipodal parallel-jaw candidates for the Franka Hand, scoring (relevancy,
-//!   antipodality, contact patch, clearance, top-down), collision and reachability checks.
+//! - `hand`: the Franka Hand's collision model ([`HandModel`], sampled as [`HandSamples`]),
+//!   its collision check ([`hand_collides`]) and the bounds of the object a grasp holds.
+//! - `candidates`: antipodal contact pairs in the friction cone and the parallel-jaw poses
+//!   around them (closing directions, contact patch, [`deepen`], [`densify_target`]).
+//! - `grasp`: the planner ([`plan_grasps`], [`GraspConfig`], [`Grasp`]): candidates scored
+//!   (relevancy, antipodality, contact patch, clearance, top-down), collision and
+//!   reachability checks.
 //! - `arm`: the Panda's links as capsules ([`ArmModel`]), checked against the occupancy and
 //!   the table at a joint configuration; used by `grasp` and `motion`.
 //! - `motion`: pre-grasp → grasp → close → lift joint trajectory within velocity limits.
@@ -28,9 +33,12 @@
 //! metric frame shared by cameras and robot (+z up), `nerf` the run's reconstruction frame.
 
 mod arm;
+mod candidates;
+mod error;
 mod field_scene;
 mod frames;
 mod grasp;
+mod hand;
 mod handeye;
 mod motion;
 pub mod panda;
@@ -40,32 +48,31 @@ mod scan;
 mod scene;
 
 pub use arm::{chain_frames, ArmContact, ArmModel, ArmSamples, Capsule};
+pub use candidates::{contact_patch, deepen, densify_target};
+pub use error::GraspError;
 pub use field_scene::{
-    FieldGeometryConfig, FieldScene, FieldSceneError, FieldSceneStats, OccupancyMode,
-    TableEstimate, TableSource,
+    FieldGeometryConfig, FieldScene, FieldSceneStats, OccupancyMode, TableEstimate, TableSource,
 };
-pub use frames::{Calibration, FrameError, Similarity, SimilarityJson};
-pub use grasp::{
-    approach_opening, contact_patch, deepen, densify_target, hand_collides, held_object_bounds,
-    joint_distance, plan_grasps, plan_grasps_widened, Grasp, GraspConfig, GraspError, HandBox,
-    HandModel, HandSamples, MAX_OPENING,
+pub use frames::{Calibration, Similarity, SimilarityJson};
+pub use grasp::{joint_distance, plan_grasps, plan_grasps_widened, Grasp, GraspConfig};
+pub use hand::{
+    approach_opening, hand_collides, held_object_bounds, HandBox, HandModel, HandSamples,
+    MAX_OPENING,
 };
 pub use handeye::{
-    load_pairs, pairs_from_json_value, rigid_from_json, solve_hand_eye, HandEye, HandEyeError,
-    HandEyePair, HandEyeResiduals, HandEyeSolution, HandEyeSolveError, CAMERA_CONVENTION,
-    FLANGE_FROM_CAMERA_KEY, MIN_AXIS_SPREAD_DEG, MIN_POSES, MIN_ROTATION_DEG,
+    load_pairs, pairs_from_json_value, rigid_from_json, solve_hand_eye, HandEye, HandEyePair,
+    HandEyeResiduals, HandEyeSolution, CAMERA_CONVENTION, FLANGE_FROM_CAMERA_KEY,
+    MIN_AXIS_SPREAD_DEG, MIN_POSES, MIN_ROTATION_DEG,
 };
-pub use motion::{
-    plan_motion, Motion, MotionConfig, MotionError, TrajectoryPoint, Waypoint, JOINT_NAMES,
-};
+pub use motion::{plan_motion, Motion, MotionConfig, TrajectoryPoint, Waypoint, JOINT_NAMES};
 pub use nalgebra;
-pub use pick::{plan_pick, PickConfig, PickError, PickPlan};
+pub use pick::{plan_pick, PickConfig, PickPlan};
 pub use plan::{
-    GeometryRecord, GraspRecord, PickPlanFile, PlanFileError, PlanTiming, PoseRecord,
-    TrajectoryPointRecord, TrajectoryRecord, WaypointRecord,
+    GeometryRecord, GraspRecord, PickPlanFile, PlanTiming, PoseRecord, TrajectoryPointRecord,
+    TrajectoryRecord, WaypointRecord,
 };
 pub use scan::{
-    isometry_rows, plan_scan, ScanConfig, ScanCounts, ScanError, ScanPlanFile, ScanTrajectory,
+    isometry_rows, plan_scan, ScanConfig, ScanCounts, ScanPlanFile, ScanTrajectory,
     ScanTrajectoryPoint, ScanView,
 };
 pub use scene::{AnalyticScene, Plane, SceneGeometry, Shape, TargetPoint};

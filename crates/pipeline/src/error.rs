@@ -35,17 +35,7 @@ pub enum PipelineError {
     #[error(transparent)]
     Eval(#[from] clipgrasp_eval::EvalError),
     #[error(transparent)]
-    Grounding(#[from] clipgrasp_query::GroundingError),
-    #[error(transparent)]
-    Frame(#[from] clipgrasp_grasp::FrameError),
-    #[error(transparent)]
-    FieldScene(#[from] clipgrasp_grasp::FieldSceneError),
-    #[error(transparent)]
-    PlanFile(#[from] clipgrasp_grasp::PlanFileError),
-    #[error(transparent)]
-    HandEye(#[from] clipgrasp_grasp::HandEyeError),
-    #[error(transparent)]
-    Scan(#[from] clipgrasp_grasp::ScanError),
+    Grasp(#[from] clipgrasp_grasp::GraspError),
     #[error(transparent)]
     Write(#[from] clipgrasp_core::WriteError),
     /// A file or folder that could not be read.
@@ -83,7 +73,7 @@ pub enum PipelineError {
     #[error("no pick for {query:?}: {cause}")]
     NoPick {
         query: String,
-        cause: clipgrasp_grasp::PickError,
+        cause: clipgrasp_grasp::GraspError,
     },
     /// The planner cannot be built (no calibration, no geometry); the reason.
     #[error("grasps are off: {0}")]

@@ -337,9 +337,7 @@ impl Service {
                         "part queries (minus, within) and levels need --run with a feature field"
                     ));
                 }
-                let (object, points) = names
-                    .ground_truth_target(&q.text, 0.008)
-                    .map_err(PipelineError::Invalid)?;
+                let (object, points) = names.ground_truth_target(&q.text, 0.008)?;
                 let name = names
                     .names
                     .get(object)

@@ -32,6 +32,8 @@
 use clipgrasp_field::{NormTerms, Pca, PcaError, ProjectedQuery};
 use serde::{Deserialize, Serialize};
 
+use crate::error::QueryError;
+
 /// LERF's canonical negatives.
 pub const CANONICAL_NEGATIVES: [&str; 4] = ["object", "things", "stuff", "texture"];
 
@@ -44,10 +46,10 @@ pub const LERF_TEMPERATURE: f32 = 10.0;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Score {
-    /// Cosine similarity (the paper). The bundled model's score since 2026-12-18: with it, it
-    /// grounds objects and parts in 3D better than with LERF's score (over 35 generated seeds
-    /// class 124 against 113 of 130, parts within their object 94 against 85 of 104;
-    /// `docs/BENCHMARKS.md`).
+    /// Cosine similarity (the paper). The bundled model's score (its `query_defaults.json`
+    /// names it): with it, it grounds objects and parts in 3D better than with LERF's score
+    /// (over 35 generated seeds class 124 against 113 of 130, parts within their object 94
+    /// against 85 of 104; `docs/BENCHMARKS.md`).
     Raw,
     /// LERF's pairwise softmax against negatives, minimum over them (the score of models that
     /// name none).
@@ -67,12 +69,12 @@ impl Score {
 }
 
 impl std::str::FromStr for Score {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = QueryError;
+    fn from_str(s: &str) -> Result<Self, QueryError> {
         match s {
             "raw" => Ok(Score::Raw),
             "lerf" => Ok(Score::Lerf),
-            _ => Err(format!("unknown score {s:?} (expected raw or lerf)")),
+            _ => Err(QueryError::UnknownScore { text: s.into() }),
         }
     }
 }
