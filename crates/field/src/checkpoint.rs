@@ -12,21 +12,11 @@ use clipgrasp_core::{write_atomic_with, Aabb, WriteError};
 use glam::Vec3;
 use safetensors::{tensor::TensorView, Dtype, SafeTensors};
 
+use crate::error::FieldError;
 use crate::grid::GridGeom;
 use crate::rgb::RadianceField;
 
 pub const FORMAT: &str = "clipgrasp-rgb-v1";
-
-#[derive(Debug, thiserror::Error)]
-pub enum CheckpointError {
-    #[error("{path}: cannot read: {cause}")]
-    Io {
-        path: PathBuf,
-        cause: std::io::Error,
-    },
-    #[error("{path}: not a clipgrasp radiance-field checkpoint: {message}")]
-    Invalid { path: PathBuf, message: String },
-}
 
 /// Training progress stored with the parameters.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -98,31 +88,32 @@ pub struct Mapped {
 }
 
 impl Mapped {
-    pub fn open(path: &Path) -> Result<Self, CheckpointError> {
-        let file = std::fs::File::open(path).map_err(|cause| CheckpointError::Io {
+    pub fn open(path: &Path) -> Result<Self, FieldError> {
+        let file = std::fs::File::open(path).map_err(|cause| FieldError::CheckpointIo {
             path: path.to_path_buf(),
             cause,
         })?;
         // SAFETY: the file is opened read-only; clipgrasp replaces checkpoints by rename, never
         // in place, so the mapped bytes do not change underneath us.
-        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|cause| CheckpointError::Io {
-            path: path.to_path_buf(),
-            cause,
-        })?;
+        let map =
+            unsafe { memmap2::Mmap::map(&file) }.map_err(|cause| FieldError::CheckpointIo {
+                path: path.to_path_buf(),
+                cause,
+            })?;
         Ok(Self {
             path: path.to_path_buf(),
             map,
         })
     }
 
-    fn invalid(&self, message: impl Into<String>) -> CheckpointError {
-        CheckpointError::Invalid {
+    fn invalid(&self, message: impl Into<String>) -> FieldError {
+        FieldError::CheckpointInvalid {
             path: self.path.clone(),
             message: message.into(),
         }
     }
 
-    pub fn parse(&self) -> Result<(SafeTensors<'_>, HashMap<String, String>), CheckpointError> {
+    pub fn parse(&self) -> Result<(SafeTensors<'_>, HashMap<String, String>), FieldError> {
         let (_, meta) =
             SafeTensors::read_metadata(&self.map).map_err(|e| self.invalid(e.to_string()))?;
         let meta = meta.metadata().clone().unwrap_or_default();
@@ -136,7 +127,7 @@ impl Mapped {
         st: &SafeTensors<'_>,
         name: &str,
         shape: &[usize],
-    ) -> Result<Vec<f32>, CheckpointError> {
+    ) -> Result<Vec<f32>, FieldError> {
         let t = st
             .tensor(name)
             .map_err(|_| self.invalid(format!("missing tensor `{name}`")))?;
@@ -159,7 +150,7 @@ fn meta_get<T: std::str::FromStr>(
     m: &Mapped,
     meta: &HashMap<String, String>,
     key: &str,
-) -> Result<T, CheckpointError> {
+) -> Result<T, FieldError> {
     meta.get(key)
         .and_then(|v| v.parse().ok())
         .ok_or_else(|| m.invalid(format!("metadata `{key}` missing or malformed")))
@@ -171,8 +162,8 @@ pub fn geom_from_meta(
     meta: &HashMap<String, String>,
     res: [usize; 3],
     path: &Path,
-) -> Result<GridGeom, CheckpointError> {
-    let bad = |message: &str| CheckpointError::Invalid {
+) -> Result<GridGeom, FieldError> {
+    let bad = |message: &str| FieldError::CheckpointInvalid {
         path: path.to_path_buf(),
         message: message.to_string(),
     };
@@ -209,7 +200,7 @@ pub fn geom_from_meta(
 }
 
 /// Loads a field saved by [`save_field`].
-pub fn load_field(path: &Path) -> Result<(RadianceField, TrainState), CheckpointError> {
+pub fn load_field(path: &Path) -> Result<(RadianceField, TrainState), FieldError> {
     let m = Mapped::open(path)?;
     let (st, meta) = m.parse()?;
     if meta.get("format").map(String::as_str) != Some(FORMAT) {

@@ -22,6 +22,7 @@ use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
 use crate::adam::TouchSet;
+use crate::error::FieldError;
 use crate::grid::{march, trilinear_weights, Cell, GridGeom, Occupancy};
 use crate::rgb::{sigmoid, softplus, RadianceField};
 
@@ -56,15 +57,13 @@ impl fmt::Display for Opacity {
 }
 
 impl FromStr for Opacity {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = FieldError;
+    fn from_str(s: &str) -> Result<Self, FieldError> {
         match s {
             "product" => Ok(Opacity::Product),
             "feature" => Ok(Opacity::Feature),
             "rgb" => Ok(Opacity::Rgb),
-            _ => Err(format!(
-                "unknown opacity mode {s:?} (expected product, feature or rgb)"
-            )),
+            _ => Err(FieldError::UnknownOpacity(s.to_string())),
         }
     }
 }
@@ -568,7 +567,7 @@ mod tests {
     #[test]
     fn opacity_names_round_trip() {
         for m in Opacity::ALL {
-            assert_eq!(m.name().parse::<Opacity>(), Ok(m));
+            assert_eq!(m.name().parse::<Opacity>().ok(), Some(m));
         }
         assert!("sum".parse::<Opacity>().is_err());
     }

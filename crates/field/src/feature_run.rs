@@ -13,11 +13,12 @@ use glam::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::error::FieldError;
 use crate::feature::{FeatureField, FeatureScene, Opacity};
 use crate::feature_train::{load_feature_field, FeatureConfig};
 use crate::grid::Occupancy;
 use crate::pca::Pca;
-use crate::run::{open_rgb, LoadedRgb, RunError};
+use crate::run::{open_rgb, LoadedRgb};
 
 pub const FEATURE_CONFIG: &str = "feature_config.json";
 pub const FEATURE_RUN_FORMAT: &str = "clipgrasp-feature-run-v1";
@@ -94,27 +95,15 @@ pub struct LoadedFeature {
     pub feat_step: f32,
 }
 
-#[derive(Debug, thiserror::Error)]
-pub enum FeatureRunError {
-    #[error(transparent)]
-    Run(#[from] RunError),
-    #[error("{dir}: the run has no feature field yet (no {FEATURE_CONFIG}); train one with `clipgrasp train feature`")]
-    NoFeatureField { dir: PathBuf },
-    #[error("{path}: {message}")]
-    BadConfig { path: PathBuf, message: String },
-    #[error(transparent)]
-    Checkpoint(#[from] crate::checkpoint::CheckpointError),
-}
-
 /// Reads `feature_config.json` of a run folder.
-pub fn read_feature_config(dir: &Path) -> Result<FeatureRunConfig, FeatureRunError> {
+pub fn read_feature_config(dir: &Path) -> Result<FeatureRunConfig, FieldError> {
     let path = dir.join(FEATURE_CONFIG);
     if !path.is_file() {
-        return Err(FeatureRunError::NoFeatureField {
+        return Err(FieldError::NoFeatureField {
             dir: dir.to_path_buf(),
         });
     }
-    let bad = |message: String| FeatureRunError::BadConfig {
+    let bad = |message: String| FieldError::BadConfig {
         path: path.clone(),
         message,
     };
@@ -132,7 +121,7 @@ pub fn read_feature_config(dir: &Path) -> Result<FeatureRunConfig, FeatureRunErr
 }
 
 /// Opens a run folder with both fields.
-pub fn open_feature(dir: &Path) -> Result<LoadedFeature, FeatureRunError> {
+pub fn open_feature(dir: &Path) -> Result<LoadedFeature, FieldError> {
     let config = read_feature_config(dir)?;
     let rgb_dir = if config.rgb_run.as_os_str().is_empty() {
         dir.to_path_buf()
@@ -142,13 +131,13 @@ pub fn open_feature(dir: &Path) -> Result<LoadedFeature, FeatureRunError> {
     let rgb = open_rgb(&rgb_dir)?;
     let path = dir.join("feature.safetensors");
     if !path.is_file() {
-        return Err(FeatureRunError::NoFeatureField {
+        return Err(FieldError::NoFeatureField {
             dir: dir.to_path_buf(),
         });
     }
     let (field, pcas, _) = load_feature_field(&path)?;
     if let Some(pca) = pcas.iter().find(|p| p.dim != config.clip_dim) {
-        return Err(FeatureRunError::BadConfig {
+        return Err(FieldError::BadConfig {
             path: path.clone(),
             message: format!(
                 "PCA of {}-dim features but {FEATURE_CONFIG} says {}",
@@ -157,7 +146,7 @@ pub fn open_feature(dir: &Path) -> Result<LoadedFeature, FeatureRunError> {
         });
     }
     if !config.levels.is_empty() && config.levels.len() != pcas.len() {
-        return Err(FeatureRunError::BadConfig {
+        return Err(FieldError::BadConfig {
             path: path.clone(),
             message: format!(
                 "{} feature levels but {FEATURE_CONFIG} names {}",

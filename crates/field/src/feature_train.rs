@@ -19,7 +19,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::adam::{union_of_marks, SparseAdam};
-use crate::checkpoint::{self, CheckpointError, Mapped, TrainState};
+use crate::checkpoint::{self, Mapped, TrainState};
+use crate::error::FieldError;
 use crate::feature::{train_ray, FeatureField, FeatureGrads, FeatureScene, Opacity};
 use crate::grid::{GridGeom, Occupancy};
 use crate::pca::Pca;
@@ -101,21 +102,9 @@ impl Default for FeatureConfig {
     }
 }
 
-#[derive(Debug, thiserror::Error)]
-pub enum FeatureTrainError {
-    #[error("invalid feature config: {0}")]
-    Config(String),
-    #[error("no feature target ray crosses the radiance field's box: check the poses")]
-    NoRays,
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
-    #[error(transparent)]
-    Write(#[from] clipgrasp_core::WriteError),
-}
-
 impl FeatureConfig {
-    pub fn validate(&self) -> Result<(), FeatureTrainError> {
-        let bad = |m: &str| Err(FeatureTrainError::Config(m.to_string()));
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let bad = |m: &str| Err(FieldError::FeatureConfig(m.to_string()));
         if self.max_steps == 0 || self.batch_rays == 0 || self.occupancy_every == 0 {
             return bad("max_steps, batch_rays and occupancy_every must be positive");
         }
@@ -220,12 +209,10 @@ pub fn save_feature_field(
 }
 
 /// Loads what [`save_feature_field`] wrote: the field, one PCA per level, the state.
-pub fn load_feature_field(
-    path: &Path,
-) -> Result<(FeatureField, Vec<Pca>, TrainState), CheckpointError> {
+pub fn load_feature_field(path: &Path) -> Result<(FeatureField, Vec<Pca>, TrainState), FieldError> {
     let m = Mapped::open(path)?;
     let (st, meta) = m.parse()?;
-    let bad = |msg: String| CheckpointError::Invalid {
+    let bad = |msg: String| FieldError::CheckpointInvalid {
         path: path.to_path_buf(),
         message: msg,
     };
@@ -235,7 +222,7 @@ pub fn load_feature_field(
             meta.get("format")
         )));
     }
-    let get = |k: &str| -> Result<f64, CheckpointError> {
+    let get = |k: &str| -> Result<f64, FieldError> {
         meta.get(k)
             .and_then(|v| v.parse::<f64>().ok())
             .ok_or_else(|| bad(format!("metadata `{k}` missing or malformed")))
@@ -335,11 +322,11 @@ impl<'a> FeatureTrainer<'a> {
         rgb: FrozenRgb<'a>,
         targets: FeatureTargets,
         pcas: Vec<Pca>,
-    ) -> Result<Self, FeatureTrainError> {
+    ) -> Result<Self, FieldError> {
         cfg.validate()?;
         let comps: usize = pcas.iter().map(|p| p.components).sum();
         if pcas.is_empty() || targets.dim != comps {
-            return Err(FeatureTrainError::Config(format!(
+            return Err(FieldError::FeatureConfig(format!(
                 "targets have {} dims but the {} level PCAs keep {comps}",
                 targets.dim,
                 pcas.len()
@@ -357,11 +344,11 @@ impl<'a> FeatureTrainer<'a> {
         rgb: FrozenRgb<'a>,
         targets: FeatureTargets,
         run_dir: &Path,
-    ) -> Result<Self, FeatureTrainError> {
+    ) -> Result<Self, FieldError> {
         cfg.validate()?;
         let (field, pcas, state) = load_feature_field(&run_dir.join("feature.safetensors"))?;
         if targets.dim != field.dim {
-            return Err(FeatureTrainError::Config(format!(
+            return Err(FieldError::FeatureConfig(format!(
                 "targets have {} dims but the saved field {}",
                 targets.dim, field.dim
             )));
@@ -396,7 +383,7 @@ impl<'a> FeatureTrainer<'a> {
         field: FeatureField,
         pcas: Vec<Pca>,
         state: TrainState,
-    ) -> Result<Self, FeatureTrainError> {
+    ) -> Result<Self, FieldError> {
         let threads = rayon::current_num_threads();
         let (b1, b2, eps) = (cfg.adam_beta1, cfg.adam_beta2, cfg.adam_eps);
         let aabb = field.geom.aabb;
@@ -408,7 +395,7 @@ impl<'a> FeatureTrainer<'a> {
             })
             .collect();
         if pool.is_empty() {
-            return Err(FeatureTrainError::NoRays);
+            return Err(FieldError::NoFeatureRays);
         }
         let mut t = Self {
             occ: Occupancy::full(&field.geom),
@@ -547,7 +534,7 @@ impl<'a> FeatureTrainer<'a> {
     }
 
     /// Writes `feature.safetensors` and `feature_optim.safetensors` atomically.
-    pub fn save(&self, run_dir: &Path) -> Result<(), FeatureTrainError> {
+    pub fn save(&self, run_dir: &Path) -> Result<(), FieldError> {
         let p = run_dir.join("feature.safetensors");
         save_feature_field(&p, &self.field, &self.pcas, self.state)?;
         let o = run_dir.join("feature_optim.safetensors");
@@ -569,6 +556,6 @@ impl<'a> FeatureTrainer<'a> {
             ],
             meta,
         )
-        .map_err(FeatureTrainError::from)
+        .map_err(FieldError::from)
     }
 }

@@ -11,6 +11,7 @@
 
 mod adam;
 mod checkpoint;
+mod error;
 mod feature;
 mod feature_run;
 mod feature_train;
@@ -29,22 +30,23 @@ mod testing;
 mod train;
 mod tv;
 
-pub use checkpoint::{CheckpointError, TrainState};
+pub use checkpoint::TrainState;
+pub use error::FieldError;
 pub use feature::{FeatureScene, Opacity};
 pub use feature_run::{
-    open_feature, read_feature_config, FeatureRunConfig, FeatureRunError, LoadedFeature,
-    SurfaceCloud, FEATURE_CONFIG, FEATURE_RUN_FORMAT,
+    open_feature, read_feature_config, FeatureRunConfig, LoadedFeature, SurfaceCloud,
+    FEATURE_CONFIG, FEATURE_RUN_FORMAT,
 };
 pub use feature_train::{
-    load_feature_field, FeatureConfig, FeatureStepStats, FeatureTargets, FeatureTrainError,
-    FeatureTrainer, FrozenRgb, TargetRay,
+    load_feature_field, FeatureConfig, FeatureStepStats, FeatureTargets, FeatureTrainer, FrozenRgb,
+    TargetRay,
 };
 pub use grid::{trilinear_weights, GridGeom, Occupancy};
-pub use pca::{NormTerms, Pca, PcaError, ProjectedQuery};
+pub use pca::{NormTerms, Pca, ProjectedQuery};
 pub use rgb::{softplus, MarchParams, RadianceField};
 pub use run::{
-    open_rgb, read_run_config, render_view, LoadedRgb, RenderedView, RunConfig, RunError,
-    RUN_CONFIG, RUN_FORMAT,
+    open_rgb, read_run_config, render_view, LoadedRgb, RenderedView, RunConfig, RUN_CONFIG,
+    RUN_FORMAT,
 };
-pub use train::{RgbConfig, StepStats, TrainError, TrainImages, Trainer};
+pub use train::{RgbConfig, StepStats, TrainImages, Trainer};
 pub use tv::laplacian_energy;

@@ -10,17 +10,7 @@
 use nalgebra::{DMatrix, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
-#[derive(Debug, thiserror::Error)]
-pub enum PcaError {
-    #[error("PCA needs at least 2 feature vectors, got {0}")]
-    TooFew(usize),
-    #[error("PCA of {dim}-dim features cannot keep {components} components")]
-    Components { dim: usize, components: usize },
-    #[error("feature vector of {got} values where {want} were expected")]
-    Dim { got: usize, want: usize },
-    #[error("non-finite value in the feature vectors")]
-    NonFinite,
-}
+use crate::error::FieldError;
 
 /// A PCA basis: `mean` (`dim`), `basis` row-major `[component][dim]` (orthonormal rows), and
 /// a global `scale`: coordinates are `c = B (x - mean) / scale`, so that they have unit mean
@@ -52,22 +42,22 @@ pub struct ProjectedQuery {
 
 impl Pca {
     /// Fits `components` components to the rows of `samples` (`n x dim`, row-major).
-    pub fn fit(samples: &[f32], dim: usize, components: usize) -> Result<Self, PcaError> {
+    pub fn fit(samples: &[f32], dim: usize, components: usize) -> Result<Self, FieldError> {
         if dim == 0 || components == 0 || components > dim {
-            return Err(PcaError::Components { dim, components });
+            return Err(FieldError::PcaComponents { dim, components });
         }
         if !samples.len().is_multiple_of(dim) {
-            return Err(PcaError::Dim {
+            return Err(FieldError::PcaDim {
                 got: samples.len() % dim,
                 want: dim,
             });
         }
         let n = samples.len() / dim;
         if n < 2 {
-            return Err(PcaError::TooFew(n));
+            return Err(FieldError::PcaTooFew(n));
         }
         if samples.iter().any(|v| !v.is_finite()) {
-            return Err(PcaError::NonFinite);
+            return Err(FieldError::PcaNonFinite);
         }
         let mut mean = vec![0.0f64; dim];
         for row in samples.chunks_exact(dim) {
@@ -163,9 +153,9 @@ impl Pca {
     }
 
     /// Projects a text embedding `t` (`dim` values) into the compressed space.
-    pub fn project_query(&self, t: &[f32]) -> Result<ProjectedQuery, PcaError> {
+    pub fn project_query(&self, t: &[f32]) -> Result<ProjectedQuery, FieldError> {
         if t.len() != self.dim {
-            return Err(PcaError::Dim {
+            return Err(FieldError::PcaDim {
                 got: t.len(),
                 want: self.dim,
             });
@@ -281,11 +271,11 @@ mod tests {
         assert!((c[0] - 1.0).abs() < 1e-5);
         assert!(matches!(
             Pca::fit(&samples, 2, 3),
-            Err(PcaError::Components { .. })
+            Err(FieldError::PcaComponents { .. })
         ));
         assert!(matches!(
             Pca::fit(&[1.0, 2.0], 2, 1),
-            Err(PcaError::TooFew(1))
+            Err(FieldError::PcaTooFew(1))
         ));
         assert!(pca.project_query(&[1.0]).is_err());
     }

@@ -8,7 +8,8 @@ use clipgrasp_core::{Aabb, Camera};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{self, CheckpointError, TrainState};
+use crate::checkpoint::{self, TrainState};
+use crate::error::FieldError;
 use crate::grid::Occupancy;
 use crate::rgb::{MarchParams, RadianceField};
 use crate::train::RgbConfig;
@@ -42,27 +43,15 @@ impl RunConfig {
     }
 }
 
-#[derive(Debug, thiserror::Error)]
-pub enum RunError {
-    #[error("{dir}: not a clipgrasp run folder (no {RUN_CONFIG})")]
-    NotARun { dir: PathBuf },
-    #[error("{path}: {message}")]
-    BadConfig { path: PathBuf, message: String },
-    #[error("{dir}: the run has no trained radiance field yet (no rgb.safetensors)")]
-    NoField { dir: PathBuf },
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
-}
-
 /// Reads `rgb_config.json` of a run folder.
-pub fn read_run_config(dir: &Path) -> Result<RunConfig, RunError> {
+pub fn read_run_config(dir: &Path) -> Result<RunConfig, FieldError> {
     let path = dir.join(RUN_CONFIG);
     if !path.is_file() {
-        return Err(RunError::NotARun {
+        return Err(FieldError::NotARun {
             dir: dir.to_path_buf(),
         });
     }
-    let bad = |message: String| RunError::BadConfig {
+    let bad = |message: String| FieldError::BadConfig {
         path: path.clone(),
         message,
     };
@@ -90,11 +79,11 @@ pub struct LoadedRgb {
 }
 
 /// Opens a run folder for rendering.
-pub fn open_rgb(dir: &Path) -> Result<LoadedRgb, RunError> {
+pub fn open_rgb(dir: &Path) -> Result<LoadedRgb, FieldError> {
     let config = read_run_config(dir)?;
     let path = dir.join("rgb.safetensors");
     if !path.is_file() {
-        return Err(RunError::NoField {
+        return Err(FieldError::NoRgbField {
             dir: dir.to_path_buf(),
         });
     }

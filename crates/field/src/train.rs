@@ -17,7 +17,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::adam::{union_of_marks, Partition, SparseAdam};
-use crate::checkpoint::{self, CheckpointError, TrainState};
+use crate::checkpoint::{self, TrainState};
+use crate::error::FieldError;
 use crate::grid::{GridGeom, Occupancy};
 use crate::rgb::{shift_for_alpha, train_ray, Grads, MarchParams, RadianceField, RayLoss};
 use crate::tv::add_laplacian_grad;
@@ -149,18 +150,6 @@ impl Default for RgbConfig {
     }
 }
 
-#[derive(Debug, thiserror::Error)]
-pub enum TrainError {
-    #[error("invalid config: {0}")]
-    Config(String),
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
-    #[error(transparent)]
-    Write(#[from] clipgrasp_core::WriteError),
-    #[error("no training ray crosses the scene box {min:?}..{max:?}: check the poses and the box")]
-    NoRays { min: [f32; 3], max: [f32; 3] },
-}
-
 impl RgbConfig {
     /// Fine stages a run with this config uses: the longest prefix whose
     /// `fine_min_seconds` the time budget meets (a run without a time budget counts as
@@ -173,8 +162,8 @@ impl RgbConfig {
         n.max(1)
     }
 
-    pub fn validate(&self) -> Result<(), TrainError> {
-        let bad = |m: String| Err(TrainError::Config(m));
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let bad = |m: String| Err(FieldError::RgbConfig(m));
         if self.fine_points.len() != self.fine_at.len() {
             return bad(format!(
                 "fine_points has {} entries but fine_at has {}",
@@ -314,7 +303,7 @@ fn coarse_geom(cfg: &RgbConfig, scene: Aabb) -> GridGeom {
 
 impl Trainer {
     /// A fresh run over `scene_aabb`.
-    pub fn new(cfg: RgbConfig, data: TrainImages, scene_aabb: Aabb) -> Result<Self, TrainError> {
+    pub fn new(cfg: RgbConfig, data: TrainImages, scene_aabb: Aabb) -> Result<Self, FieldError> {
         cfg.validate()?;
         let geom = coarse_geom(&cfg, scene_aabb);
         let ref_len = geom.voxel;
@@ -330,7 +319,7 @@ impl Trainer {
         data: TrainImages,
         scene_aabb: Aabb,
         run_dir: &Path,
-    ) -> Result<Self, TrainError> {
+    ) -> Result<Self, FieldError> {
         cfg.validate()?;
         let (field, state) = checkpoint::load_field(&run_dir.join("rgb.safetensors"))?;
         let mut t = Self::with_field(cfg, data, scene_aabb, field, state)?;
@@ -367,7 +356,7 @@ impl Trainer {
         scene_aabb: Aabb,
         field: RadianceField,
         state: TrainState,
-    ) -> Result<Self, TrainError> {
+    ) -> Result<Self, FieldError> {
         let threads = rayon::current_num_threads();
         let rng = rand::rngs::SmallRng::seed_from_u64(
             cfg.seed ^ state.step.wrapping_mul(0x9E37_79B9_7F4A_7C15),
@@ -429,7 +418,7 @@ impl Trainer {
     }
 
     /// Training pixels whose rays cross the field's box.
-    fn rebuild_pool(&mut self) -> Result<(), TrainError> {
+    fn rebuild_pool(&mut self) -> Result<(), FieldError> {
         let aabb = self.field.geom.aabb;
         let d = &self.data;
         let per_image: Vec<Vec<u32>> = (0..d.cameras.len())
@@ -449,7 +438,7 @@ impl Trainer {
             .collect();
         self.pool = per_image.concat();
         if self.pool.is_empty() {
-            return Err(TrainError::NoRays {
+            return Err(FieldError::NoRays {
                 min: aabb.min.to_array(),
                 max: aabb.max.to_array(),
             });
@@ -458,7 +447,7 @@ impl Trainer {
     }
 
     /// Moves to the stage the progress calls for (shrinking/growing the grid as needed).
-    fn advance_stage(&mut self) -> Result<(), TrainError> {
+    fn advance_stage(&mut self) -> Result<(), FieldError> {
         let p = self.progress();
         let want = if self.state.step < self.cfg.coarse_steps {
             0
@@ -511,7 +500,7 @@ impl Trainer {
     }
 
     /// One optimisation step.
-    pub fn step(&mut self) -> Result<StepStats, TrainError> {
+    pub fn step(&mut self) -> Result<StepStats, FieldError> {
         let start = Instant::now();
         self.advance_stage()?;
         if self.state.step.is_multiple_of(self.cfg.occupancy_every) {
@@ -638,7 +627,7 @@ impl Trainer {
     }
 
     /// Writes `rgb.safetensors` and `rgb_optim.safetensors` into `run_dir` atomically.
-    pub fn save(&self, run_dir: &Path) -> Result<(), TrainError> {
+    pub fn save(&self, run_dir: &Path) -> Result<(), FieldError> {
         let p = run_dir.join("rgb.safetensors");
         checkpoint::save_field(&p, &self.field, self.state)?;
         let o = run_dir.join("rgb_optim.safetensors");
@@ -660,7 +649,7 @@ impl Trainer {
             ],
             meta,
         )
-        .map_err(TrainError::from)
+        .map_err(FieldError::from)
     }
 }
 

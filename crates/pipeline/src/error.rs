@@ -19,17 +19,7 @@ pub enum PipelineError {
     #[error(transparent)]
     ClipTrain(#[from] clipgrasp_cliptrain::TrainError),
     #[error(transparent)]
-    Run(#[from] clipgrasp_field::RunError),
-    #[error(transparent)]
-    RgbTrain(#[from] clipgrasp_field::TrainError),
-    #[error(transparent)]
-    FeatureRun(#[from] clipgrasp_field::FeatureRunError),
-    #[error(transparent)]
-    FeatureTrain(#[from] clipgrasp_field::FeatureTrainError),
-    #[error(transparent)]
-    Checkpoint(#[from] clipgrasp_field::CheckpointError),
-    #[error(transparent)]
-    Pca(#[from] clipgrasp_field::PcaError),
+    Field(#[from] clipgrasp_field::FieldError),
     #[error(transparent)]
     Query(#[from] clipgrasp_query::QueryError),
     #[error(transparent)]

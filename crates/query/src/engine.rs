@@ -10,8 +10,7 @@ use std::time::Instant;
 use clipgrasp_core::Camera;
 use clipgrasp_encoder::Clip;
 use clipgrasp_field::{
-    open_feature, FeatureRunError, FeatureScene, LoadedFeature, Opacity, PcaError, RenderedView,
-    SurfaceCloud,
+    open_feature, FeatureScene, FieldError, LoadedFeature, Opacity, RenderedView, SurfaceCloud,
 };
 use serde::{Deserialize, Serialize};
 
@@ -26,7 +25,7 @@ use crate::support::{fit_support_plane, SupportParams, SupportPlane};
 #[derive(Debug, thiserror::Error)]
 pub enum QueryError {
     #[error(transparent)]
-    Run(#[from] FeatureRunError),
+    Field(#[from] FieldError),
     #[error(transparent)]
     Encoder(#[from] clipgrasp_encoder::EncoderError),
     #[error(transparent)]
@@ -40,8 +39,6 @@ pub enum QueryError {
         got: usize,
         want: usize,
     },
-    #[error(transparent)]
-    Pca(#[from] PcaError),
     #[error("level {level} requested, but the feature field of {run} has {levels} level(s) (0..{levels})")]
     Level {
         level: usize,

@@ -29,7 +29,7 @@
 //! Every text is projected into the scene's PCA space once ([`Pca::project_query`]); scoring a
 //! point costs a few `D`-dim dot products.
 
-use clipgrasp_field::{NormTerms, Pca, PcaError, ProjectedQuery};
+use clipgrasp_field::{FieldError, NormTerms, Pca, ProjectedQuery};
 use serde::{Deserialize, Serialize};
 
 /// LERF's canonical negatives.
@@ -127,7 +127,7 @@ pub fn lerf_relevancy(s_query: f32, s_negatives: impl IntoIterator<Item = f32>) 
 
 impl Scorer {
     /// A scorer of features compressed by `pca` alone (one level).
-    pub fn new(pca: &Pca, q: &QueryEmbeddings, score: Score) -> Result<Self, PcaError> {
+    pub fn new(pca: &Pca, q: &QueryEmbeddings, score: Score) -> Result<Self, FieldError> {
         Self::at_level(pca, q, score, 0..pca.components)
     }
 
@@ -138,9 +138,9 @@ impl Scorer {
         q: &QueryEmbeddings,
         score: Score,
         channels: std::ops::Range<usize>,
-    ) -> Result<Self, PcaError> {
+    ) -> Result<Self, FieldError> {
         if channels.len() != pca.components {
-            return Err(PcaError::Dim {
+            return Err(FieldError::PcaDim {
                 got: channels.len(),
                 want: pca.components,
             });
