@@ -7,24 +7,9 @@
 
 use glam::{Mat3, Mat4, Vec2, Vec3};
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
+use crate::error::CoreError;
 use crate::geometry::Ray;
-
-/// Why a pose matrix was rejected.
-#[derive(Debug, Error, Clone, PartialEq)]
-pub enum PoseError {
-    #[error("pose has a non-finite entry {value} at row {row}, column {col}")]
-    NonFinite { row: usize, col: usize, value: f32 },
-    #[error(
-        "pose rotation is not orthonormal (max |R^T R - I| = {deviation:.2e} > {tolerance:.0e})"
-    )]
-    NotOrthonormal { deviation: f32, tolerance: f32 },
-    #[error("pose rotation is a reflection (det = {det:.4})")]
-    Reflection { det: f32 },
-    #[error("pose last row is {row:?}, expected [0, 0, 0, 1]")]
-    NotAffine { row: [f32; 4] },
-}
 
 /// Tolerance of [`rigid_from_rows`] on `|R^T R - I|`.
 pub const ROTATION_TOLERANCE: f32 = 1e-3;
@@ -32,11 +17,11 @@ pub const ROTATION_TOLERANCE: f32 = 1e-3;
 /// Builds a rigid transform from a row-major 4x4 matrix (`transform_matrix` in JSON), checking
 /// that it is finite, affine, and that its rotation is orthonormal within
 /// [`ROTATION_TOLERANCE`] with determinant +1.
-pub fn rigid_from_rows(rows: &[[f32; 4]; 4]) -> Result<Mat4, PoseError> {
+pub fn rigid_from_rows(rows: &[[f32; 4]; 4]) -> Result<Mat4, CoreError> {
     for (r, row) in rows.iter().enumerate() {
         for (c, &v) in row.iter().enumerate() {
             if !v.is_finite() {
-                return Err(PoseError::NonFinite {
+                return Err(CoreError::PoseNonFinite {
                     row: r,
                     col: c,
                     value: v,
@@ -46,7 +31,7 @@ pub fn rigid_from_rows(rows: &[[f32; 4]; 4]) -> Result<Mat4, PoseError> {
     }
     let last = rows[3];
     if (last[0].abs() + last[1].abs() + last[2].abs() + (last[3] - 1.0).abs()) > 1e-6 {
-        return Err(PoseError::NotAffine { row: last });
+        return Err(CoreError::PoseNotAffine { row: last });
     }
     let m = Mat4::from_cols_array_2d(rows).transpose();
     let r = Mat3::from_mat4(m);
@@ -56,14 +41,14 @@ pub fn rigid_from_rows(rows: &[[f32; 4]; 4]) -> Result<Mat4, PoseError> {
         .iter()
         .fold(0.0f32, |a, v| a.max(v.abs()));
     if dev > ROTATION_TOLERANCE {
-        return Err(PoseError::NotOrthonormal {
+        return Err(CoreError::PoseNotOrthonormal {
             deviation: dev,
             tolerance: ROTATION_TOLERANCE,
         });
     }
     let det = r.determinant();
     if det < 0.0 {
-        return Err(PoseError::Reflection { det });
+        return Err(CoreError::PoseReflection { det });
     }
     Ok(m)
 }
@@ -312,19 +297,19 @@ mod tests {
         bad[0][0] = 1.01;
         assert!(matches!(
             rigid_from_rows(&bad),
-            Err(PoseError::NotOrthonormal { .. })
+            Err(CoreError::PoseNotOrthonormal { .. })
         ));
         let mut nan = id;
         nan[1][2] = f32::NAN;
         assert!(matches!(
             rigid_from_rows(&nan),
-            Err(PoseError::NonFinite { row: 1, col: 2, .. })
+            Err(CoreError::PoseNonFinite { row: 1, col: 2, .. })
         ));
         let mut refl = id;
         refl[0][0] = -1.0;
         assert!(matches!(
             rigid_from_rows(&refl),
-            Err(PoseError::Reflection { .. })
+            Err(CoreError::PoseReflection { .. })
         ));
     }
 }

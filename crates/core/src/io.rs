@@ -7,16 +7,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// A write that did not happen, with the destination it was for. The message reads once
-/// (`cannot write <path>: <cause>`): the cause is part of it, not a separate error source.
-#[derive(Debug, thiserror::Error)]
-#[error("cannot write {}: {cause}", path.display())]
-pub struct WriteError {
-    /// The destination.
-    pub path: PathBuf,
-    /// What failed.
-    pub cause: std::io::Error,
-}
+use crate::error::CoreError;
 
 /// `<path>.tmp`: the temp file beside `path` (same folder, so the rename is atomic).
 pub fn temp_path(path: &Path) -> PathBuf {
@@ -28,7 +19,7 @@ pub fn temp_path(path: &Path) -> PathBuf {
 /// Writes `path` atomically: `write` fills the temp file it is given (by path, for writers
 /// such as safetensors' that open files themselves), which is then synced and renamed over
 /// `path`. On failure the temp file is removed and `path` is untouched.
-pub fn write_atomic_with<F>(path: &Path, write: F) -> Result<(), WriteError>
+pub fn write_atomic_with<F>(path: &Path, write: F) -> Result<(), CoreError>
 where
     F: FnOnce(&Path) -> std::io::Result<()>,
 {
@@ -38,7 +29,7 @@ where
         .and_then(|()| std::fs::rename(&tmp, path));
     done.map_err(|cause| {
         let _ = std::fs::remove_file(&tmp);
-        WriteError {
+        CoreError::Write {
             path: path.to_path_buf(),
             cause,
         }
@@ -46,7 +37,7 @@ where
 }
 
 /// Writes `bytes` to `path` atomically.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CoreError> {
     write_atomic_with(path, |tmp| {
         let mut f = std::fs::File::create(tmp)?;
         f.write_all(bytes)?;
@@ -58,8 +49,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
 pub fn write_json_atomic<T: serde::Serialize + ?Sized>(
     path: &Path,
     value: &T,
-) -> Result<(), WriteError> {
-    let mut text = serde_json::to_vec_pretty(value).map_err(|e| WriteError {
+) -> Result<(), CoreError> {
+    let mut text = serde_json::to_vec_pretty(value).map_err(|e| CoreError::Write {
         path: path.to_path_buf(),
         cause: std::io::Error::other(e),
     })?;
@@ -110,6 +101,6 @@ mod tests {
         let dir = tempfile::tempdir().expect("tempdir");
         let p = dir.path().join("no/such/dir/x.json");
         let e = write_atomic(&p, b"x").expect_err("no folder");
-        assert_eq!(e.path, p);
+        assert!(matches!(e, CoreError::Write { path, .. } if path == p));
     }
 }

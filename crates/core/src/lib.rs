@@ -14,14 +14,16 @@
 //! run, so an output folder can be moved).
 
 mod camera;
+mod error;
 mod geometry;
 mod io;
 pub mod paths;
 pub mod progress;
 
-pub use camera::{rigid_from_rows, Camera, Distortion, PoseError};
+pub use camera::{rigid_from_rows, Camera, Distortion};
+pub use error::CoreError;
 pub use geometry::{Aabb, Ray};
 pub use glam;
-pub use io::{temp_path, write_atomic, write_atomic_with, write_json_atomic, WriteError};
+pub use io::{temp_path, write_atomic, write_atomic_with, write_json_atomic};
 pub use paths::{resolve_model, resolve_path, store_model, store_path};
 pub use progress::{Progress, Silent};

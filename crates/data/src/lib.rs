@@ -48,10 +48,10 @@ pub enum DataError {
         path: PathBuf,
         index: usize,
         file: String,
-        cause: clipgrasp_core::PoseError,
+        cause: clipgrasp_core::CoreError,
     },
     #[error(transparent)]
-    Write(#[from] clipgrasp_core::WriteError),
+    Write(#[from] clipgrasp_core::CoreError),
     #[error("{path}: cannot decode image: {message}")]
     Image { path: PathBuf, message: String },
     #[error("{path}: image is {got_w}x{got_h} but the camera expects {want_w}x{want_h} (give per-frame w/h and intrinsics for images of different sizes)")]

@@ -98,7 +98,7 @@ pub enum EncoderError {
     Candle(#[from] candle_core::Error),
     /// A write that did not happen.
     #[error(transparent)]
-    Write(#[from] clipgrasp_core::WriteError),
+    Write(#[from] clipgrasp_core::CoreError),
 }
 
 /// Result alias of this crate.

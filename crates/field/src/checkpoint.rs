@@ -8,7 +8,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use clipgrasp_core::{write_atomic_with, Aabb, WriteError};
+use clipgrasp_core::{write_atomic_with, Aabb, CoreError};
 use glam::Vec3;
 use safetensors::{tensor::TensorView, Dtype, SafeTensors};
 
@@ -36,7 +36,7 @@ pub fn write_tensors(
     path: &Path,
     tensors: &[(&str, Vec<usize>, &[f32])],
     meta: HashMap<String, String>,
-) -> Result<(), WriteError> {
+) -> Result<(), CoreError> {
     write_atomic_with(path, |tmp| {
         let views: Vec<(String, TensorView<'_>)> = tensors
             .iter()
@@ -54,7 +54,7 @@ pub fn write_tensors(
 }
 
 /// Saves the field and its training state.
-pub fn save_field(path: &Path, f: &RadianceField, state: TrainState) -> Result<(), WriteError> {
+pub fn save_field(path: &Path, f: &RadianceField, state: TrainState) -> Result<(), CoreError> {
     let r = f.geom.res;
     let m = f.geom.aabb.min;
     let meta: HashMap<String, String> = [

@@ -45,7 +45,7 @@ pub enum FieldError {
     NoFeatureRays,
     /// A checkpoint or run file that could not be written.
     #[error(transparent)]
-    Write(#[from] clipgrasp_core::WriteError),
+    Write(#[from] clipgrasp_core::CoreError),
     /// Fewer than two feature vectors to fit a PCA to.
     #[error("PCA needs at least 2 feature vectors, got {0}")]
     PcaTooFew(usize),

@@ -235,7 +235,7 @@ impl SurfaceCloud {
 
     /// Caches the cloud at `path` (safetensors: `points [n, 3]`, `features [n, dim]`,
     /// `counts [n]`, metadata `key` and `points`), atomically.
-    pub fn save(&self, path: &Path, key: &str) -> Result<(), clipgrasp_core::WriteError> {
+    pub fn save(&self, path: &Path, key: &str) -> Result<(), clipgrasp_core::CoreError> {
         let n = self.points.len();
         let pts: Vec<f32> = self.points.iter().flatten().copied().collect();
         let counts: Vec<f32> = self.counts.iter().map(|&v| v as f32).collect();

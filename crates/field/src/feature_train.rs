@@ -163,7 +163,7 @@ pub fn save_feature_field(
     f: &FeatureField,
     pcas: &[Pca],
     state: TrainState,
-) -> Result<(), clipgrasp_core::WriteError> {
+) -> Result<(), clipgrasp_core::CoreError> {
     let r = f.geom.res;
     let m = f.geom.aabb.min;
     let clip_dim = pcas.first().map_or(0, |p| p.dim);

@@ -319,7 +319,7 @@ impl HandEye {
     }
 
     /// Write the file atomically (`clipgrasp_core::write_json_atomic`).
-    pub fn save(&self, path: &Path) -> Result<(), clipgrasp_core::WriteError> {
+    pub fn save(&self, path: &Path) -> Result<(), clipgrasp_core::CoreError> {
         clipgrasp_core::write_json_atomic(path, &self.to_json())
     }
 }

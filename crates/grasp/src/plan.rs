@@ -261,7 +261,7 @@ impl PickPlanFile {
     }
 
     /// Writes it atomically (pretty JSON).
-    pub fn write(&self, path: &Path) -> Result<(), clipgrasp_core::WriteError> {
+    pub fn write(&self, path: &Path) -> Result<(), clipgrasp_core::CoreError> {
         clipgrasp_core::write_json_atomic(path, self)
     }
 

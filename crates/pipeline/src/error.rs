@@ -35,7 +35,7 @@ pub enum PipelineError {
     #[error(transparent)]
     GroundTruth(#[from] clipgrasp_grasp::GtError),
     #[error(transparent)]
-    Write(#[from] clipgrasp_core::WriteError),
+    Write(#[from] clipgrasp_core::CoreError),
     /// A file or folder that could not be read.
     #[error("cannot read {}: {cause}", path.display())]
     Read {

@@ -52,7 +52,7 @@ impl JsonLog {
             .create(true)
             .append(true)
             .open(&path)
-            .map_err(|cause| clipgrasp_core::WriteError {
+            .map_err(|cause| clipgrasp_core::CoreError::Write {
                 path: path.clone(),
                 cause,
             })?;
@@ -67,7 +67,7 @@ impl JsonLog {
                 text.push(b'\n');
                 self.file.write_all(&text)
             });
-        written.map_err(|cause| clipgrasp_core::WriteError {
+        written.map_err(|cause| clipgrasp_core::CoreError::Write {
             path: self.path.clone(),
             cause,
         })?;

@@ -32,7 +32,7 @@ pub fn ply_bytes(points: &[[f32; 4]]) -> Vec<u8> {
 }
 
 /// Writes a PLY file atomically.
-pub fn write_ply(path: &Path, points: &[[f32; 4]]) -> Result<(), clipgrasp_core::WriteError> {
+pub fn write_ply(path: &Path, points: &[[f32; 4]]) -> Result<(), clipgrasp_core::CoreError> {
     clipgrasp_core::write_atomic(path, &ply_bytes(points))
 }
 

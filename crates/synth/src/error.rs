@@ -37,7 +37,7 @@ pub enum SynthError {
     #[error("{path}: {reason}")]
     BadFile { path: PathBuf, reason: String },
     #[error(transparent)]
-    Write(#[from] clipgrasp_core::WriteError),
+    Write(#[from] clipgrasp_core::CoreError),
     /// An object or part that the scene does not have.
     #[error("{0}")]
     NoTarget(String),
