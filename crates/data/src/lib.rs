@@ -19,12 +19,12 @@ mod image_io;
 mod transforms;
 
 pub use colmap::{
-    import_colmap, nerfstudio_transforms, optical_axes_focus, CentreSource, ColmapCamera,
-    ColmapImage, ColmapImport, ColmapImportConfig, ColmapModel, ColmapPoint, ImportedFrame,
-    Intrinsics, ModelFormat, SimilarityParts, SUPPORTED_MODELS,
+    import_colmap, optical_axes_focus, CentreSource, ColmapCamera, ColmapImage, ColmapImport,
+    ColmapImportConfig, ColmapModel, ColmapPoint, ImportedFrame, Intrinsics, ModelFormat,
+    SimilarityParts, SUPPORTED_MODELS,
 };
 pub use image_io::{load_rgb, load_rgba, quantize8, RgbImage, RgbaImage};
-pub use transforms::{load_transforms, Dataset, Frame};
+pub use transforms::{load_transforms, nerfstudio_transforms, Dataset, Frame};
 
 use std::path::PathBuf;
 

@@ -1,4 +1,5 @@
-//! `transforms*.json` parsing (Blender and nerfstudio formats) into posed cameras.
+//! `transforms*.json` parsing (Blender and nerfstudio formats) into posed cameras, and the
+//! writer of the nerfstudio form ([`nerfstudio_transforms`]).
 
 use std::path::{Path, PathBuf};
 
@@ -297,4 +298,81 @@ impl Dataset {
             }
         }
     }
+}
+
+/// A nerfstudio `transforms.json` of the given frames (`file_path`, camera): shared intrinsics
+/// at the top level when every frame has the same, else per frame; OpenCV distortion when any
+/// frame has it; `scene_aabb` when given. [`crate::load_transforms`] reads it back.
+pub fn nerfstudio_transforms(
+    frames: &[(String, &Camera)],
+    scene_aabb: Option<&Aabb>,
+) -> serde_json::Value {
+    use serde_json::{json, Map, Value};
+    let intr = |c: &Camera| {
+        let d = c.distortion.unwrap_or_default();
+        [
+            c.width as f64,
+            c.height as f64,
+            c.fx as f64,
+            c.fy as f64,
+            c.cx as f64,
+            c.cy as f64,
+            d.k1 as f64,
+            d.k2 as f64,
+            d.p1 as f64,
+            d.p2 as f64,
+        ]
+    };
+    let put = |m: &mut Map<String, Value>, c: &Camera| {
+        let v = intr(c);
+        for (k, key) in ["w", "h", "fl_x", "fl_y", "cx", "cy", "k1", "k2", "p1", "p2"]
+            .iter()
+            .enumerate()
+        {
+            let val = if k < 2 {
+                json!(v[k] as u64)
+            } else {
+                json!(v[k])
+            };
+            m.insert(key.to_string(), val);
+        }
+    };
+    let shared = frames
+        .first()
+        .map(|f| intr(f.1))
+        .filter(|first| frames.iter().all(|f| intr(f.1) == *first));
+    let any_distortion = frames.iter().any(|f| f.1.distortion.is_some());
+    let mut top = Map::new();
+    top.insert(
+        "camera_model".into(),
+        json!(if any_distortion { "OPENCV" } else { "PINHOLE" }),
+    );
+    if shared.is_some() {
+        if let Some(f) = frames.first() {
+            put(&mut top, f.1);
+        }
+    }
+    if let Some(b) = scene_aabb {
+        top.insert(
+            "scene_aabb".into(),
+            json!([b.min.to_array(), b.max.to_array()]),
+        );
+    }
+    let list: Vec<Value> = frames
+        .iter()
+        .map(|(file_path, c)| {
+            let mut m = Map::new();
+            m.insert("file_path".into(), json!(file_path));
+            let rows: Vec<[f32; 4]> = (0..4)
+                .map(|r| c.world_from_camera.row(r).to_array())
+                .collect();
+            m.insert("transform_matrix".into(), json!(rows));
+            if shared.is_none() {
+                put(&mut m, c);
+            }
+            Value::Object(m)
+        })
+        .collect();
+    top.insert("frames".into(), Value::Array(list));
+    Value::Object(top)
 }
