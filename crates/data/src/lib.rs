@@ -52,6 +52,37 @@ pub enum DataError {
     },
     #[error(transparent)]
     Write(#[from] clipgrasp_core::CoreError),
+    /// A COLMAP camera with the wrong number of parameters for its model.
+    #[error("camera {id} ({model}) has {got} parameters, expected {}", want.map_or("a known model".to_string(), |n| n.to_string()))]
+    CameraParamCount {
+        id: u32,
+        model: String,
+        got: usize,
+        /// `None`: not a COLMAP camera model.
+        want: Option<usize>,
+    },
+    /// A COLMAP camera model clipgrasp does not render ([`SUPPORTED_MODELS`]).
+    #[error("camera {id} uses the {model} model, which clipgrasp does not render (supported: {}); undistort the images first with `colmap image_undistorter`, which writes a PINHOLE model", SUPPORTED_MODELS.join(", "))]
+    CameraModel { id: u32, model: String },
+    /// A COLMAP camera whose focal length is not positive.
+    #[error("camera {id}: focal length {fx}, {fy} is not positive")]
+    CameraFocal { id: u32, fx: f64, fy: f64 },
+    /// A COLMAP camera with a NaN or infinite parameter.
+    #[error("camera {id}: parameters {params:?} are not finite")]
+    CameraNotFinite { id: u32, params: Vec<f64> },
+    /// A COLMAP camera with an empty or implausibly large image size.
+    #[error("camera {id}: image size {width}x{height} is not usable")]
+    CameraSize { id: u32, width: u64, height: u64 },
+    /// A COLMAP image whose pose is not a rotation and a translation.
+    #[error(
+        "image {id} ({name}): pose qvec {qvec:?} tvec {tvec:?} is not a rotation and a translation"
+    )]
+    ImagePose {
+        id: u32,
+        name: String,
+        qvec: [f64; 4],
+        tvec: [f64; 3],
+    },
     #[error("{path}: cannot decode image: {message}")]
     Image { path: PathBuf, message: String },
     #[error("{path}: image is {got_w}x{got_h} but the camera expects {want_w}x{want_h} (give per-frame w/h and intrinsics for images of different sizes)")]

@@ -199,8 +199,10 @@ pub fn import_colmap(
                     im.name, im.camera_id
                 ))
             })?;
-        let intr = cam.intrinsics().map_err(&cfg_err)?;
-        let (rot, centre) = im.world_from_camera_gl().map_err(&cfg_err)?;
+        let intr = cam.intrinsics().map_err(|e| cfg_err(e.to_string()))?;
+        let (rot, centre) = im
+            .world_from_camera_gl()
+            .map_err(|e| cfg_err(e.to_string()))?;
         let path = images.join(&im.name);
         if !path.is_file() {
             missing.push(path);
@@ -298,12 +300,12 @@ pub fn import_colmap(
         let upright: Vec<DVec3> = points.iter().map(|&p| up_m * (p - centre)).collect();
         let cams: Vec<DVec3> = posed.iter().map(|p| up_m * (p.centre - centre)).collect();
         match canonical_yaw(&upright, &cams) {
-            Ok((yaw, note)) => (
+            (Some(yaw), note) => (
                 DQuat::from_rotation_z(yaw) * rot,
                 Some(yaw.to_degrees()),
                 note,
             ),
-            Err(note) => (rot, None, note),
+            (None, note) => (rot, None, note),
         }
     };
     let rot_m = DMat3::from_quat(rot);

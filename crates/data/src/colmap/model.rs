@@ -6,6 +6,8 @@ use clipgrasp_core::{Camera, Distortion};
 use glam::{DMat3, DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 
+use crate::{DataError, Result};
+
 /// Camera models whose images clipgrasp can train on directly.
 pub const SUPPORTED_MODELS: &[&str] = &[
     "SIMPLE_PINHOLE",
@@ -62,17 +64,16 @@ pub struct Intrinsics {
 
 impl ColmapCamera {
     /// The pinhole + OpenCV-distortion intrinsics, or why this camera cannot be used.
-    pub fn intrinsics(&self) -> std::result::Result<Intrinsics, String> {
+    pub fn intrinsics(&self) -> Result<Intrinsics> {
         let p = &self.params;
         let want = model_by_name(&self.model).map(|m| m.2);
         if want != Some(p.len()) {
-            return Err(format!(
-                "camera {} ({}) has {} parameters, expected {}",
-                self.id,
-                self.model,
-                p.len(),
-                want.map_or("a known model".to_string(), |n| n.to_string())
-            ));
+            return Err(DataError::CameraParamCount {
+                id: self.id,
+                model: self.model.clone(),
+                got: p.len(),
+                want,
+            });
         }
         let zero = Distortion::default();
         let (fx, fy, cx, cy, distortion) = match self.model.as_str() {
@@ -112,32 +113,31 @@ impl ColmapCamera {
                 },
             ),
             other => {
-                return Err(format!(
-                    "camera {} uses the {other} model, which clipgrasp does not render \
-                     (supported: {}); undistort the images first with `colmap \
-                     image_undistorter`, which writes a PINHOLE model",
-                    self.id,
-                    SUPPORTED_MODELS.join(", ")
-                ))
+                return Err(DataError::CameraModel {
+                    id: self.id,
+                    model: other.to_string(),
+                })
             }
         };
         if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0) {
-            return Err(format!(
-                "camera {}: focal length {fx}, {fy} is not positive",
-                self.id
-            ));
+            return Err(DataError::CameraFocal {
+                id: self.id,
+                fx,
+                fy,
+            });
         }
         if !(cx.is_finite() && cy.is_finite()) || p.iter().any(|v| !v.is_finite()) {
-            return Err(format!(
-                "camera {}: parameters {p:?} are not finite",
-                self.id
-            ));
+            return Err(DataError::CameraNotFinite {
+                id: self.id,
+                params: p.clone(),
+            });
         }
         if self.width == 0 || self.height == 0 || self.width > 1 << 16 || self.height > 1 << 16 {
-            return Err(format!(
-                "camera {}: image size {}x{} is not usable",
-                self.id, self.width, self.height
-            ));
+            return Err(DataError::CameraSize {
+                id: self.id,
+                width: self.width,
+                height: self.height,
+            });
         }
         Ok(Intrinsics {
             fx,
@@ -164,14 +164,16 @@ pub struct ColmapImage {
 
 impl ColmapImage {
     /// `world_from_camera` in the OpenGL camera convention: rotation and camera centre.
-    pub fn world_from_camera_gl(&self) -> std::result::Result<(DMat3, DVec3), String> {
+    pub fn world_from_camera_gl(&self) -> Result<(DMat3, DVec3)> {
         let [w, x, y, z] = self.qvec;
         let n = (w * w + x * x + y * y + z * z).sqrt();
         if !n.is_finite() || n < 1e-6 || self.tvec.iter().any(|v| !v.is_finite()) {
-            return Err(format!(
-                "image {} ({}): pose qvec {:?} tvec {:?} is not a rotation and a translation",
-                self.id, self.name, self.qvec, self.tvec
-            ));
+            return Err(DataError::ImagePose {
+                id: self.id,
+                name: self.name.clone(),
+                qvec: self.qvec,
+                tvec: self.tvec,
+            });
         }
         let camera_from_world = DMat3::from_quat(DQuat::from_xyzw(x / n, y / n, z / n, w / n));
         let world_from_camera_cv = camera_from_world.transpose();
@@ -326,18 +328,21 @@ mod tests {
         );
         let e = cam("FULL_OPENCV", vec![1.0; 12])
             .intrinsics()
-            .expect_err("should fail");
+            .expect_err("should fail")
+            .to_string();
         assert!(
             e.contains("FULL_OPENCV") && e.contains("image_undistorter"),
             "{e}"
         );
         let e = cam("PINHOLE", vec![50.0, 32.0, 24.0])
             .intrinsics()
-            .expect_err("should fail");
+            .expect_err("should fail")
+            .to_string();
         assert!(e.contains("3 parameters, expected 4"), "{e}");
         let e = cam("PINHOLE", vec![-50.0, 50.0, 32.0, 24.0])
             .intrinsics()
-            .expect_err("should fail");
+            .expect_err("should fail")
+            .to_string();
         assert!(e.contains("not positive"), "{e}");
     }
 }

@@ -38,22 +38,22 @@ fn yaw_points(pts: &[DVec3]) -> Vec<DVec3> {
 
 /// The turn about +Z (radians) that puts the major principal axis of the horizontal (x, y)
 /// spread of `points` (already turned up -> +Z, relative to the scene centre; trimmed by
-/// `yaw_points`) along +X, with a note saying how it was chosen; `Err(note)` when there are
-/// fewer than [`YAW_MIN_POINTS`] points or the two horizontal eigenvalues are within
-/// [`YAW_MAX_EIGEN_RATIO`] of each other. The axis's sign: the points' third moment along +X
+/// `yaw_points`) along +X, with a note saying how it was chosen; `None` (the note says why)
+/// when there are fewer than [`YAW_MIN_POINTS`] points or the two horizontal eigenvalues are
+/// within [`YAW_MAX_EIGEN_RATIO`] of each other. The axis's sign: the points' third moment along +X
 /// is positive (the longer tail towards +X); when the set is nearly symmetric (|skewness| <
 /// 0.05), the mean camera centre (`cameras`, same frame) lies towards +X; when that is at the
 /// centre too, the axis as computed.
-pub(super) fn canonical_yaw(
-    points: &[DVec3],
-    cameras: &[DVec3],
-) -> std::result::Result<(f64, String), String> {
+pub(super) fn canonical_yaw(points: &[DVec3], cameras: &[DVec3]) -> (Option<f64>, String) {
     let pts = yaw_points(points);
     if pts.len() < YAW_MIN_POINTS {
-        return Err(format!(
+        return (
+            None,
+            format!(
             "{} 3D points after trimming ({YAW_MIN_POINTS} needed): the turn about +Z left as the up alignment gives it",
             pts.len()
-        ));
+            ),
+        );
     }
     let n = pts.len() as f64;
     let (mx, my) = (
@@ -73,10 +73,13 @@ pub(super) fn canonical_yaw(
     let (major, minor) = (half_tr + disc, half_tr - disc);
     let ratio = if major > 0.0 { minor / major } else { 1.0 };
     if !(major > 0.0 && ratio < YAW_MAX_EIGEN_RATIO) {
-        return Err(format!(
+        return (
+            None,
+            format!(
             "{} 3D points spread about evenly horizontally (minor / major eigenvalue {ratio:.3} >= {YAW_MAX_EIGEN_RATIO}): the turn about +Z left as the up alignment gives it",
             pts.len()
-        ));
+            ),
+        );
     }
     let mut theta = 0.5 * (2.0 * cxy).atan2(cxx - cyy);
     let axis = DVec3::new(theta.cos(), theta.sin(), 0.0);
@@ -115,14 +118,14 @@ pub(super) fn canonical_yaw(
     } else if yaw > std::f64::consts::PI {
         yaw -= std::f64::consts::TAU;
     }
-    Ok((
-        yaw,
+    (
+        Some(yaw),
         format!(
             "major horizontal axis of {} 3D points along +X (minor / major eigenvalue {ratio:.3}; sign from the {by}); turned {:.2} degrees about +Z",
             pts.len(),
             yaw.to_degrees()
         ),
-    ))
+    )
 }
 
 /// The point nearest to every optical axis (`(centre, unit direction)` per camera) by least
