@@ -14,7 +14,8 @@
 //! is also the only crop in which a small part (a banana's stem, a chair's legs) is the
 //! dominant thing.
 
-use clipgrasp_encoder::preprocess::{normalize_to_slice, resize_bicubic_pil, CLIP_MEAN, CLIP_STD};
+use clipgrasp_encoder::preprocess::{normalize_to_slice, CLIP_MEAN, CLIP_STD};
+use clipgrasp_encoder::resample::{resize, Filter};
 use clipgrasp_encoder::{crop_clamped, region_crop, Region, RegionParams};
 use clipgrasp_synth::{
     cameras, describe_ids, describe_window, generate, render_view, Description, SceneGt,
@@ -475,7 +476,7 @@ impl ScenePool {
                 let r = if c.width() as usize == input && c.height() as usize == input {
                     c
                 } else {
-                    resize_bicubic_pil(&c, input, input)
+                    resize(&c, input, input, Filter::Bicubic)
                 };
                 normalize_to_slice(&r, 0, 0, input, input, mean, std, dst);
             }
@@ -496,7 +497,7 @@ pub fn prepare_crop(
     let r = if win.side as usize == input {
         crop
     } else {
-        resize_bicubic_pil(&crop, input, input)
+        resize(&crop, input, input, Filter::Bicubic)
     };
     normalize_to_slice(&r, 0, 0, input, input, mean, std, dst);
 }

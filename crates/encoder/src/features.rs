@@ -31,8 +31,9 @@ use serde::{Deserialize, Serialize};
 use crate::error::{EncoderError, Result};
 use crate::load::Clip;
 use crate::model::l2_normalize;
-use crate::preprocess::{normalize_into, normalize_to_slice, resize_bicubic_pil};
+use crate::preprocess::{normalize_into, normalize_to_slice};
 use crate::regions::{paint_level, region_crop, RegionLevel, UNCOVERED};
+use crate::resample::{resize, Filter};
 
 fn d_window() -> usize {
     40
@@ -356,7 +357,7 @@ impl Clip {
                     let r = if c.width() as usize == input && c.height() as usize == input {
                         c
                     } else {
-                        resize_bicubic_pil(&c, input, input)
+                        resize(&c, input, input, Filter::Bicubic)
                     };
                     normalize_to_slice(&r, 0, 0, input, input, &mean, &std, dst);
                 });
@@ -471,7 +472,7 @@ impl Clip {
         let r = if (tw, th) == (iw, ih) {
             img.clone()
         } else {
-            resize_bicubic_pil(img, tw, th)
+            resize(img, tw, th, Filter::Bicubic)
         };
         let mut v = Vec::with_capacity(3 * tw * th);
         normalize_into(

@@ -7,6 +7,8 @@
 //! - `tokenizer`: OpenAI CLIP BPE ([`ClipTokenizer`]).
 //! - [`preprocess`] (public): `CLIPImageProcessor` resizing / cropping / normalisation,
 //!   Pillow-exact, also used by the CLIP trainer.
+//! - [`resample`] (public): the one image resampler, Pillow's `Image.resize` bit for bit
+//!   (bicubic for CLIP, bilinear for SAM).
 //! - `model`: the two towers and the MaskCLIP value path ([`ClipModel`]).
 //! - `fused`: the block stack on flat buffers for inference (bias and residual fused into the
 //!   matmuls, strided attention per head, buffers reused across layers).
@@ -30,6 +32,7 @@ mod load;
 mod model;
 pub mod preprocess;
 mod regions;
+pub mod resample;
 mod sam;
 mod tokenizer;
 mod vocab;

@@ -1,9 +1,7 @@
 //! CLIP image preprocessing, as transformers' `CLIPImageProcessor` (models/clip/
 //! image_processing_clip.py): RGB, resize the shortest side to `shortest_edge` with PIL's
-//! bicubic filter (Pillow's `ImagingResample`: separable convolution, support scaled with the
-//! downscale factor, a = -0.5, 8-bit fixed-point coefficients, horizontal pass then vertical,
-//! each rounded to u8), centre crop (`top = (h - crop) // 2`), scale by 1/255, normalise with
-//! the CLIP mean and std.
+//! bicubic filter ([`crate::resample`], [`Filter::Bicubic`]), centre crop
+//! (`top = (h - crop) // 2`), scale by 1/255, normalise with the CLIP mean and std.
 
 use std::path::Path;
 
@@ -11,6 +9,7 @@ use image::RgbImage;
 use serde::Deserialize;
 
 use crate::error::{io_err, EncoderError, Result};
+use crate::resample::{resize, Filter};
 
 /// CLIP's (OpenAI) normalisation mean.
 pub const CLIP_MEAN: [f32; 3] = [0.481_454_66, 0.457_827_5, 0.408_210_73];
@@ -110,7 +109,7 @@ impl Preprocess {
         let src = if (nw, nh) == (w, h) {
             img
         } else {
-            resized = resize_bicubic_pil(img, nw, nh);
+            resized = resize(img, nw, nh, Filter::Bicubic);
             &resized
         };
         let top = (nh - self.crop) / 2;
@@ -173,125 +172,10 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage> {
     Ok(img.to_rgb8())
 }
 
-const PRECISION_BITS: u32 = 32 - 8 - 2;
-
-fn bicubic_filter(x: f64) -> f64 {
-    let a = -0.5;
-    let x = x.abs();
-    if x < 1.0 {
-        ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0
-    } else if x < 2.0 {
-        (((x - 5.0) * x + 8.0) * x - 4.0) * a
-    } else {
-        0.0
-    }
-}
-
-/// Pillow's `precompute_coeffs` + `normalize_coeffs_8bpc`: per output index, the first input
-/// index and integer weights.
-fn coeffs(in_size: usize, out_size: usize) -> (Vec<(usize, usize)>, Vec<i32>, usize) {
-    let scale = in_size as f64 / out_size as f64;
-    let filterscale = scale.max(1.0);
-    let support = 2.0 * filterscale;
-    let ksize = support.ceil() as usize * 2 + 1;
-    let mut bounds = Vec::with_capacity(out_size);
-    let mut k = vec![0i32; out_size * ksize];
-    let mut kf = vec![0f64; ksize];
-    for xx in 0..out_size {
-        let center = (xx as f64 + 0.5) * scale;
-        let ss = 1.0 / filterscale;
-        let xmin = ((center - support + 0.5) as i64).max(0) as usize; // C truncation
-        let xmax = ((center + support + 0.5) as i64).min(in_size as i64) as usize - xmin;
-        let mut ww = 0.0;
-        for x in 0..xmax {
-            let w = bicubic_filter((x as f64 + xmin as f64 - center + 0.5) * ss);
-            kf[x] = w;
-            ww += w;
-        }
-        for x in 0..xmax {
-            let v = if ww != 0.0 { kf[x] / ww } else { kf[x] };
-            let s = v * (1u32 << PRECISION_BITS) as f64;
-            k[xx * ksize + x] = if v < 0.0 {
-                (-0.5 + s) as i32
-            } else {
-                (0.5 + s) as i32
-            };
-        }
-        bounds.push((xmin, xmax));
-    }
-    (bounds, k, ksize)
-}
-
-#[inline]
-fn clip8(v: i32) -> u8 {
-    (v >> PRECISION_BITS).clamp(0, 255) as u8
-}
-
-/// Resize an RGB image exactly as Pillow's `Image.resize(size, Image.BICUBIC)` does.
-pub fn resize_bicubic_pil(img: &RgbImage, out_w: usize, out_h: usize) -> RgbImage {
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    let src = img.as_raw();
-    // horizontal pass
-    let tmp: Vec<u8> = if out_w == w {
-        src.clone()
-    } else {
-        let (b, k, ks) = coeffs(w, out_w);
-        let mut t = vec![0u8; out_w * h * 3];
-        for y in 0..h {
-            for xx in 0..out_w {
-                let (xmin, xmax) = b[xx];
-                let kk = &k[xx * ks..xx * ks + xmax];
-                for c in 0..3 {
-                    let mut ss: i32 = 1 << (PRECISION_BITS - 1);
-                    for (x, &kv) in kk.iter().enumerate() {
-                        ss += src[(y * w + xmin + x) * 3 + c] as i32 * kv;
-                    }
-                    t[(y * out_w + xx) * 3 + c] = clip8(ss);
-                }
-            }
-        }
-        t
-    };
-    // vertical pass
-    let out: Vec<u8> = if out_h == h {
-        tmp
-    } else {
-        let (b, k, ks) = coeffs(h, out_h);
-        let mut o = vec![0u8; out_w * out_h * 3];
-        for yy in 0..out_h {
-            let (ymin, ymax) = b[yy];
-            let kk = &k[yy * ks..yy * ks + ymax];
-            for x in 0..out_w {
-                for c in 0..3 {
-                    let mut ss: i32 = 1 << (PRECISION_BITS - 1);
-                    for (y, &kv) in kk.iter().enumerate() {
-                        ss += tmp[((ymin + y) * out_w + x) * 3 + c] as i32 * kv;
-                    }
-                    o[(yy * out_w + x) * 3 + c] = clip8(ss);
-                }
-            }
-        }
-        o
-    };
-    RgbImage::from_raw(out_w as u32, out_h as u32, out).unwrap_or_default()
-}
-
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn identity_and_constant() {
-        let img = RgbImage::from_fn(7, 5, |x, y| image::Rgb([(x * 30) as u8, (y * 40) as u8, 9]));
-        let same = resize_bicubic_pil(&img, 7, 5);
-        assert_eq!(same.as_raw(), img.as_raw());
-        let flat = RgbImage::from_pixel(13, 9, image::Rgb([200, 17, 90]));
-        for (w, h) in [(5, 4), (40, 31)] {
-            let r = resize_bicubic_pil(&flat, w, h);
-            assert!(r.pixels().all(|p| p.0 == [200, 17, 90]));
-        }
-    }
 
     #[test]
     fn crop_geometry() {

@@ -52,6 +52,7 @@ use serde::{Deserialize, Serialize};
 use crate::cache::sha256_hex;
 use crate::error::{io_err, EncoderError, Result};
 use crate::regions::{LevelInfo, Region, RegionLevel, RegionProposer};
+use crate::resample::{resize, Filter};
 
 /// SAM's input side (the longest image side is resized to it, the rest padded).
 const IMAGE_SIZE: usize = 1024;
@@ -660,7 +661,7 @@ impl SamProposer {
         let resized = if (rh, rw) == (img.height() as usize, img.width() as usize) {
             img.clone()
         } else {
-            resize_bilinear_pil(img, rw, rh)
+            resize(img, rw, rh, Filter::Bilinear)
         };
         let pixels =
             Tensor::from_vec(resized.into_raw(), (rh, rw, 3), &Device::Cpu)?.permute((2, 0, 1))?;
@@ -885,92 +886,6 @@ impl Geometry {
     }
 }
 
-/// Pillow's bilinear `Image.resize` (triangle filter, support scaled with the downscale factor,
-/// 8-bit fixed-point coefficients, horizontal pass then vertical), as torchvision's `resize`
-/// on a PIL image does for SAM's `ResizeLongestSide`.
-fn resize_bilinear_pil(img: &RgbImage, out_w: usize, out_h: usize) -> RgbImage {
-    const PREC: u32 = 22;
-    fn coeffs(in_size: usize, out_size: usize) -> (Vec<(usize, usize)>, Vec<i32>, usize) {
-        let scale = in_size as f64 / out_size as f64;
-        let filterscale = scale.max(1.0);
-        let support = filterscale;
-        let ksize = support.ceil() as usize * 2 + 1;
-        let mut bounds = Vec::with_capacity(out_size);
-        let mut k = vec![0i32; out_size * ksize];
-        let mut kf = vec![0f64; ksize];
-        for xx in 0..out_size {
-            let center = (xx as f64 + 0.5) * scale;
-            let ss = 1.0 / filterscale;
-            let xmin = ((center - support + 0.5) as i64).max(0) as usize;
-            let xmax = (((center + support + 0.5) as i64).min(in_size as i64) as usize)
-                .saturating_sub(xmin)
-                .min(ksize);
-            let mut ww = 0.0;
-            for x in 0..xmax {
-                let t = ((x as f64 + xmin as f64 - center + 0.5) * ss).abs();
-                let v = if t < 1.0 { 1.0 - t } else { 0.0 };
-                kf[x] = v;
-                ww += v;
-            }
-            for x in 0..xmax {
-                let v = if ww != 0.0 { kf[x] / ww } else { kf[x] };
-                let s = v * (1u32 << PREC) as f64;
-                k[xx * ksize + x] = if v < 0.0 {
-                    (-0.5 + s) as i32
-                } else {
-                    (0.5 + s) as i32
-                };
-            }
-            bounds.push((xmin, xmax));
-        }
-        (bounds, k, ksize)
-    }
-    let clip8 = |v: i32| (v >> PREC).clamp(0, 255) as u8;
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    let src = img.as_raw();
-    let tmp: Vec<u8> = if out_w == w {
-        src.clone()
-    } else {
-        let (b, k, ks) = coeffs(w, out_w);
-        let mut t = vec![0u8; out_w * h * 3];
-        for y in 0..h {
-            for xx in 0..out_w {
-                let (xmin, xn) = b[xx];
-                let kk = &k[xx * ks..xx * ks + xn];
-                for c in 0..3 {
-                    let mut ss: i32 = 1 << (PREC - 1);
-                    for (x, &kv) in kk.iter().enumerate() {
-                        ss += src[(y * w + xmin + x) * 3 + c] as i32 * kv;
-                    }
-                    t[(y * out_w + xx) * 3 + c] = clip8(ss);
-                }
-            }
-        }
-        t
-    };
-    let out: Vec<u8> = if out_h == h {
-        tmp
-    } else {
-        let (b, k, ks) = coeffs(h, out_h);
-        let mut o = vec![0u8; out_w * out_h * 3];
-        for yy in 0..out_h {
-            let (ymin, yn) = b[yy];
-            let kk = &k[yy * ks..yy * ks + yn];
-            for x in 0..out_w {
-                for c in 0..3 {
-                    let mut ss: i32 = 1 << (PREC - 1);
-                    for (y, &kv) in kk.iter().enumerate() {
-                        ss += tmp[((ymin + y) * out_w + x) * 3 + c] as i32 * kv;
-                    }
-                    o[(yy * out_w + x) * 3 + c] = clip8(ss);
-                }
-            }
-        }
-        o
-    };
-    RgbImage::from_raw(out_w as u32, out_h as u32, out).unwrap_or_default()
-}
-
 impl RegionProposer for SamProposer {
     fn id(&self) -> String {
         let mut settings = serde_json::to_value(&self.params).unwrap_or_default();
@@ -1121,16 +1036,6 @@ mod tests {
             g,
             vec![[25.0, 12.5], [75.0, 12.5], [25.0, 37.5], [75.0, 37.5]]
         );
-    }
-
-    #[test]
-    fn pil_bilinear_keeps_constants() {
-        let flat = RgbImage::from_pixel(13, 9, image::Rgb([200, 17, 90]));
-        for (w, h) in [(5, 4), (40, 31), (13, 9)] {
-            let r = resize_bilinear_pil(&flat, w, h);
-            assert_eq!((r.width(), r.height()), (w as u32, h as u32));
-            assert!(r.pixels().all(|p| p.0 == [200, 17, 90]));
-        }
     }
 
     #[test]
