@@ -171,8 +171,8 @@ pub struct TrainClipConfig {
     /// stem, a handle) that covers at least this share of the window is labelled with that
     /// part (`data::centre_part`), and kept even when the part covers less than
     /// `min_fraction`. The encoder paints a window's embedding at its centre, so this
-    /// teaches the feature there to be the part's. 0 (the default, and the models before
-    /// 2026-12-18): the dominant thing only (`describe_window`).
+    /// teaches the feature there to be the part's. 0 (the default, and what models trained
+    /// before this setting existed did): the dominant thing only (`describe_window`).
     #[serde(default)]
     pub part_centre_fraction: f32,
     /// Share of samples that are region crops (a ground-truth object, part or table mask cut
