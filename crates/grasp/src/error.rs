@@ -1,6 +1,6 @@
 //! The grasp crate's one error type ([`GraspError`]): each variant carries the file, key,
 //! shape or value at fault, so that its message reads as one line. The ground-truth checks
-//! of `eval` keep their own (`GtError`).
+//! of `clipgrasp-eval` keep their own (`EvalError`).
 
 use std::path::PathBuf;
 

@@ -19,17 +19,7 @@ pub enum PipelineError {
     #[error(transparent)]
     ClipTrain(#[from] clipgrasp_cliptrain::TrainError),
     #[error(transparent)]
-    Run(#[from] clipgrasp_field::RunError),
-    #[error(transparent)]
-    RgbTrain(#[from] clipgrasp_field::TrainError),
-    #[error(transparent)]
-    FeatureRun(#[from] clipgrasp_field::FeatureRunError),
-    #[error(transparent)]
-    FeatureTrain(#[from] clipgrasp_field::FeatureTrainError),
-    #[error(transparent)]
-    Checkpoint(#[from] clipgrasp_field::CheckpointError),
-    #[error(transparent)]
-    Pca(#[from] clipgrasp_field::PcaError),
+    Field(#[from] clipgrasp_field::FieldError),
     #[error(transparent)]
     Query(#[from] clipgrasp_query::QueryError),
     #[error(transparent)]
@@ -37,7 +27,7 @@ pub enum PipelineError {
     #[error(transparent)]
     Grasp(#[from] clipgrasp_grasp::GraspError),
     #[error(transparent)]
-    Write(#[from] clipgrasp_core::WriteError),
+    Write(#[from] clipgrasp_core::CoreError),
     /// A file or folder that could not be read.
     #[error("cannot read {}: {cause}", path.display())]
     Read {

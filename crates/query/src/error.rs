@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use clipgrasp_field::{FeatureRunError, PcaError};
+use clipgrasp_field::FieldError;
 
 use crate::defaults::QUERY_DEFAULTS_FILE;
 
@@ -15,7 +15,7 @@ use crate::defaults::QUERY_DEFAULTS_FILE;
 pub enum QueryError {
     // --- Opening a run and embedding text (`engine`).
     #[error(transparent)]
-    Run(#[from] FeatureRunError),
+    Field(#[from] FieldError),
     #[error(transparent)]
     Encoder(#[from] clipgrasp_encoder::EncoderError),
     #[error(transparent)]
@@ -29,8 +29,6 @@ pub enum QueryError {
         got: usize,
         want: usize,
     },
-    #[error(transparent)]
-    Pca(#[from] PcaError),
     #[error("level {level} requested, but the feature field of {run} has {levels} level(s) (0..{levels})")]
     Level {
         level: usize,
@@ -81,7 +79,7 @@ pub enum QueryError {
         cause: std::io::Error,
     },
     #[error(transparent)]
-    Write(#[from] clipgrasp_core::WriteError),
+    Write(#[from] clipgrasp_core::CoreError),
     #[error(transparent)]
     Tensor(#[from] candle_core::Error),
 }
