@@ -398,9 +398,6 @@ fn ros_needs_a_grounding_source() {
     let run_dir = dir.path().to_string_lossy().to_string();
     let (rc, err) = run(&["ros", "--run", &run_dir]);
     assert_eq!(rc, 2, "{err}");
-    assert!(
-        err.contains("queries need --run <RUN> with a feature field"),
-        "{err}"
-    );
+    assert!(err.contains("no feature field yet"), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "one-line error: {err}");
 }

@@ -17,7 +17,7 @@ use clipgrasp_query::Grounding;
 use crate::error::{invalid, PipelineError, Result};
 use crate::planner::pick_config;
 use crate::query::Query;
-use crate::service::{Service, ServiceOptions};
+use crate::service::{Queries, Service, ServiceOptions};
 
 /// Where the grounding comes from.
 #[derive(Clone, Debug)]
@@ -68,7 +68,10 @@ pub fn grasp(o: &GraspOptions, progress: &dyn Progress) -> Result<PickPlanFile> 
     let service = Service::open(&ServiceOptions {
         run: o.run.clone(),
         model: None,
-        geometry_only: matches!(o.grounding, GroundingSource::File(_)),
+        queries: match o.grounding {
+            GroundingSource::File(_) => Queries::None,
+            GroundingSource::Text(_) => Queries::Required,
+        },
         // An analytic geometry is the planner's only without a run.
         scene_geometry: o.run.is_none().then(|| o.scene_geometry.clone()).flatten(),
         calib: o.calib.clone(),

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{create_dir, invalid, PipelineError, Result};
 use crate::query::{heatmap_scorer, Query};
-use crate::service::{Service, ServiceOptions};
+use crate::service::{Queries, Service, ServiceOptions};
 
 /// Which views get heatmaps.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -164,6 +164,7 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
     let service = Service::open(&ServiceOptions {
         run: Some(o.run.clone()),
         model: o.model.clone(),
+        queries: Queries::Required,
         ..ServiceOptions::default()
     })?;
     let engine = service.require_engine()?;

@@ -37,9 +37,8 @@ pub struct ServiceOptions {
     /// Text encoder of the feature field (default: the model the feature maps were made
     /// with).
     pub model: Option<String>,
-    /// Load only the radiance field, not the feature field and its text tower (the grasp
-    /// stage with a `grounding.json`).
-    pub geometry_only: bool,
+    /// Whether text queries must be answerable (see [`Queries`]).
+    pub queries: Queries,
     /// Analytic geometry with object `names`: the grounding stand-in without a feature field,
     /// and the geometry without a run.
     pub scene_geometry: Option<PathBuf>,
@@ -47,6 +46,19 @@ pub struct ServiceOptions {
     pub calib: Option<PathBuf>,
     /// Planner settings.
     pub pick: PickConfig,
+}
+
+/// Whether a service must ground text.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Queries {
+    /// When the run has a feature field (the viewer: a radiance field alone still renders).
+    #[default]
+    Optional,
+    /// Always: opening fails without a feature field or object names (the ROS node, the
+    /// query stage, the grasp stage with a text).
+    Required,
+    /// Never: only the radiance field is read (the grasp stage with a `grounding.json`).
+    None,
 }
 
 /// How queries are grounded.
@@ -108,17 +120,30 @@ impl Service {
             .run
             .as_ref()
             .is_some_and(|r| r.join(FEATURE_CONFIG).is_file());
-        let (grounder, rgb_only) = match &o.run {
-            Some(run) if has_feature_field && !o.geometry_only => (
+        let names = analytic.as_ref().filter(|a| !a.names.is_empty());
+        let (grounder, rgb_only) = match (&o.run, o.queries) {
+            (Some(run), Queries::Optional | Queries::Required) if has_feature_field => (
                 Grounder::Field(Box::new(QueryEngine::open(run, o.model.as_deref())?)),
                 None,
             ),
-            Some(run) => (Grounder::None, Some(open_rgb(run)?)),
-            None => (Grounder::None, None),
-        };
-        let grounder = match (grounder, &analytic) {
-            (Grounder::None, Some(a)) if !a.names.is_empty() => Grounder::Names(a.clone()),
-            (g, _) => g,
+            (run, q) => {
+                let grounder = match (names, q) {
+                    (Some(a), Queries::Optional | Queries::Required) => Grounder::Names(a.clone()),
+                    // Without a feature field or names: the feature run's own error ("the run
+                    // has no feature field yet").
+                    (None, Queries::Required) => match run {
+                        Some(run) => {
+                            QueryEngine::open(run, o.model.as_deref())?;
+                            Grounder::None
+                        }
+                        None => return Err(invalid!(
+                            "queries need --run <RUN> with a feature field (`clipgrasp train feature`), or --scene-geometry with object names"
+                        )),
+                    },
+                    _ => Grounder::None,
+                };
+                (grounder, run.as_deref().map(open_rgb).transpose()?)
+            }
         };
         if o.run.is_none() && analytic.is_none() {
             return Err(invalid!(
@@ -197,19 +222,6 @@ impl Service {
     /// [`Query::read`] with this model's nouns.
     pub fn read(&self, q: Query) -> Result<Query> {
         q.read(self.nouns())
-    }
-
-    /// An error unless queries can be answered (a feature field, or object names).
-    pub fn require_queries(&self) -> Result<()> {
-        match (&self.grounder, &self.analytic) {
-            (Grounder::None, Some(_)) if self.run.is_none() => Err(invalid!(
-                "the scene geometry has no `names`: queries cannot be matched"
-            )),
-            (Grounder::None, _) => Err(invalid!(
-                "queries need --run <RUN> with a feature field (`clipgrasp train feature`), or --scene-geometry with object names"
-            )),
-            _ => Ok(()),
-        }
     }
 
     /// The planner: σ1 of the loaded radiance field (or the analytic geometry), the

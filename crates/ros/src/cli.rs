@@ -16,7 +16,7 @@ use clap::Args;
 use clipgrasp_grasp::{isometry_rows, HandEye};
 use clipgrasp_pipeline::capture::{capture_config, Capture};
 use clipgrasp_pipeline::planner::pick_config;
-use clipgrasp_pipeline::service::{Service, ServiceOptions};
+use clipgrasp_pipeline::service::{Queries, Service, ServiceOptions};
 use clipgrasp_pipeline::PipelineError;
 
 use crate::{CaptureOptions, RosError, RosOptions, SimCameraOptions};
@@ -259,9 +259,9 @@ pub fn run_ros(a: RosArgs) -> Result<(), RosError> {
         run: a.run,
         scene_geometry: a.scene_geometry,
         calib: a.calib,
+        queries: Queries::Required,
         ..ServiceOptions::default()
     })?;
-    service.require_queries()?;
     service.planner()?;
     crate::serve(&ros, &service)?;
     Ok(())
