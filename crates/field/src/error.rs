@@ -1,11 +1,9 @@
 //! The field crate's one error type: reading checkpoints and run folders, validating and
 //! running training, fitting and applying the PCA, and parsing an opacity mode. Every message
-//! names the file, shape or value at fault.
+//! names the file, shape or value at fault. (The run files are named in the messages as
+//! `run::RUN_CONFIG` and `feature_run::FEATURE_CONFIG` name them: this module sits below both.)
 
 use std::path::PathBuf;
-
-use crate::feature_run::FEATURE_CONFIG;
-use crate::run::RUN_CONFIG;
 
 /// Why a field operation failed.
 #[derive(Debug, thiserror::Error)]
@@ -20,7 +18,7 @@ pub enum FieldError {
     #[error("{path}: not a clipgrasp radiance-field checkpoint: {message}")]
     CheckpointInvalid { path: PathBuf, message: String },
     /// A folder without `rgb_config.json`.
-    #[error("{dir}: not a clipgrasp run folder (no {RUN_CONFIG})")]
+    #[error("{dir}: not a clipgrasp run folder (no rgb_config.json)")]
     NotARun { dir: PathBuf },
     /// A run folder's config file that does not parse or does not match the run.
     #[error("{path}: {message}")]
@@ -29,7 +27,7 @@ pub enum FieldError {
     #[error("{dir}: the run has no trained radiance field yet (no rgb.safetensors)")]
     NoRgbField { dir: PathBuf },
     /// A run folder without `feature_config.json`.
-    #[error("{dir}: the run has no feature field yet (no {FEATURE_CONFIG}); train one with `clipgrasp train feature`")]
+    #[error("{dir}: the run has no feature field yet (no feature_config.json); train one with `clipgrasp train feature`")]
     NoFeatureField { dir: PathBuf },
     /// An invalid radiance-field training config.
     #[error("invalid config: {0}")]

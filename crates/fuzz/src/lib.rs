@@ -33,6 +33,7 @@
 //! `CLIPGRASP_FUZZ_SECONDS`, `CLIPGRASP_FUZZ_SEED`, `CLIPGRASP_FUZZ_TARGET`), or longer with
 //! `cargo run --release -p clipgrasp-fuzz --bin fuzz -- --seconds 60 [--target NAME]`.
 
+mod error;
 mod input;
 mod mutate;
 mod rng;
@@ -40,6 +41,7 @@ mod runner;
 mod seeds;
 mod targets;
 
+pub use error::FuzzError;
 pub use input::{FileInput, Input, Kind};
 pub use mutate::Mutator;
 pub use rng::Rng;

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::time::{Duration, Instant};
 
+use crate::error::FuzzError;
 use crate::input::Input;
 use crate::mutate::Mutator;
 use crate::rng::Rng;
@@ -151,7 +152,7 @@ struct Worker {
 }
 
 impl Worker {
-    fn spawn(run: fn(&Path) -> Result<(), String>) -> Result<Worker, String> {
+    fn spawn(run: fn(&Path) -> Result<(), String>) -> Result<Worker, FuzzError> {
         let (tx, in_rx) = mpsc::channel::<PathBuf>();
         let (out_tx, rx) = mpsc::channel();
         std::thread::Builder::new()
@@ -174,7 +175,7 @@ impl Worker {
                     }
                 }
             })
-            .map_err(|e| format!("cannot start a worker thread: {e}"))?;
+            .map_err(|e| FuzzError::Worker(format!("cannot start a worker thread: {e}")))?;
         Ok(Worker { tx, rx })
     }
 }
@@ -227,18 +228,27 @@ impl Runner {
     /// Fuzzes `target` within `cfg.budget`: its seeds first, then mutants of the corpus.
     /// Errors only when the harness itself fails (seeds cannot be made, folders cannot be
     /// written); panics and hangs of the target are in the returned [`Stats`].
-    pub fn run(target: &Target, cfg: &RunConfig) -> Result<Stats, String> {
+    pub fn run(target: &Target, cfg: &RunConfig) -> Result<Stats, FuzzError> {
         install_hook();
-        let io = |what: &str, p: &Path, e: std::io::Error| format!("{what} {}: {e}", p.display());
+        let io = |what: &'static str, p: &Path, cause: std::io::Error| FuzzError::Io {
+            what,
+            path: p.to_path_buf(),
+            cause,
+        };
         let work = cfg.out_dir.join("work").join(target.name);
         if work.exists() {
             std::fs::remove_dir_all(&work).map_err(|e| io("cannot clear", &work, e))?;
         }
         let seed_dir = work.join("seeds");
         std::fs::create_dir_all(&seed_dir).map_err(|e| io("cannot create", &seed_dir, e))?;
-        let seeds = (target.seeds)(&seed_dir)?;
+        let seeds = (target.seeds)(&seed_dir).map_err(|message| FuzzError::Seeds {
+            target: target.name,
+            message,
+        })?;
         if seeds.is_empty() {
-            return Err(format!("target {} has no seed", target.name));
+            return Err(FuzzError::NoSeed {
+                target: target.name,
+            });
         }
         let largest = seeds
             .iter()
@@ -292,7 +302,7 @@ impl Runner {
             worker
                 .tx
                 .send(current.clone())
-                .map_err(|_| "the worker thread stopped".to_string())?;
+                .map_err(|_| FuzzError::Worker("the worker thread stopped".into()))?;
             let (result, failure) = match worker.rx.recv_timeout(cfg.time_limit) {
                 Ok(Outcome::Returned(r)) => (Some(r), None),
                 Ok(Outcome::Panicked(msg)) => {
@@ -307,7 +317,7 @@ impl Runner {
                     (None, Some((FindingKind::Hang, msg)))
                 }
                 Err(RecvTimeoutError::Disconnected) => {
-                    return Err("the worker thread died".into());
+                    return Err(FuzzError::Worker("the worker thread died".into()));
                 }
             };
             if let Some((kind, message)) = failure {
@@ -353,14 +363,26 @@ impl Runner {
 }
 
 /// Runs `target` once on the input saved in `dir` (a finding's folder), on this thread: a
-/// panic propagates with its backtrace.
-pub fn replay(target: &Target, dir: &Path) -> Result<(), String> {
-    let input = Input::read_dir(dir).map_err(|e| format!("cannot read {}: {e}", dir.display()))?;
-    let tmp = tempfile::tempdir().map_err(|e| format!("cannot make a temporary folder: {e}"))?;
+/// panic propagates with its backtrace. The outer error is the harness's; the inner result is
+/// the target's verdict (`Err`: the parser refused the input, with its message).
+pub fn replay(target: &Target, dir: &Path) -> Result<Result<(), String>, FuzzError> {
+    let io = |what: &'static str, p: &Path, cause: std::io::Error| FuzzError::Io {
+        what,
+        path: p.to_path_buf(),
+        cause,
+    };
+    let input = Input::read_dir(dir).map_err(|e| io("cannot read", dir, e))?;
+    let tmp = tempfile::tempdir().map_err(|e| {
+        io(
+            "cannot make a temporary folder in",
+            &std::env::temp_dir(),
+            e,
+        )
+    })?;
     input
         .write_to(tmp.path())
-        .map_err(|e| format!("cannot write {}: {e}", tmp.path().display()))?;
-    (target.run)(tmp.path())
+        .map_err(|e| io("cannot write", tmp.path(), e))?;
+    Ok((target.run)(tmp.path()))
 }
 
 #[cfg(test)]

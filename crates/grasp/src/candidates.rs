@@ -15,9 +15,9 @@
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
-use crate::grasp::GraspConfig;
 use crate::hand::MAX_OPENING;
-use crate::scene::{Plane, SceneGeometry, TargetPoint};
+use crate::scene::{object_solid, Plane, SceneGeometry, TargetPoint};
+use crate::types::GraspConfig;
 
 /// A grasp pose before the hand and arm checks, with its geometric scores.
 #[derive(Clone, Copy)]
@@ -41,20 +41,6 @@ fn tcp_pose(center: &Point3<f64>, y: &Vector3<f64>, z: &Vector3<f64>) -> Isometr
         Translation3::from(center.coords),
         UnitQuaternion::from_rotation_matrix(&rot),
     )
-}
-
-/// Occupied and above the table plane: the solid of the objects. A radiance field's occupancy
-/// holds the table slab too, and an object lying on it must not seem to continue into it
-/// (a march from a banana's top would close the jaw on banana plus table). "Above" is more
-/// than `above` (the fingertips' table clearance): the reconstructed slab's top lies a few
-/// millimetres off the calibrated plane, and nothing that low can be pinched anyway.
-pub(crate) fn object_solid(
-    scene: &dyn SceneGeometry,
-    table: Option<&Plane>,
-    above: f64,
-    p: &Point3<f64>,
-) -> bool {
-    table.is_none_or(|t| t.height(p) > above) && scene.occupied(p)
 }
 
 /// Moves `p` along its outward normal `n` onto the occupancy boundary (the midpoint of the

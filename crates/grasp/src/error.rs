@@ -4,9 +4,6 @@
 
 use std::path::PathBuf;
 
-use crate::handeye::{MIN_AXIS_SPREAD_DEG, MIN_POSES};
-use crate::scene::Shape;
-
 /// Why a stage of the grasp crate did not finish: a calibration, hand-eye or `grasp.json`
 /// file that cannot be used, a transform or scene that is malformed, a field scene that
 /// cannot be built, or no grasp, motion, pick or scan for the request.
@@ -101,12 +98,12 @@ pub enum GraspError {
 
     // --- Analytic scenes (`scene`).
     /// A shape with a non-positive or non-finite size.
-    #[error("shape {index} ({shape:?}) has a non-positive or non-finite size")]
+    #[error("shape {index} ({shape}) has a non-positive or non-finite size")]
     BadShape {
         /// Index of the shape.
         index: usize,
-        /// The shape.
-        shape: Shape,
+        /// The shape as written (`Debug` of `scene::Shape`).
+        shape: String,
     },
     /// The table height is not finite.
     #[error("table_z is not finite")]
@@ -345,11 +342,13 @@ pub enum GraspError {
     },
 
     // --- The hand-eye solver (`handeye`, `solve_hand_eye`).
-    /// Fewer than [`MIN_POSES`] poses.
-    #[error("hand-eye needs at least {MIN_POSES} poses, got {poses}")]
+    /// Fewer than `min` (`handeye::MIN_POSES`) poses.
+    #[error("hand-eye needs at least {min} poses, got {poses}")]
     TooFewPoses {
         /// Poses given.
         poses: usize,
+        /// Poses needed.
+        min: usize,
     },
     /// A hand-eye pose has a non-finite entry.
     #[error("hand-eye pose {index} has a non-finite entry")]
@@ -361,12 +360,14 @@ pub enum GraspError {
     /// axis, or do not rotate at all.
     #[error(
         "hand-eye rotation is not observable: the relative rotations (largest {largest_deg:.2} deg) \
-         are about one axis (spread {spread_deg:.2} deg, need {MIN_AXIS_SPREAD_DEG} deg); \
+         are about one axis (spread {spread_deg:.2} deg, need {min_spread_deg} deg); \
          record poses that also turn the wrist about other axes"
     )]
     Degenerate {
-        /// Spread of the rotation axes (degrees, see [`MIN_AXIS_SPREAD_DEG`]).
+        /// Spread of the rotation axes (degrees).
         spread_deg: f64,
+        /// The spread needed (`handeye::MIN_AXIS_SPREAD_DEG`).
+        min_spread_deg: f64,
         /// Largest relative rotation (degrees).
         largest_deg: f64,
     },

@@ -75,7 +75,7 @@ pub struct FieldGeometryConfig {
     pub occupancy: OccupancyMode,
     /// `visibility` mode: a point is solid when the largest transmittance from the outside
     /// reaching it is below this (0..1). 0.3 gave the most successful grasps on generated
-    /// scenes (docs/bench-grasp2.md); 0.5 is the rendered-depth convention.
+    /// scenes (docs/BENCHMARKS.md, "Grasps from ground-truth groundings"); 0.5 is the rendered-depth convention.
     pub visibility_threshold: f32,
     /// `visibility` mode: the transmittance is taken over this length (world units, metres)
     /// before the point, not from the grid's border, so that far-away density (other objects,

@@ -11,9 +11,8 @@
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::candidates::object_solid;
-use crate::grasp::{Grasp, GraspConfig};
-use crate::scene::SceneGeometry;
+use crate::scene::{object_solid, SceneGeometry};
+use crate::types::{Grasp, GraspConfig};
 
 /// Franka Hand maximum opening between the fingers (m), Franka Hand datasheet.
 pub const MAX_OPENING: f64 = 0.08;

@@ -362,7 +362,10 @@ fn project_rotation(m: &Matrix3<f64>) -> Rotation3<f64> {
 /// average `base_from_target`.
 pub fn solve_hand_eye(pairs: &[HandEyePair]) -> Result<HandEyeSolution, GraspError> {
     if pairs.len() < MIN_POSES {
-        return Err(GraspError::TooFewPoses { poses: pairs.len() });
+        return Err(GraspError::TooFewPoses {
+            poses: pairs.len(),
+            min: MIN_POSES,
+        });
     }
     if let Some(index) = pairs
         .iter()
@@ -408,6 +411,7 @@ pub fn solve_hand_eye(pairs: &[HandEyePair]) -> Result<HandEyeSolution, GraspErr
     if largest_deg < MIN_ROTATION_DEG || spread_deg < MIN_AXIS_SPREAD_DEG {
         return Err(GraspError::Degenerate {
             spread_deg,
+            min_spread_deg: MIN_AXIS_SPREAD_DEG,
             largest_deg,
         });
     }

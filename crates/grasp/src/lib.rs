@@ -46,6 +46,7 @@ mod pick;
 mod plan;
 mod scan;
 mod scene;
+mod types;
 
 pub use arm::{chain_frames, ArmContact, ArmModel, ArmSamples, Capsule};
 pub use candidates::{contact_patch, deepen, densify_target};

@@ -14,10 +14,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::arm::ArmSamples;
 use crate::error::GraspError;
-use crate::grasp::{Grasp, GraspConfig};
 use crate::hand::{hand_collides, HandModel, HandSamples};
 use crate::panda::{self, EndFrame, IkOptions, Joints, DOF, DQ_MAX};
 use crate::scene::SceneGeometry;
+use crate::types::{Grasp, GraspConfig};
 
 /// The ROS joint names of the Panda arm.
 pub const JOINT_NAMES: [&str; DOF] = [

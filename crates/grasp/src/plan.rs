@@ -10,9 +10,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::GraspError;
 use crate::field_scene::FieldSceneStats;
-use crate::grasp::Grasp;
 use crate::panda::Joints;
 use crate::pick::PickPlan;
+use crate::types::Grasp;
 
 /// A pose as `grasp.json` writes it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

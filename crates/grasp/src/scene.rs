@@ -270,7 +270,7 @@ impl AnalyticScene {
             if !ok {
                 return Err(GraspError::BadShape {
                     index: i,
-                    shape: *s,
+                    shape: format!("{s:?}"),
                 });
             }
         }
@@ -354,6 +354,20 @@ impl SceneGeometry for AnalyticScene {
     fn table(&self) -> Option<Plane> {
         self.table_z.map(Plane::table)
     }
+}
+
+/// Occupied and above the table plane: the solid of the objects. A radiance field's occupancy
+/// holds the table slab too, and an object lying on it must not seem to continue into it
+/// (a march from a banana's top would close the jaw on banana plus table). "Above" is more
+/// than `above` (the fingertips' table clearance): the reconstructed slab's top lies a few
+/// millimetres off the calibrated plane, and nothing that low can be pinched anyway.
+pub(crate) fn object_solid(
+    scene: &dyn SceneGeometry,
+    table: Option<&Plane>,
+    above: f64,
+    p: &Point3<f64>,
+) -> bool {
+    table.is_none_or(|t| t.height(p) > above) && scene.occupied(p)
 }
 
 #[cfg(test)]

@@ -200,7 +200,7 @@ fn degenerate_input_is_rejected() {
     ];
     assert!(matches!(
         solve_hand_eye(&two),
-        Err(GraspError::TooFewPoses { poses: 2 })
+        Err(GraspError::TooFewPoses { poses: 2, .. })
     ));
     // Rotations about one axis only (the base z axis: joint 1 alone), translations varied.
     let one_axis: Vec<HandEyePair> = (0..6)

@@ -129,12 +129,12 @@ impl Service {
             (run, q) => {
                 let grounder = match (names, q) {
                     (Some(a), Queries::Optional | Queries::Required) => Grounder::Names(a.clone()),
-                    // Without a feature field or names: the feature run's own error ("the run
-                    // has no feature field yet").
                     (None, Queries::Required) => match run {
                         Some(run) => {
-                            QueryEngine::open(run, o.model.as_deref())?;
-                            Grounder::None
+                            return Err(clipgrasp_field::FieldError::NoFeatureField {
+                                dir: run.clone(),
+                            }
+                            .into())
                         }
                         None => return Err(invalid!(
                             "queries need --run <RUN> with a feature field (`clipgrasp train feature`), or --scene-geometry with object names"

@@ -7,8 +7,6 @@ use std::path::PathBuf;
 
 use clipgrasp_field::FieldError;
 
-use crate::defaults::QUERY_DEFAULTS_FILE;
-
 /// Why a query, a grounding file, a model's query defaults or the test CLIP could not be
 /// used.
 #[derive(Debug, thiserror::Error)]
@@ -46,7 +44,7 @@ pub enum QueryError {
         cause: std::io::Error,
     },
     /// The file is not a valid `query_defaults.json`.
-    #[error("{path}: not a valid {QUERY_DEFAULTS_FILE} ({cause}; expected {{\"score\": \"raw\"}} or {{\"score\": \"lerf\"}})")]
+    #[error("{path}: not a valid query_defaults.json ({cause}; expected {{\"score\": \"raw\"}} or {{\"score\": \"lerf\"}})")]
     DefaultsJson {
         path: PathBuf,
         cause: serde_json::Error,

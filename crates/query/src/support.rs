@@ -4,7 +4,7 @@
 //! A window CLIP crop centred on a table pixel next to a banana shows the banana, so the
 //! feature field gives the table around an object much of the object's (and its parts')
 //! relevancy; on generated scenes most 3D part misses had their best point on the table
-//! (docs/BENCHMARKS.md, "The support plane"). F3RM and LERF-TOGO crop the table away with a
+//! (docs/history/benchmarks-log.md, "The support plane"). F3RM and LERF-TOGO crop the table away with a
 //! hand-set workspace box; here the plane is found from the geometry alone:
 //!
 //! - RANSAC (Fischler & Bolles 1981, "Random sample consensus"): planes through three points
@@ -86,7 +86,7 @@ impl SupportPlane {
 }
 
 /// The default clearance in multiples of the plane's rms: measured on the ten held-out seeds
-/// (docs/BENCHMARKS.md, "The support plane"): 1.0 kept table points, 3.0 cut the lowest parts.
+/// (docs/history/benchmarks-log.md, "The support plane"): 1.0 kept table points, 3.0 cut the lowest parts.
 pub const CLEARANCE_RMS: f32 = 1.5;
 
 /// Least-squares passes at most.

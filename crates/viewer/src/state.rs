@@ -337,37 +337,38 @@ impl Viewer {
         }
     }
 
-    /// The grounding of `q` (as the API took it), from the cache or computed.
+    /// The grounding of `q` (as the API took it; cached as it is read), from the cache or
+    /// computed.
     pub fn grounding(&self, q: &Query) -> Result<Arc<Grounding>, ApiError> {
         let engine = self.engine()?;
+        let q = self
+            .service
+            .read(q.clone())
+            .map_err(|e| ApiError::bad(e.to_string()))?;
         {
             let mut cache = self.groundings.lock().unwrap_or_else(|e| e.into_inner());
-            if let Some(i) = cache.iter().position(|(k, _)| k == q) {
+            if let Some(i) = cache.iter().position(|(k, _)| *k == q) {
                 let hit = cache.remove(i).expect("index in range");
                 let g = hit.1.clone();
                 cache.push_back(hit);
                 return Ok(g);
             }
         }
-        let read = self
-            .service
-            .read(q.clone())
-            .map_err(|e| ApiError::bad(e.to_string()))?;
-        if let Some(level) = read.level {
+        if let Some(level) = q.level {
             engine
                 .check_level(level)
                 .map_err(|e| ApiError::bad(e.to_string()))?;
         }
         let g = Arc::new(
             self.service
-                .ground(&read, &clipgrasp_core::Silent)
+                .ground(&q, &clipgrasp_core::Silent)
                 .map_err(|e| ApiError::unprocessable(e.to_string()))?,
         );
         let mut cache = self.groundings.lock().unwrap_or_else(|e| e.into_inner());
         if cache.len() >= GROUNDING_CACHE {
             cache.pop_front();
         }
-        cache.push_back((q.clone(), g.clone()));
+        cache.push_back((q, g.clone()));
         Ok(g)
     }
 

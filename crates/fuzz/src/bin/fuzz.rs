@@ -141,8 +141,12 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         };
         match replay(t, dir) {
-            Ok(()) => println!("{}: Ok", t.name),
-            Err(e) => println!("{}: Err: {e}", t.name),
+            Ok(Ok(())) => println!("{}: Ok", t.name),
+            Ok(Err(e)) => println!("{}: Err: {e}", t.name),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
         }
         return ExitCode::SUCCESS;
     }
