@@ -19,13 +19,13 @@ pub enum PipelineError {
     #[error(transparent)]
     ClipTrain(#[from] clipgrasp_cliptrain::TrainError),
     #[error(transparent)]
-    Field(#[from] clipgrasp_field::FieldError),
+    Field(Box<clipgrasp_field::FieldError>),
     #[error(transparent)]
-    Query(#[from] clipgrasp_query::QueryError),
+    Query(Box<clipgrasp_query::QueryError>),
     #[error(transparent)]
-    Eval(#[from] clipgrasp_eval::EvalError),
+    Eval(Box<clipgrasp_eval::EvalError>),
     #[error(transparent)]
-    Grasp(#[from] clipgrasp_grasp::GraspError),
+    Grasp(Box<clipgrasp_grasp::GraspError>),
     #[error(transparent)]
     Write(#[from] clipgrasp_core::CoreError),
     /// A file or folder that could not be read.
@@ -63,7 +63,7 @@ pub enum PipelineError {
     #[error("no pick for {query:?}: {cause}")]
     NoPick {
         query: String,
-        cause: clipgrasp_grasp::GraspError,
+        cause: Box<clipgrasp_grasp::GraspError>,
     },
     /// The planner cannot be built (no calibration, no geometry); the reason.
     #[error("grasps are off: {0}")]
@@ -78,6 +78,23 @@ pub enum PipelineError {
     #[error("{0}")]
     Invalid(String),
 }
+
+/// The stage crates' larger errors, boxed so that every `Result` of the pipeline stays small.
+macro_rules! boxed_from {
+    ($($variant:ident($t:ty)),*) => {$(
+        impl From<$t> for PipelineError {
+            fn from(e: $t) -> Self {
+                PipelineError::$variant(Box::new(e))
+            }
+        }
+    )*};
+}
+boxed_from!(
+    Field(clipgrasp_field::FieldError),
+    Query(clipgrasp_query::QueryError),
+    Eval(clipgrasp_eval::EvalError),
+    Grasp(clipgrasp_grasp::GraspError)
+);
 
 /// Result alias of the pipeline.
 pub type Result<T, E = PipelineError> = std::result::Result<T, E>;

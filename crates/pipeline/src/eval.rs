@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{create_dir, invalid, Result};
 use crate::query::Query;
-use crate::service::{Queries, Service, ServiceOptions};
+use crate::service::{Queries, Service};
 
 /// One view of [`RgbEval`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -132,12 +132,7 @@ pub fn eval_grounding(
     if o.opacity.is_empty() {
         return Err(invalid!("--opacity: give at least one mode"));
     }
-    let service = Service::open(&ServiceOptions {
-        run: Some(o.run.clone()),
-        model: o.model.clone(),
-        queries: Queries::Required,
-        ..ServiceOptions::default()
-    })?;
+    let service = Service::open_run_with(&o.run, o.model.as_deref(), Queries::Required)?;
     let engine = service.require_engine()?;
     if let Some(level) = o.level {
         engine.check_level(level)?;

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{create_dir, invalid, PipelineError, Result};
 use crate::query::{heatmap_scorer, Query};
-use crate::service::{Queries, Service, ServiceOptions};
+use crate::service::{Queries, Service};
 
 /// Which views get heatmaps.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -161,12 +161,7 @@ pub fn query(o: &QueryOptions, progress: &dyn Progress) -> Result<QueryOutcome> 
     // The texts are checked before the run is loaded; the model's nouns read them after.
     o.query.clone().read(&[])?;
     let t_load = Instant::now();
-    let service = Service::open(&ServiceOptions {
-        run: Some(o.run.clone()),
-        model: o.model.clone(),
-        queries: Queries::Required,
-        ..ServiceOptions::default()
-    })?;
+    let service = Service::open_run_with(&o.run, o.model.as_deref(), Queries::Required)?;
     let engine = service.require_engine()?;
     let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
     let q = service.read(o.query.clone())?;

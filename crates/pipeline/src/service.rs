@@ -161,11 +161,18 @@ impl Service {
         })
     }
 
-    /// A service over a run folder alone (its calibration found beside its data).
+    /// A service over a run folder alone (its calibration found beside its data); text is
+    /// grounded when the run has a feature field.
     pub fn open_run(run: &Path, model: Option<&str>) -> Result<Service> {
+        Self::open_run_with(run, model, Queries::Optional)
+    }
+
+    /// [`Service::open_run`], saying whether text must be grounded.
+    pub fn open_run_with(run: &Path, model: Option<&str>, queries: Queries) -> Result<Service> {
         Self::open(&ServiceOptions {
             run: Some(run.to_path_buf()),
             model: model.map(str::to_string),
+            queries,
             ..ServiceOptions::default()
         })
     }
@@ -313,7 +320,7 @@ impl Service {
         let plan = plan_pick(p.geometry.scene(), points, &p.calib, &p.cfg).map_err(|cause| {
             PipelineError::NoPick {
                 query: text.to_string(),
-                cause,
+                cause: Box::new(cause),
             }
         })?;
         let plan_ms = t.elapsed().as_secs_f64() * 1e3;

@@ -67,11 +67,18 @@ pub enum RosError {
     },
     #[error("ROS: {0}")]
     Ros(String),
+    /// A pipeline error (boxed: it is large, and every ROS call returns this type).
     #[error(transparent)]
-    Pipeline(#[from] clipgrasp_pipeline::PipelineError),
+    Pipeline(Box<clipgrasp_pipeline::PipelineError>),
     /// What was being done when `cause` happened ("capture into data/scan").
     #[error("{what}: {cause}")]
     Into { what: String, cause: Box<RosError> },
+}
+
+impl From<clipgrasp_pipeline::PipelineError> for RosError {
+    fn from(e: clipgrasp_pipeline::PipelineError) -> Self {
+        RosError::Pipeline(Box::new(e))
+    }
 }
 
 /// Topics and limits of [`capture`].
