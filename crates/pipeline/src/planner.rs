@@ -60,14 +60,6 @@ impl Geometry {
             },
         }
     }
-
-    /// "run" or "analytic".
-    pub fn source(&self) -> &'static str {
-        match self {
-            Geometry::Analytic(_) => "analytic",
-            Geometry::Field(_) => "run",
-        }
-    }
 }
 
 /// The calibration file to use: `calib`, or with a run the `scene.json` beside the run's

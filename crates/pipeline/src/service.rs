@@ -62,7 +62,7 @@ pub enum Queries {
 }
 
 /// How queries are grounded.
-pub enum Grounder {
+enum Grounder {
     /// The run's feature field.
     Field(Box<QueryEngine>),
     /// Object names of an analytic scene (ground-truth stand-in).
@@ -175,16 +175,6 @@ impl Service {
             queries,
             ..ServiceOptions::default()
         })
-    }
-
-    /// The run folder.
-    pub fn run(&self) -> Option<&Path> {
-        self.run.as_deref()
-    }
-
-    /// How queries are grounded.
-    pub fn grounder(&self) -> &Grounder {
-        &self.grounder
     }
 
     /// The feature field's engine, when the run has one.
