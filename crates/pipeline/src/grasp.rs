@@ -14,7 +14,7 @@ use clipgrasp_core::Progress;
 use clipgrasp_grasp::{PickPlanFile, PlanTiming};
 use clipgrasp_query::Grounding;
 
-use crate::error::{invalid, PipelineError, Result};
+use crate::error::{invalid, Result};
 use crate::planner::pick_config;
 use crate::query::Query;
 use crate::service::{Queries, Service, ServiceOptions};
@@ -37,7 +37,8 @@ pub struct GraspOptions {
     pub run: Option<PathBuf>,
     /// Analytic scene geometry in the world frame (instead of a run's σ1).
     pub scene_geometry: Option<PathBuf>,
-    /// Calibration (or a generated scene's `scene.json`); see [`calibration_path`].
+    /// Calibration (or a generated scene's `scene.json`); see
+    /// [`crate::planner::calibration_path`].
     pub calib: Option<PathBuf>,
     /// Output `grasp.json`.
     pub out: PathBuf,
@@ -77,21 +78,11 @@ pub fn grasp(o: &GraspOptions, progress: &dyn Progress) -> Result<PickPlanFile> 
         calib: o.calib.clone(),
         pick,
     })?;
-    let grounding = match &o.grounding {
-        GroundingSource::File(g) => Grounding::load(g)?,
-        GroundingSource::Text(q) => {
-            let g = service.ground(&service.read(q.clone())?, progress)?;
-            if g.clusters.is_empty() {
-                return Err(PipelineError::NothingFound {
-                    query: q.text.clone(),
-                    run: o.run.clone().unwrap_or_default(),
-                });
-            }
-            g
-        }
+    let answer = match &o.grounding {
+        GroundingSource::File(g) => service.plan(&Grounding::load(g)?)?,
+        GroundingSource::Text(q) => service.answer(&service.read(q.clone())?, progress)?,
     };
     let geom_ms = service.planner()?.build_ms;
-    let answer = service.plan(&grounding)?;
     let mut file = answer.file;
     file.timing_ms = Some(PlanTiming {
         geometry: geom_ms,
