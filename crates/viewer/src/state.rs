@@ -337,9 +337,9 @@ impl Viewer {
         }
     }
 
-    /// The grounding of `q` (as the API took it; cached as it is read), from the cache or
-    /// computed.
-    pub fn grounding(&self, q: &Query) -> Result<Arc<Grounding>, ApiError> {
+    /// `q` as the service reads it, and its grounding (cached by the read query), from the
+    /// cache or computed.
+    pub fn grounding(&self, q: &Query) -> Result<(Query, Arc<Grounding>), ApiError> {
         let engine = self.engine()?;
         let q = self
             .service
@@ -351,7 +351,7 @@ impl Viewer {
                 let hit = cache.remove(i).expect("index in range");
                 let g = hit.1.clone();
                 cache.push_back(hit);
-                return Ok(g);
+                return Ok((q, g));
             }
         }
         if let Some(level) = q.level {
@@ -368,14 +368,14 @@ impl Viewer {
         if cache.len() >= GROUNDING_CACHE {
             cache.pop_front();
         }
-        cache.push_back((q, g.clone()));
-        Ok(g)
+        cache.push_back((q.clone(), g.clone()));
+        Ok((q, g))
     }
 
     /// `POST /api/query`.
     pub fn query(&self, q: &Query) -> Result<QueryAnswer, ApiError> {
         let t = Instant::now();
-        let g = self.grounding(q)?;
+        let (_, g) = self.grounding(q)?;
         let best = g.clusters.first();
         let display = GroundingDisplay {
             points: g.points.iter().take(MAX_POINTS).copied().collect(),
@@ -401,12 +401,8 @@ impl Viewer {
             None => None,
             Some(q) => {
                 let engine = self.engine()?;
-                let g = self.grounding(q)?;
+                let (read, g) = self.grounding(q)?;
                 let level = g.level.as_ref().map_or(0, |l| l.index);
-                let read = self
-                    .service
-                    .read(q.clone())
-                    .map_err(|e| ApiError::bad(e.to_string()))?;
                 let (scorer, _, neutral) = heatmap_scorer(engine, &read, &g)
                     .map_err(|e| ApiError::unprocessable(e.to_string()))?;
                 let mode = read.opacity();
@@ -485,11 +481,11 @@ impl Viewer {
         if let Some(why) = &self.grasp_unavailable {
             return Err(ApiError::unprocessable(format!("grasps are off: {why}")));
         }
-        let g = self.grounding(q)?;
+        let (read, g) = self.grounding(q)?;
         if g.clusters.is_empty() {
             return Err(ApiError::unprocessable(format!(
                 "{:?} grounds nothing: no surface point is relevant to it",
-                q.text
+                read.text
             )));
         }
         let a = self
