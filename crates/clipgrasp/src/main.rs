@@ -55,6 +55,8 @@ enum Command {
     /// Benchmarks: `bench grasp --seeds 21,22` (text-to-grasp success on generated scenes).
     #[command(subcommand)]
     Bench(cmd::bench::BenchCommand),
+    /// Replay a plan in MuJoCo on its generated scene: held, or why not (needs MuJoCo 4.2).
+    Simulate(cmd::simulate::SimulateArgs),
     /// Ground truth of generated scenes for the grasp stage: grounding, geometry, scoring.
     #[command(subcommand, name = "grasp-gt")]
     GraspGt(cmd::grasp_gt::GraspGtCommand),
@@ -88,6 +90,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Grasp(a) => cmd::grasp::run(a),
         Command::Bench(c) => cmd::bench::run(c),
         Command::GraspGt(c) => cmd::grasp_gt::run(c),
+        Command::Simulate(a) => cmd::simulate::run(a),
         Command::Ros(a) => Ok(clipgrasp_ros::cli::run_ros(a)?),
         Command::Serve(a) => cmd::serve::run(a),
         Command::Clip(a) => cmd::clip::run(a),

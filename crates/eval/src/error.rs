@@ -11,6 +11,8 @@ pub enum EvalError {
     Synth(#[from] clipgrasp_synth::SynthError),
     #[error(transparent)]
     Grasp(#[from] clipgrasp_grasp::GraspError),
+    #[error(transparent)]
+    Physics(#[from] clipgrasp_physics::PhysicsError),
     #[error("{path}: {message}")]
     Queries { path: PathBuf, message: String },
     #[error("the run {run} was not trained on the scene {scene}: {missing} of its {total} training images are not among the scene's views")]

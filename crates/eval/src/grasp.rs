@@ -61,6 +61,10 @@ pub struct GraspCheck {
     pub reachable: bool,
     pub ik_position_error_m: f64,
     pub ik_orientation_error_deg: f64,
+    /// Two-contact force closure on the true surfaces at the pads' centres (with MuJoCo:
+    /// [`crate::add_force_closure`]); reported, not among the checks of `ok`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub force_closure: Option<clipgrasp_physics::ForceClosure>,
     /// What failed, one phrase each.
     pub failures: Vec<String>,
 }
@@ -255,6 +259,7 @@ pub fn score_plan(
         reachable,
         ik_position_error_m: pos_err,
         ik_orientation_error_deg: ang_err,
+        force_closure: None,
         failures,
     })
 }

@@ -9,12 +9,18 @@
 //! - [`grasp`](score_plan): a plan's chosen grasp against the true boxes, the hand's opening,
 //!   the other objects and the joints ([`score_plan`], [`GraspCheck`]), the ground truth as
 //!   analytic geometry ([`analytic_scene`]), σ1 occupancy against the true surfaces
-//!   ([`occupancy_agreement`]).
+//!   ([`occupancy_agreement`]);
+//! - [`physics`](judge_plan): the chosen grasp replayed in MuJoCo on the scene's `scene.xml`
+//!   (`clipgrasp-physics`): held, or why not.
 
 mod error;
 mod grasp;
 mod grounding;
+mod physics;
 
+pub use clipgrasp_physics::{
+    library as mujoco_library, Failure, ForceClosure, HandParams, PhysicsError, Trial, TrialConfig,
+};
 pub use error::EvalError;
 pub use grasp::{
     analytic_scene, occupancy_agreement, score_plan, DepthAgreement, GraspCheck, OccupancyRow,
@@ -24,3 +30,4 @@ pub use grounding::{
     EvalParams, EvalQuery, EvalReport, GtGroundingParams, ModeReport, QueryKind, QueryResult,
     RequestFor, TargetRef,
 };
+pub use physics::{add_force_closure, judge_plan, plan_target, scene_xml, trial_plan};

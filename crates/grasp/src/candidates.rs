@@ -216,7 +216,7 @@ fn push_pair(
     out: &mut Vec<Candidate>,
 ) {
     let width = (p2 - p1).norm();
-    if width < cfg.min_width || width > MAX_OPENING {
+    if width < cfg.min_width || width > cfg.max_width.min(MAX_OPENING) {
         return;
     }
     let a = (p2 - p1) / width;
@@ -244,6 +244,11 @@ fn push_pair(
         if z.z > cfg.max_upward_approach {
             continue;
         }
+        if !pads_on_surface(scene, p1, &a, &z, cone, cfg)
+            || !pads_on_surface(scene, p2, &-a, &z, cone, cfg)
+        {
+            continue;
+        }
         let top_down = (-z.z).max(0.0);
         let (pose, patch) = deepen(scene, &tcp_pose(&center, &a, &z), [p1, p2], cfg);
         if patch < cfg.min_patch {
@@ -264,6 +269,53 @@ fn push_pair(
             pre_score,
         });
     }
+}
+
+/// Whether the pad pressing at `contact` along `inward` (unit, the closing direction at this
+/// contact), spanned by the TCP's `z` (approach) and `inward x z`, presses on a surface that
+/// holds: at four points `cfg.pad_normal_offset` of the pad's size from the contact, where the
+/// surface met along `inward` lies within 1.5 mm of the contact's plane or stands out of it
+/// (the pad touches there), its outward normal must lie within `cone` of `-inward`. Where the
+/// surface falls away (a cylinder's sides, the far side of an edge) the pad does not touch and
+/// nothing is asked. A pad across an edge or a corner touches the other face there and fails,
+/// so the pair's force closure holds over the pad and not only at one point (Nguyen 1988).
+fn pads_on_surface(
+    scene: &dyn SceneGeometry,
+    contact: &Point3<f64>,
+    inward: &Vector3<f64>,
+    z: &Vector3<f64>,
+    cone: f64,
+    cfg: &GraspConfig,
+) -> bool {
+    if cfg.pad_normal_offset <= 0.0 {
+        return true;
+    }
+    let x = inward.cross(z).normalize();
+    let (dx, dz) = (
+        cfg.pad_normal_offset * cfg.pad[0],
+        cfg.pad_normal_offset * cfg.pad[1],
+    );
+    let (reach, touch) = (0.008, 0.0015);
+    let steps = ((reach + touch) / cfg.march_step).ceil() as usize;
+    let table = scene.table();
+    [(dx, 0.0), (-dx, 0.0), (0.0, dz), (0.0, -dz)]
+        .into_iter()
+        .all(|(ox, oz)| {
+            let start = contact + x * ox + z * oz - inward * reach;
+            if object_solid(scene, table.as_ref(), cfg.table_clearance, &start) {
+                return false; // a step under the pad, 8 mm proud of the contact
+            }
+            let hit = (1..=steps).find_map(|k| {
+                let q = start + inward * (k as f64 * cfg.march_step);
+                object_solid(scene, table.as_ref(), cfg.table_clearance, &q).then_some(q)
+            });
+            let Some(q) = hit else {
+                return true; // the surface falls away: the pad does not touch here
+            };
+            scene.surface_normal(&q).is_some_and(|n| {
+                n.norm() > 0.5 && (-n.normalize()).dot(inward).clamp(-1.0, 1.0).acos() <= cone
+            })
+        })
 }
 
 /// Depths tried between 0 and [`GraspConfig::max_deepen`] (the first at a third of it).

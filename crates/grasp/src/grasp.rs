@@ -186,6 +186,17 @@ fn plan_on(
         UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI),
     );
     let body = HandSamples::new(hand, cfg.collision_margin);
+    // The open hand swept back along the approach: fingers from the tips to where they were at
+    // the pre-grasp, and the palm there.
+    let sweep = (cfg.approach_sweep > 0.0).then(|| {
+        HandSamples::new(
+            &HandModel {
+                finger_length: hand.finger_length + cfg.approach_sweep,
+                ..hand.clone()
+            },
+            cfg.collision_margin,
+        )
+    });
     let halo = HandSamples::new(hand, cfg.clearance_margin);
     let arm = ArmSamples::new(&cfg.arm);
     let seeds_ik = arm_seeds();
@@ -231,6 +242,18 @@ fn plan_on(
         };
         if c.patch < cfg.min_patch {
             return Outcome::Collides;
+        }
+        if let Some(sw) = &sweep {
+            if hand_collides(
+                scene,
+                sw,
+                opening,
+                &c.world_from_tcp,
+                cfg.table_clearance,
+                None,
+            ) {
+                return Outcome::Collides;
+            }
         }
         let clearance = free_fraction(
             scene,

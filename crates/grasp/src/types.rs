@@ -37,6 +37,12 @@ pub struct GraspConfig {
     pub friction: f64,
     /// Minimum object width between the contacts (m).
     pub min_width: f64,
+    /// Maximum object width between the contacts (m, at most the hand's 0.08): a wider pair
+    /// leaves the open fingers less than `(0.08 - width) / 2` each side of the object on the
+    /// way in, where σ1 places a surface a few millimetres off (a mug held across a cavity σ1
+    /// fills lands a finger on its rim). 0.065 by the physics replay on the tuning seeds
+    /// (docs/BENCHMARKS.md, "Grasps judged by physics").
+    pub max_width: f64,
     /// Extra opening beyond the object width when approaching (m), capped at 0.08; when the
     /// hand collides at that opening, the full 0.08 m is tried.
     pub opening_margin: f64,
@@ -59,7 +65,10 @@ pub struct GraspConfig {
     pub clearance_margin: f64,
     /// Candidates (best first by the geometric score) passed to collision and IK checks.
     pub max_checked: usize,
-    /// Score weight of relevancy (normalised over the target points).
+    /// Score weight of relevancy (normalised over the target points). 0.25 with `w_patch` 2
+    /// (from 1 and 1) by the physics replay on the tuning seeds: a colour grounding brightest on
+    /// an object's top otherwise ranks first a pinch across its top edge, which slips
+    /// (docs/BENCHMARKS.md, "Grasps judged by physics").
     pub w_relevancy: f64,
     /// Score weight of antipodal quality.
     pub w_antipodal: f64,
@@ -88,6 +97,18 @@ pub struct GraspConfig {
     /// Candidates whose contact patch is below this fraction are dropped (a pinch on a thin
     /// edge or a sliver of the reconstruction).
     pub min_patch: f64,
+    /// The open fingers are also checked swept back along the approach by this distance (m):
+    /// the way in from the pre-grasp, where a finger would land on the object's wider part
+    /// above the contacts (a ball held below its equator, a seat from the side) or push it
+    /// (0: only the grasp pose is checked).
+    pub approach_sweep: f64,
+    /// Each pad must press on a surface that holds: where the surface under the pad touches it
+    /// (four points at this fraction of the pad's size from the contact), its normal must lie
+    /// within the friction cone of the closing axis, as at the contact itself: force closure
+    /// over the pad, not across an edge or a corner (0: the contact point only). Off by default:
+    /// on σ1 the normals under the pad are too noisy (0.3 left no contact pair on two bowls of a
+    /// tuning seed and lost grasps the physics holds).
+    pub pad_normal_offset: f64,
     /// The arm's collision model (base to flange), checked at the grasp's joint solution and
     /// along the motion; an empty `capsules` list turns the check off.
     pub arm: ArmModel,
@@ -109,6 +130,7 @@ impl Default for GraspConfig {
             widen_radius: 0.05,
             friction: 0.5,
             min_width: 0.004,
+            max_width: 0.065,
             opening_margin: 0.02,
             march_step: 0.001,
             surface_snap: 0.01,
@@ -116,15 +138,17 @@ impl Default for GraspConfig {
             collision_margin: 0.0,
             clearance_margin: 0.01,
             max_checked: 300,
-            w_relevancy: 1.0,
+            w_relevancy: 0.25,
             w_antipodal: 1.0,
             w_clearance: 0.5,
             w_top_down: 0.5,
-            w_patch: 1.0,
+            w_patch: 2.0,
             pad: [0.018, 0.02],
             patch_depth: 0.002,
             max_deepen: 0.006,
             min_patch: 0.15,
+            approach_sweep: 0.10,
+            pad_normal_offset: 0.0,
             depth_backoffs: vec![0.0, 0.004, 0.008],
             arm: ArmModel::default(),
             max_upward_approach: 0.2,

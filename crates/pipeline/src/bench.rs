@@ -14,6 +14,11 @@
 //!   every part that is not an object's main part; success needs the grasp centre in the part's
 //!   box.
 //!
+//! With `physics` (`--physics`), every chosen grasp is also replayed in MuJoCo on the scene's
+//! `scene.xml` ([`clipgrasp_eval::judge_plan`]: approach, close at 70 N, lift 10 cm, shake),
+//! and the physics outcome is reported beside the ground-truth checks, with how many of the
+//! checks' successes the physics rejects and why.
+//!
 //! Writes `<out>/seed-<N>/` (the demo's layout, reused), `<out>/grasp_bench.json`
 //! ([`GraspBench`]) and `<out>/grasp_bench.md`.
 
@@ -23,7 +28,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use clipgrasp_core::{write_atomic, write_json_atomic, Progress};
-use clipgrasp_eval::{score_plan, GraspCheck};
+use clipgrasp_eval::{add_force_closure, judge_plan, score_plan, GraspCheck, Trial, TrialConfig};
 use clipgrasp_grasp::PickConfig;
 use clipgrasp_synth::{with_article, SceneGt, SynthConfig};
 use serde::{Deserialize, Serialize};
@@ -46,6 +51,8 @@ pub struct GraspBenchOptions {
     pub demo: DemoOptions,
     /// Planner settings.
     pub pick: PickConfig,
+    /// Replay every chosen grasp in MuJoCo with these settings (`--physics`).
+    pub physics: Option<TrialConfig>,
 }
 
 /// One benchmark query.
@@ -80,6 +87,16 @@ pub struct BenchQuery {
     pub ground_ms: f64,
     /// Planning time, grounding excluded (ms).
     pub plan_ms: f64,
+    /// The physics replay of the chosen grasp (with `--physics`, when a grasp came out).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub physics: Option<Trial>,
+}
+
+impl BenchQuery {
+    /// Held in the physics replay (false without one).
+    pub fn held(&self) -> bool {
+        self.physics.as_ref().is_some_and(|t| t.held)
+    }
 }
 
 /// Success of one query kind.
@@ -91,6 +108,34 @@ pub struct KindRate {
     pub rate: f64,
     /// Queries whose grounding landed on the target.
     pub grounded: usize,
+    /// Queries whose grasp held in the physics replay (with `--physics`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_rate: Option<f64>,
+}
+
+/// The physics replay against the ground-truth checks (`--physics`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PhysicsSummary {
+    /// Pad friction of the replay.
+    pub friction: f64,
+    /// Queries that pass every ground-truth check, and how many of them the physics rejects.
+    pub checks_ok: usize,
+    pub checks_ok_rejected: usize,
+    /// Replayed queries whose force closure on the true surfaces (pads' centres) says what
+    /// the physics says (holds and held, or not and not), of those where it was computed.
+    pub closure_agrees: usize,
+    pub closure_computed: usize,
+    /// Queries the physics holds that fail an earlier ground-truth check.
+    pub held_failing_checks: usize,
+    /// Failures of the replay by reason (every replayed query).
+    pub failures: BTreeMap<String, usize>,
+    /// Failures of the replay among the queries that pass every ground-truth check.
+    pub rejected_by_reason: BTreeMap<String, usize>,
+    /// Wall time of one replay (ms).
+    pub trial_ms_mean: f64,
+    pub trial_ms_max: f64,
 }
 
 /// `grasp_bench.json`.
@@ -107,6 +152,9 @@ pub struct GraspBench {
     pub geometry_ms: Vec<f64>,
     /// The planner settings used.
     pub pick: PickConfig,
+    /// The physics replay (with `--physics`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub physics: Option<PhysicsSummary>,
 }
 
 /// A query before it is asked.
@@ -185,6 +233,10 @@ pub fn bench_grasp(o: &GraspBenchOptions, progress: &dyn Progress) -> Result<Gra
     if o.seeds.is_empty() {
         return Err(invalid!("--seeds: give at least one scene seed"));
     }
+    if o.physics.is_some() {
+        // Before any work: a missing MuJoCo says what to install.
+        clipgrasp_eval::mujoco_library().map_err(clipgrasp_eval::EvalError::from)?;
+    }
     create_dir(&o.out)?;
     let mut all = Vec::new();
     let mut geometry_ms = Vec::new();
@@ -214,7 +266,7 @@ pub fn bench_grasp(o: &GraspBenchOptions, progress: &dyn Progress) -> Result<Gra
         let dir = demo.out.join("bench");
         create_dir(&dir)?;
         for (k, q) in queries_of(&built.gt).into_iter().enumerate() {
-            let r = ask(&service, &built.gt, &q, o, seed, &dir, k)?;
+            let r = ask(&service, &built.gt, &built.scene, &q, o, seed, &dir, k)?;
             progress.log(&format!(
                 "      {:<7} {:?}{}: {}",
                 r.kind,
@@ -227,8 +279,11 @@ pub fn bench_grasp(o: &GraspBenchOptions, progress: &dyn Progress) -> Result<Gra
                     "ok".to_string()
                 } else {
                     format!("FAILED ({})", r.failures.join("; "))
-                }
+                },
             ));
+            if let Some(t) = &r.physics {
+                progress.log(&format!("              physics: {}", t.summary));
+            }
             all.push(r);
         }
         st.done("grasps");
@@ -239,9 +294,11 @@ pub fn bench_grasp(o: &GraspBenchOptions, progress: &dyn Progress) -> Result<Gra
     Ok(bench)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn ask(
     service: &Service,
     gt: &SceneGt,
+    scene_dir: &std::path::Path,
     q: &Asked,
     o: &GraspBenchOptions,
     seed: u64,
@@ -265,6 +322,7 @@ fn ask(
         widened: false,
         ground_ms: 0.0,
         plan_ms: 0.0,
+        physics: None,
     };
     let query = Query {
         text: q.text.clone(),
@@ -318,7 +376,11 @@ fn ask(
             break;
         }
     }
-    if let Some(c) = best {
+    if let Some(mut c) = best {
+        if let Some(cfg) = &o.physics {
+            add_force_closure(&mut c, scene_dir, &file, &cfg.hand)?;
+            r.physics = Some(judge_plan(gt, scene_dir, &file, Some(c.object), cfg)?);
+        }
         r.ok = c.ok;
         r.failures.extend(c.failures.iter().cloned());
         r.check = Some(c);
@@ -332,22 +394,26 @@ fn summarise(
     queries: Vec<BenchQuery>,
     geometry_ms: Vec<f64>,
 ) -> GraspBench {
-    let mut by: BTreeMap<&str, (usize, usize, usize)> = BTreeMap::new();
+    let mut by: BTreeMap<&str, (usize, usize, usize, usize)> = BTreeMap::new();
     for q in &queries {
         let e = by.entry(q.kind.as_str()).or_default();
         e.0 += 1;
         e.1 += usize::from(q.ok);
         e.2 += usize::from(q.grounded_on_target);
+        e.3 += usize::from(q.held());
     }
+    let physics = o.physics.is_some();
     let order = ["object", "colour", "part"];
     let mut kinds: Vec<KindRate> = by
         .into_iter()
-        .map(|(kind, (n, ok, grounded))| KindRate {
+        .map(|(kind, (n, ok, grounded, held))| KindRate {
             kind: kind.into(),
             queries: n,
             ok,
             rate: ok as f64 / n.max(1) as f64,
             grounded,
+            held: physics.then_some(held),
+            held_rate: physics.then_some(held as f64 / n.max(1) as f64),
         })
         .collect();
     kinds.sort_by_key(|k| {
@@ -361,7 +427,9 @@ fn summarise(
         .filter(|q| q.plan_ms > 0.0)
         .map(|q| q.plan_ms)
         .collect();
+    let physics = o.physics.as_ref().map(|cfg| physics_summary(cfg, &queries));
     GraspBench {
+        physics,
         seeds: o.seeds.clone(),
         model,
         kinds,
@@ -370,6 +438,56 @@ fn summarise(
         queries,
         geometry_ms,
         pick: o.pick.clone(),
+    }
+}
+
+fn physics_summary(cfg: &TrialConfig, queries: &[BenchQuery]) -> PhysicsSummary {
+    let reason = |t: &Trial| {
+        t.failure
+            .as_ref()
+            .map_or("held", |f| f.phrase())
+            .to_string()
+    };
+    let mut failures = BTreeMap::new();
+    let mut rejected_by_reason = BTreeMap::new();
+    let (mut checks_ok, mut rejected, mut held_failing) = (0, 0, 0);
+    let (mut closure_agrees, mut closure_computed) = (0, 0);
+    let mut ms = Vec::new();
+    for q in queries {
+        checks_ok += usize::from(q.ok);
+        let Some(t) = &q.physics else {
+            if q.ok {
+                rejected += 1;
+                *rejected_by_reason.entry("not replayed".into()).or_insert(0) += 1;
+            }
+            continue;
+        };
+        ms.push(t.wall_ms);
+        if let Some(fc) = q.check.as_ref().and_then(|c| c.force_closure.as_ref()) {
+            closure_computed += 1;
+            closure_agrees += usize::from(fc.holds == t.held);
+        }
+        if !t.held {
+            *failures.entry(reason(t)).or_insert(0) += 1;
+            if q.ok {
+                rejected += 1;
+                *rejected_by_reason.entry(reason(t)).or_insert(0) += 1;
+            }
+        } else if !q.ok {
+            held_failing += 1;
+        }
+    }
+    PhysicsSummary {
+        friction: cfg.hand.friction,
+        checks_ok,
+        checks_ok_rejected: rejected,
+        closure_agrees,
+        closure_computed,
+        held_failing_checks: held_failing,
+        failures,
+        rejected_by_reason,
+        trial_ms_mean: ms.iter().sum::<f64>() / ms.len().max(1) as f64,
+        trial_ms_max: ms.iter().copied().fold(0.0, f64::max),
     }
 }
 
@@ -383,11 +501,23 @@ pub fn markdown(b: &GraspBench) -> String {
         b.plan_ms_mean,
         b.plan_ms_max
     );
-    s += "| kind | queries | grounded on target | grasp passes every check |\n|---|---|---|---|\n";
+    let held_head = match &b.physics {
+        Some(p) => format!(" held in MuJoCo (friction {}) |", p.friction),
+        None => String::new(),
+    };
+    let _ = writeln!(
+        s,
+        "| kind | queries | grounded on target | grasp passes every check |{held_head}\n|---|---|---|---|{}",
+        if b.physics.is_some() { "---|" } else { "" }
+    );
     for k in &b.kinds {
+        let held = match (k.held, k.held_rate) {
+            (Some(h), Some(r)) => format!(" {h} ({:.0}%) |", 100.0 * r),
+            _ => String::new(),
+        };
         let _ = writeln!(
             s,
-            "| {} | {} | {} ({:.0}%) | {} ({:.0}%) |",
+            "| {} | {} | {} ({:.0}%) | {} ({:.0}%) |{held}",
             k.kind,
             k.queries,
             k.grounded,
@@ -396,21 +526,47 @@ pub fn markdown(b: &GraspBench) -> String {
             100.0 * k.rate
         );
     }
-    s += "\n| seed | kind | query | grounded | ok | width mm | antipodal | patch | plan ms | widened | failures |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
+    if let Some(p) = &b.physics {
+        let list = |m: &BTreeMap<String, usize>| {
+            m.iter()
+                .map(|(k, v)| format!("{k} {v}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let _ = writeln!(
+            s,
+            "\nPhysics against the checks: {} queries pass every check (box, width, collisions, reach), the physics rejects {} of them ({}); {} held that fail one. Force closure on the true surfaces at the pads' centres says what the physics says for {} of {}. Replay {:.0} ms mean / {:.0} ms max. Failures of the replay: {}.",
+            p.checks_ok,
+            p.checks_ok_rejected,
+            list(&p.rejected_by_reason),
+            p.held_failing_checks,
+            p.closure_agrees,
+            p.closure_computed,
+            p.trial_ms_mean,
+            p.trial_ms_max,
+            list(&p.failures)
+        );
+    }
+    s += "\n| seed | kind | query | grounded | ok | physics | width mm | antipodal | patch | plan ms | widened | failures |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
     let f = |x: Option<f64>, m: f64, d: usize| x.map_or("-".into(), |v| format!("{:.*}", d, v * m));
     for q in &b.queries {
         let text = match &q.within {
             Some(w) => format!("{} within {}", q.text, w),
             None => q.text.clone(),
         };
+        let physics = q
+            .physics
+            .as_ref()
+            .map_or("-".to_string(), |t| t.summary.clone());
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.0} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} | {} | {} |",
             q.seed,
             q.kind,
             text,
             if q.grounded_on_target { "yes" } else { "no" },
             if q.ok { "yes" } else { "no" },
+            physics,
             f(q.width_m, 1e3, 0),
             f(q.antipodal, 1.0, 2),
             f(q.patch, 1.0, 2),

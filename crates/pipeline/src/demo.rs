@@ -13,7 +13,10 @@ use std::time::Instant;
 use clipgrasp_core::glam::Vec3;
 use clipgrasp_core::{write_atomic, write_json_atomic, Camera, Progress};
 use clipgrasp_encoder::{DenseParams, FeatureIndex, RegionParams, WindowParams};
-use clipgrasp_eval::{markdown, score_plan, ByKind, EvalParams, EvalReport, GraspCheck};
+use clipgrasp_eval::{
+    add_force_closure, judge_plan, markdown, score_plan, ByKind, EvalError, EvalParams, EvalReport,
+    GraspCheck, PhysicsError, Trial, TrialConfig,
+};
 use clipgrasp_field::{Opacity, RenderedView};
 use clipgrasp_grasp::nalgebra::Point3;
 use clipgrasp_query::{draw_box, draw_line, overlay, write_ply, BestPoint, Grounding};
@@ -258,6 +261,12 @@ pub struct DemoGrasp {
     pub fingers_world: Vec<[f32; 3]>,
     /// The grasp against the ground truth of the target (`None`: no target to check).
     pub checks: Option<GraspCheck>,
+    /// The grasp replayed in MuJoCo (`None`: no target, or MuJoCo is not installed).
+    #[serde(default)]
+    pub physics: Option<Trial>,
+    /// One line: held in MuJoCo, or why not, or why it was not judged.
+    #[serde(default)]
+    pub physics_line: String,
     /// Where `grasp.json` was written.
     pub file: PathBuf,
 }
@@ -387,7 +396,12 @@ pub(crate) fn build_run(a: &DemoOptions, st: &mut Stages) -> Result<BuiltRun> {
         scene.display()
     ));
     match read_scene(&scene) {
-        Ok(gt) if gt.seed == a.scene.seed => {}
+        Ok(gt) if gt.seed == a.scene.seed => {
+            if !clipgrasp_eval::scene_xml(&scene).is_file() {
+                // A scene folder made before the generator wrote its MuJoCo model.
+                clipgrasp_synth::write_scene_mjcf(&a.scene, &scene)?;
+            }
+        }
         Ok(_) => {
             return Err(invalid!(
                 "{}: holds a scene of another seed; choose another --out",
@@ -629,8 +643,11 @@ pub fn run_demo(a: &DemoOptions, progress: &dyn Progress) -> Result<DemoOutcome>
     // A grasp the planner cannot find (or a grounding with no points) is reported, not fatal:
     // the evaluation and the report still follow, and say why.
     let (grasp, grasp_error) = match answered.first() {
-        Some((q, g)) => match demo_grasp(&service, &gt, g, &q.query.targets, &a.out) {
-            Ok(gr) => (Some(gr), None),
+        Some((q, g)) => match demo_grasp(&service, &gt, &scene, g, &q.query.targets, &a.out) {
+            Ok(gr) => {
+                progress.log(&format!("      {}", gr.physics_line));
+                (Some(gr), None)
+            }
             Err(e @ (crate::PipelineError::NoPick { .. } | crate::PipelineError::Invalid(_))) => {
                 let why = e.to_string();
                 progress.log(&format!("      no grasp: {why}"));
@@ -718,6 +735,7 @@ impl Progress for Indent<'_> {
 fn demo_grasp(
     service: &Service,
     gt: &SceneGt,
+    scene: &Path,
     g: &Grounding,
     targets: &[u16],
     out: &Path,
@@ -743,6 +761,11 @@ fn demo_grasp(
             break;
         }
     }
+    let cfg_trial = TrialConfig::default();
+    if let (Some(c), true) = (checks.as_mut(), clipgrasp_eval::mujoco_library().is_ok()) {
+        // Force closure on the true surfaces, reported beside the checks.
+        add_force_closure(c, scene, file, &cfg_trial.hand)?;
+    }
     let summary = format!(
         "{:?}: grasp centre ({:.3}, {:.3}, {:.3}) m in the world, width {:.3} m, a joint solution, trajectory {:.1} s; against the ground truth: {}",
         g.query,
@@ -761,8 +784,32 @@ fn demo_grasp(
     } else {
         ""
     };
+    // The physics judge: a missing MuJoCo is said, not fatal.
+    let (physics, physics_line) = match checks.as_ref() {
+        None => (
+            None,
+            "physics: no target to replay the grasp on".to_string(),
+        ),
+        Some(c) => match judge_plan(gt, scene, file, Some(c.object), &cfg_trial) {
+            Ok(t) => {
+                let line = format!(
+                    "physics (MuJoCo, floating Franka Hand, {} N per finger, friction {}): {}",
+                    cfg_trial.hand.force, cfg_trial.hand.friction, t.summary
+                );
+                (Some(t), line)
+            }
+            Err(EvalError::Physics(PhysicsError::Missing(_))) => (
+                None,
+                "physics: not judged (MuJoCo 4.2 is not installed: `source .ci/mujoco-setup.sh`)"
+                    .to_string(),
+            ),
+            Err(e) => return Err(e.into()),
+        },
+    };
     let f32s = |x: f64, y: f64, z: f64| [x as f32, y as f32, z as f32];
     Ok(DemoGrasp {
+        physics,
+        physics_line,
         summary,
         tcp_world: f32s(c.x, c.y, c.z),
         pregrasp_world: f32s(pre.x, pre.y, pre.z),
@@ -867,7 +914,12 @@ fn report_html(
     }
     if let Some(gr) = grasp {
         h += "<h2>Grasp</h2>";
-        let _ = write!(h, "<p>{}</p>", esc(&gr.summary));
+        let _ = write!(
+            h,
+            "<p>{}</p><p>{}</p>",
+            esc(&gr.summary),
+            esc(&gr.physics_line)
+        );
         if let (Some(cam), Some(rgb)) = (cams.first(), renders.first()) {
             // The plain render (no relevancy, so no colour bar) under the grasp's lines.
             let mut img = image::RgbImage::from_fn(cam.width, cam.height, |x, y| {

@@ -22,6 +22,7 @@
 //! | train the compact CLIP | [`train_clip::train_clip`] | model folder, checkpoint, `eval.json` |
 //! | the demo | [`demo::run_demo`] | all of the above, `report.html`, `demo.json` |
 //! | text-to-grasp benchmark | [`bench::bench_grasp`] | a demo run per seed, `grasp_bench.json`, `grasp_bench.md` |
+//! | a plan judged by physics (MuJoCo) | [`simulate::simulate`] | `<plan>_physics.json` |
 //!
 //! Errors are one [`PipelineError`]; progress is `clipgrasp_core`'s [`Progress`].
 
@@ -43,6 +44,7 @@ pub mod query_stage;
 pub mod render;
 pub mod scene;
 pub mod service;
+pub mod simulate;
 pub mod train;
 pub mod train_clip;
 

@@ -9,6 +9,22 @@ use clipgrasp_pipeline::demo::{run_demo, DemoOptions, DemoSummary};
 use clipgrasp_pipeline::{Event, Recorder};
 use clipgrasp_synth::SynthConfig;
 
+/// The physics replay's settings when MuJoCo can be opened; `None` (said in one line) when it
+/// cannot, unless CI requires it (`CLIPGRASP_REQUIRE_MUJOCO`).
+fn physics() -> Option<clipgrasp_eval::TrialConfig> {
+    match clipgrasp_eval::mujoco_library() {
+        Ok(_) => Some(clipgrasp_eval::TrialConfig::default()),
+        Err(e) => {
+            assert!(
+                std::env::var_os("CLIPGRASP_REQUIRE_MUJOCO").is_none(),
+                "CLIPGRASP_REQUIRE_MUJOCO is set: {e}"
+            );
+            eprintln!("physics SKIPPED (MuJoCo missing): {e}");
+            None
+        }
+    }
+}
+
 fn began(events: &[Event], what: &str) -> bool {
     events
         .iter()
@@ -97,6 +113,34 @@ fn demo_runs_every_stage_then_reuses_them() {
         grasp.checks.is_some(),
         "the object query has targets to check"
     );
+    let physics = physics();
+    assert!(!grasp.physics_line.is_empty());
+    if physics.is_some() {
+        let t = grasp
+            .physics
+            .as_ref()
+            .expect("the grasp replayed in MuJoCo");
+        assert!(t.steps > 0 && !t.summary.is_empty(), "{t:?}");
+        assert_eq!(t.held, t.failure.is_none());
+        // `clipgrasp simulate` on the same plan: the same trial.
+        let (sim, path) = clipgrasp_pipeline::simulate::simulate(
+            &clipgrasp_pipeline::simulate::SimulateOptions {
+                run: Some(o.out.join("run")),
+                scene: None,
+                plan: grasp.file.clone(),
+                target: Some(t.target),
+                trial: clipgrasp_eval::TrialConfig::default(),
+                out: Some(dir.path().join("physics.json")),
+            },
+        )
+        .expect("simulate");
+        assert!(path.is_file());
+        let strip = |t: &clipgrasp_eval::Trial| clipgrasp_eval::Trial {
+            wall_ms: 0.0,
+            ..t.clone()
+        };
+        assert_eq!(strip(&sim.trial), strip(t));
+    }
     let html = std::fs::read_to_string(&done.html).expect("report.html");
     assert!(html.contains("<h2>Grasp</h2>") && html.contains("800 steps"));
     for q in &s.queries {
@@ -133,6 +177,7 @@ fn demo_runs_every_stage_then_reuses_them() {
             out: dir.path().to_path_buf(),
             demo: o.clone(),
             pick: Default::default(),
+            physics: physics.clone(),
         },
         &rec,
     )
@@ -159,6 +204,8 @@ fn demo_runs_every_stage_then_reuses_them() {
         );
         if q.check.is_some() {
             assert!(q.plan_ms > 0.0 && q.patch.is_some_and(|p| (0.0..=1.0).contains(&p)));
+            // Every checked grasp is also replayed, with its outcome named.
+            assert_eq!(q.physics.is_some(), physics.is_some(), "{}", q.text);
         }
     }
     assert_eq!(
@@ -172,4 +219,15 @@ fn demo_runs_every_stage_then_reuses_them() {
     assert_eq!(back.queries.len(), b.queries.len());
     let md = std::fs::read_to_string(dir.path().join("grasp_bench.md")).expect("md");
     assert!(md.contains("| object |") && md.contains("| part |"), "{md}");
+    if let Some(p) = &b.physics {
+        assert!(md.contains("held in MuJoCo") && md.contains("Physics against the checks"));
+        let replayed = b.queries.iter().filter(|q| q.physics.is_some()).count();
+        let failed = b
+            .queries
+            .iter()
+            .filter(|q| q.physics.as_ref().is_some_and(|t| !t.held))
+            .count();
+        assert_eq!(p.failures.values().sum::<usize>(), failed);
+        assert!(replayed > 0);
+    }
 }

@@ -1,6 +1,7 @@
 //! Writing a generated scene as a dataset (nerfstudio `transforms.json`, Blender
-//! `transforms_{train,val,test}.json`, per-view PNG maps, `scene.json`) and reading the ground
-//! truth back. Encodings are documented in docs/synth.md and repeated in `scene.json`.
+//! `transforms_{train,val,test}.json`, per-view PNG maps, `scene.json`, the MuJoCo model
+//! `scene.xml`) and reading the ground truth back. Encodings are documented in docs/synth.md
+//! and repeated in `scene.json`.
 
 use std::fs;
 use std::io::Cursor;
@@ -41,7 +42,7 @@ pub fn frame_name(k: usize) -> String {
     format!("frame_{k:04}")
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
     Ok(clipgrasp_core::write_atomic(path, bytes)?)
 }
 
@@ -346,6 +347,7 @@ pub fn write_dataset(
         })?;
     let gt = scene_gt(&scene, cfg, &cams);
     write_transforms(dir, &gt)?;
+    crate::mjcf::write_xml(&scene, dir)?;
     let p = dir.join("scene.json");
     write_atomic(&p, &to_json_bytes(&p, &gt)?)?;
     let test_views = gt.views.iter().filter(|v| v.split == "test").count();

@@ -11,6 +11,8 @@
 //!   maps from the pixel-centre ray.
 //! - [`io`]: the dataset on disk (nerfstudio and Blender transforms, PNG maps, `scene.json`)
 //!   and its readers; [`describe`]: text descriptions of pixels and windows from ground truth.
+//! - [`mjcf`]: the scene as a MuJoCo model (`scene.xml`): convex decompositions of the
+//!   objects, one free body each, for physics checks of grasps.
 //!
 //! File encodings and the `scene.json` schema: docs/synth.md. The modules are private; the
 //! crate root re-exports what the other stages and the tests use.
@@ -19,6 +21,7 @@ mod describe;
 mod error;
 mod gt;
 mod io;
+mod mjcf;
 mod objects;
 mod palette;
 mod render;
@@ -34,6 +37,10 @@ pub use gt::{LightGt, Obb, ObjectGt, PartGt, SceneGt, TargetGt};
 pub use io::{
     read_depth_png, read_scene, read_u16_png, read_view, scene_gt, view_camera, write_dataset,
     write_view, DatasetSummary, DepthMap, U16Map, ViewGt,
+};
+pub use mjcf::{
+    class_density, physical_scene, scene_mjcf, write_scene_mjcf, GeomKind, PhysBody, PhysGeom,
+    PhysScene, SCENE_XML,
 };
 pub use objects::{ClassKind, PartGeom};
 pub use palette::Colour;

@@ -256,6 +256,17 @@ pub struct Placement {
     pub geoms: Vec<PartGeom>,
 }
 
+impl Placement {
+    /// Colour of part `part` (an index into [`ClassKind::parts`]).
+    pub fn part_colour(&self, part: usize) -> Colour {
+        match self.class.parts().get(part).map(|d| d.tone) {
+            Some(Tone::Accent) => self.accent.unwrap_or(self.colour),
+            Some(Tone::Fixed(c)) => c,
+            Some(Tone::Main) | None => self.colour,
+        }
+    }
+}
+
 /// A primitive with its ground-truth tags and material.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct TaggedPrim {
@@ -287,6 +298,9 @@ pub struct Scene {
     pub light: LightGt,
     pub scene_aabb: Aabb,
     pub world_from_base: Mat4,
+    /// The placements the scene was built from, in `objects` order (their object-frame
+    /// primitives feed the physics export, [`crate::mjcf`]).
+    pub(crate) placements: Vec<Placement>,
     pub(crate) prims: Vec<TaggedPrim>,
     pub(crate) groups: Vec<Group>,
     pub(crate) texture_seed: u64,
@@ -360,11 +374,7 @@ impl Scene {
             let instance = n as u16 + 2;
             let world_from_object = Affine3A::from_mat4(pl.world_from_object);
             let defs = pl.class.parts();
-            let colour_of = |part: usize| match defs[part].tone {
-                Tone::Main => pl.colour,
-                Tone::Accent => pl.accent.unwrap_or(pl.colour),
-                Tone::Fixed(c) => c,
-            };
+            let colour_of = |part: usize| pl.part_colour(part);
             let start = prims.len();
             let mut world_parts: Vec<Option<Aabb>> = vec![None; defs.len()];
             for g in &pl.geoms {
@@ -437,6 +447,7 @@ impl Scene {
             light,
             scene_aabb: scene_aabb.expanded(0.02),
             world_from_base: Mat4::from_translation(Vec3::new(ROBOT_BASE_X, 0.0, TABLE_HEIGHT)),
+            placements: placements.to_vec(),
             prims,
             groups,
             texture_seed: crate::rng::mix64(seed ^ 0x7AB1E),

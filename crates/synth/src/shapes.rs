@@ -32,6 +32,31 @@ pub enum Shape {
     TorusSegment { major: f32, minor: f32, x_min: f32 },
 }
 
+impl Shape {
+    /// Whether the local point `p` lies in the shape (boundary included).
+    pub fn contains(&self, p: Vec3) -> bool {
+        match *self {
+            Shape::Sphere { radius } => p.length_squared() <= radius * radius,
+            Shape::Ellipsoid { radii } => (p / radii).length_squared() <= 1.0,
+            Shape::Cylinder { radius, z0, z1 } => {
+                p.z >= z0 && p.z <= z1 && p.x * p.x + p.y * p.y <= radius * radius
+            }
+            Shape::Cuboid { half } => p.abs().cmple(half).all(),
+            Shape::Capsule { radius, z0, z1 } => {
+                (p - Vec3::new(0.0, 0.0, p.z.clamp(z0, z1))).length_squared() <= radius * radius
+            }
+            Shape::TorusSegment {
+                major,
+                minor,
+                x_min,
+            } => {
+                let q = (p.x * p.x + p.y * p.y).sqrt() - major;
+                p.x >= x_min && q * q + p.z * p.z <= minor * minor
+            }
+        }
+    }
+}
+
 /// A shape clipped to the slab `clip_z.0 <= z <= clip_z.1` (local z) when given.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Solid {
@@ -52,6 +77,11 @@ impl Solid {
             shape,
             clip_z: Some((z_lo, z_hi)),
         }
+    }
+
+    /// Whether the local point `p` lies in the clipped shape (boundary included).
+    pub fn contains(&self, p: Vec3) -> bool {
+        self.shape.contains(p) && self.clip_z.is_none_or(|(lo, hi)| p.z >= lo && p.z <= hi)
     }
 }
 
@@ -623,6 +653,40 @@ mod tests {
             }
         }
         assert!((hi - b.max).abs().max_element() < 5e-4);
+    }
+
+    #[test]
+    fn point_containment_hand_computed() {
+        let cup = Solid::new(Shape::Cylinder {
+            radius: 0.04,
+            z0: 0.0,
+            z1: 0.1,
+        });
+        assert!(cup.contains(Vec3::new(0.039, 0.0, 0.05)));
+        assert!(!cup.contains(Vec3::new(0.03, 0.03, 0.05)));
+        assert!(!cup.contains(Vec3::new(0.0, 0.0, 0.101)));
+        let dome = Solid::clipped(Shape::Sphere { radius: 0.05 }, 0.0, 1.0);
+        assert!(dome.contains(Vec3::new(0.0, 0.0, 0.049)));
+        assert!(!dome.contains(Vec3::new(0.0, 0.0, -0.001)));
+        let caps = Shape::Capsule {
+            radius: 0.01,
+            z0: 0.0,
+            z1: 0.1,
+        };
+        assert!(caps.contains(Vec3::new(0.0, 0.0, 0.109)));
+        assert!(!caps.contains(Vec3::new(0.008, 0.0, 0.108)));
+        let ring = Shape::TorusSegment {
+            major: 0.03,
+            minor: 0.01,
+            x_min: 0.0,
+        };
+        assert!(ring.contains(Vec3::new(0.0, 0.035, 0.0)));
+        assert!(!ring.contains(Vec3::new(-0.001, 0.03, 0.0)));
+        assert!(!ring.contains(Vec3::new(0.0, 0.0, 0.0)));
+        let b = Shape::Cuboid {
+            half: Vec3::new(0.1, 0.2, 0.3),
+        };
+        assert!(b.contains(Vec3::new(-0.1, 0.2, 0.0)) && !b.contains(Vec3::new(0.0, 0.0, 0.31)));
     }
 
     #[test]

@@ -10,8 +10,9 @@ use serde::Deserialize;
 
 use clipgrasp_core::{rigid_from_rows, Camera};
 use clipgrasp_synth::{
-    describe_pixel, describe_window, read_depth_png, read_scene, read_view, render_view,
-    write_dataset, ClassKind, Colour, Scene, SynthConfig,
+    describe_pixel, describe_window, generate, read_depth_png, read_scene, read_view, render_view,
+    scene_mjcf, write_dataset, write_scene_mjcf, ClassKind, Colour, Scene, SynthConfig, SynthError,
+    SCENE_XML,
 };
 use clipgrasp_synth::{look_at, write_view, LightGt, PartGeom, Placement, Shape, Solid, Target};
 
@@ -67,10 +68,15 @@ fn same_seed_same_bytes_other_seed_other_scene() {
     let (fa, fb, fc) = (files(a.path()), files(b.path()), files(c.path()));
     assert_eq!(
         fa.len(),
-        1 + 4 + 1 + 5 * 3,
-        "marker, 4 transforms, scene.json, 5 maps x 3"
+        1 + 4 + 1 + 1 + 5 * 3,
+        "marker, 4 transforms, scene.json, scene.xml, 5 maps x 3"
     );
     assert_eq!(fa, fb);
+    // scene.xml is the MuJoCo model of the generated scene, one free body per object.
+    let xml = fa.iter().find(|f| f.0 == SCENE_XML).expect("scene.xml");
+    let text = String::from_utf8(xml.1.clone()).expect("utf-8");
+    assert_eq!(text, scene_mjcf(&generate(&cfg).expect("scene")));
+    assert_eq!(text.matches("<freejoint").count(), 4);
     let scene_a = fa.iter().find(|f| f.0 == "scene.json").expect("scene");
     let scene_c = fc.iter().find(|f| f.0 == "scene.json").expect("scene");
     assert_ne!(scene_a.1, scene_c.1);
@@ -81,6 +87,33 @@ fn same_seed_same_bytes_other_seed_other_scene() {
         .iter()
         .find(|f| f.0.ends_with("frame_0001.png") && f.0.starts_with("images"));
     assert_ne!(img_a, img_c);
+}
+
+#[test]
+fn write_scene_mjcf_adds_scene_xml_to_a_matching_folder_only() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = small(21, 3, 1, 16);
+    write_dataset(&cfg, dir.path(), false, &clipgrasp_core::Silent).expect("write");
+    let xml = dir.path().join(SCENE_XML);
+    let first = fs::read(&xml).expect("scene.xml");
+    // An older folder without scene.xml gets the same file back.
+    fs::remove_file(&xml).expect("remove");
+    let p = write_scene_mjcf(&cfg, dir.path()).expect("regenerated");
+    assert_eq!(p, xml);
+    assert_eq!(fs::read(&xml).expect("scene.xml"), first);
+    // Another seed does not describe this folder's scene.json: nothing is written.
+    fs::remove_file(&xml).expect("remove");
+    let err = write_scene_mjcf(&small(22, 3, 1, 16), dir.path()).expect_err("other scene");
+    assert!(matches!(err, SynthError::BadFile { .. }), "{err}");
+    assert!(err.to_string().contains("seed 21"), "{err}");
+    assert!(!xml.exists());
+    // A folder without scene.json just gets the model.
+    let bare = tempfile::tempdir().expect("tmp");
+    write_scene_mjcf(&cfg, bare.path()).expect("bare");
+    assert_eq!(
+        fs::read(bare.path().join(SCENE_XML)).expect("scene.xml"),
+        first
+    );
 }
 
 fn fixed_light() -> LightGt {

@@ -38,12 +38,27 @@ pub struct GraspBenchArgs {
     /// Planner settings (`PickConfig` JSON; defaults otherwise).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Also replay every chosen grasp in MuJoCo (needs MuJoCo 4.2: `source .ci/mujoco-setup.sh`).
+    #[arg(long)]
+    pub physics: bool,
+    /// Pad friction of the physics replay.
+    #[arg(long, default_value_t = 0.5, requires = "physics")]
+    pub friction: f64,
 }
 
 pub fn run(c: BenchCommand) -> Result<()> {
     match c {
         BenchCommand::Grasp(a) => {
+            if !(a.friction.is_finite() && a.friction > 0.0 && a.friction <= 2.0) {
+                anyhow::bail!("--friction {}: give a coefficient in (0, 2]", a.friction);
+            }
+            let physics = a.physics.then(|| {
+                let mut t = clipgrasp_eval::TrialConfig::default();
+                t.hand.friction = a.friction;
+                t
+            });
             let o = GraspBenchOptions {
+                physics,
                 seeds: a.seeds,
                 out: a.out.clone(),
                 demo: DemoOptions {

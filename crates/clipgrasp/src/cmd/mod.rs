@@ -13,6 +13,7 @@ pub mod panda;
 pub mod query;
 pub mod render;
 pub mod serve;
+pub mod simulate;
 pub mod synth;
 pub mod train;
 pub mod train_clip;
