@@ -26,7 +26,8 @@ fn generated_scenes_rest() {
             ..SynthConfig::default()
         };
         let scene = generate(&cfg).expect("scene");
-        let layout = SceneLayout::parse(Path::new("scene.xml"), scene_mjcf(&scene)).expect("layout");
+        let layout =
+            SceneLayout::parse(Path::new("scene.xml"), scene_mjcf(&scene)).expect("layout");
         let (d, id) = rest_drift(&layout, 2.0).expect("simulate");
         let class = scene
             .objects

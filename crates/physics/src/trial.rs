@@ -242,16 +242,19 @@ fn compile(
             message: "no closing </mujoco>".into(),
         });
     };
-    let text = format!("{}{sections}</mujoco>\n", &text[..end]);
-    let dir = std::env::temp_dir();
-    let file = dir.join(format!(
-        "clipgrasp-trial-{}-{:?}.xml",
+    load_text(&format!("{}{sections}</mujoco>\n", &text[..end]), "trial")
+}
+
+/// Compiles MJCF `text` (through a file in the temp folder, removed after loading).
+fn load_text(text: &str, tag: &str) -> Result<Sim, PhysicsError> {
+    let file = std::env::temp_dir().join(format!(
+        "clipgrasp-{tag}-{}-{:?}.xml",
         std::process::id(),
         std::thread::current().id()
     ));
     std::fs::write(&file, text).map_err(|cause| PhysicsError::Io {
         path: file.clone(),
-        what: "write the trial model",
+        what: "write the MuJoCo model",
         cause,
     })?;
     let sim = Sim::load(&file);
@@ -617,19 +620,7 @@ pub fn run_trial(
 
 /// The scene alone, compiled (no hand).
 pub(crate) fn load_scene(layout: &SceneLayout) -> Result<Sim, PhysicsError> {
-    let file = std::env::temp_dir().join(format!(
-        "clipgrasp-scene-{}-{:?}.xml",
-        std::process::id(),
-        std::thread::current().id()
-    ));
-    std::fs::write(&file, &layout.text).map_err(|cause| PhysicsError::Io {
-        path: file.clone(),
-        what: "write the scene model",
-        cause,
-    })?;
-    let sim = Sim::load(&file);
-    let _ = std::fs::remove_file(&file);
-    sim
+    load_text(&layout.text, "scene")
 }
 
 /// How far any object moves in `secs` of simulation with nothing touching it (the scene at

@@ -403,20 +403,18 @@ fn balanced_inertial(b: &PhysBody) -> Option<String> {
         return None;
     }
     let mass: f32 = b.geoms.iter().map(PhysGeom::mass).sum();
-    let z = b
-        .geoms
-        .iter()
-        .map(|g| g.mass() * g.pos[2])
-        .sum::<f32>()
-        / mass.max(1e-9);
+    let z = b.geoms.iter().map(|g| g.mass() * g.pos[2]).sum::<f32>() / mass.max(1e-9);
     let c = support.iter().copied().sum::<Vec3>() / support.len() as f32;
     let (lo, hi) = boxes.iter().fold(
         (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
         |(l, h), bx| (l.min(bx.0), h.max(bx.1)),
     );
     let h = (hi - lo) * 0.5;
-    let i = Vec3::new(h.y * h.y + h.z * h.z, h.x * h.x + h.z * h.z, h.x * h.x + h.y * h.y)
-        * (mass / 3.0);
+    let i = Vec3::new(
+        h.y * h.y + h.z * h.z,
+        h.x * h.x + h.z * h.z,
+        h.x * h.x + h.y * h.y,
+    ) * (mass / 3.0);
     Some(format!(
         "<inertial pos=\"{}\" mass=\"{}\" diaginertia=\"{}\"/>",
         nums(&[c.x, c.y, z]),

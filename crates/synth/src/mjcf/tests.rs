@@ -40,6 +40,19 @@ fn object(class: ClassKind, seed: u64) -> (Vec<PartGeom>, PhysBody) {
     (geoms, body)
 }
 
+/// The eight corners of a box geom, in the body frame.
+fn corners(w: &PhysGeom) -> impl Iterator<Item = Vec3> + '_ {
+    let m = w.body_from_geom();
+    (0..8).map(move |k| {
+        let s = Vec3::new(
+            if k & 1 == 0 { -1.0 } else { 1.0 },
+            if k & 2 == 0 { -1.0 } else { 1.0 },
+            if k & 4 == 0 { -1.0 } else { 1.0 },
+        );
+        m.transform_point3(s * Vec3::from(w.size))
+    })
+}
+
 fn close(a: [f32; 3], b: [f32; 3], tol: f32) -> bool {
     (Vec3::from(a) - Vec3::from(b)).abs().max_element() <= tol
 }
@@ -481,14 +494,7 @@ fn cup_and_mug_surfaces_lie_within_a_millimetre_and_their_cavities_stay_empty() 
         // table or above the rim.
         let mut out = 0.0f32;
         for w in body.iter().filter(|w| w.kind == GeomKind::Box) {
-            let m = w.body_from_geom();
-            for k in 0..8 {
-                let s = Vec3::new(
-                    if k & 1 == 0 { -1.0 } else { 1.0 },
-                    if k & 2 == 0 { -1.0 } else { 1.0 },
-                    if k & 4 == 0 { -1.0 } else { 1.0 },
-                );
-                let c = m.transform_point3(s * Vec3::from(w.size));
+            for c in corners(w) {
                 out = out.max(c.truncate().length() - ro);
                 assert!(c.z >= z0 - 1e-6 && c.z <= z1 + 1e-6);
             }
@@ -579,14 +585,7 @@ fn bowl_shell_lies_within_a_millimetre_and_its_inside_stays_empty() {
             if w.kind != GeomKind::Box {
                 continue;
             }
-            let m = w.body_from_geom();
-            for k in 0..8 {
-                let s = Vec3::new(
-                    if k & 1 == 0 { -1.0 } else { 1.0 },
-                    if k & 2 == 0 { -1.0 } else { 1.0 },
-                    if k & 4 == 0 { -1.0 } else { 1.0 },
-                );
-                let p = m.transform_point3(s * Vec3::from(w.size));
+            for p in corners(w) {
                 out = out.max((p - centre).length() - r);
             }
         }
