@@ -70,6 +70,10 @@ pub struct GraspConfig {
     /// an object's top otherwise ranks first a pinch across its top edge, which slips
     /// (docs/BENCHMARKS.md, "Grasps judged by physics").
     pub w_relevancy: f64,
+    /// Score weight of relevancy for a part (a grounding "X within Y" or "X minus Y"; the
+    /// pipeline's service applies it): 1, since a part's grasp must stay on the part, where
+    /// the object's weight of 0.25 lost part grasps on the tuning seeds.
+    pub part_w_relevancy: f64,
     /// Score weight of antipodal quality.
     pub w_antipodal: f64,
     /// Score weight of the clearance.
@@ -139,6 +143,7 @@ impl Default for GraspConfig {
             clearance_margin: 0.01,
             max_checked: 300,
             w_relevancy: 0.25,
+            part_w_relevancy: 1.0,
             w_antipodal: 1.0,
             w_clearance: 0.5,
             w_top_down: 0.5,

@@ -93,9 +93,12 @@ pub struct BenchQuery {
 }
 
 impl BenchQuery {
-    /// Held in the physics replay (false without one).
+    /// Held in the physics replay with the grasp on the target (its centre in the object's or,
+    /// for a part query, the part's box): a part query held by the object's body does not
+    /// count. False without a replay.
     pub fn held(&self) -> bool {
         self.physics.as_ref().is_some_and(|t| t.held)
+            && self.check.as_ref().is_some_and(|c| c.inside)
     }
 }
 
@@ -455,6 +458,7 @@ fn physics_summary(cfg: &TrialConfig, queries: &[BenchQuery]) -> PhysicsSummary 
     let mut ms = Vec::new();
     for q in queries {
         checks_ok += usize::from(q.ok);
+        let held = q.held();
         let Some(t) = &q.physics else {
             if q.ok {
                 rejected += 1;
@@ -469,11 +473,11 @@ fn physics_summary(cfg: &TrialConfig, queries: &[BenchQuery]) -> PhysicsSummary 
         }
         if !t.held {
             *failures.entry(reason(t)).or_insert(0) += 1;
-            if q.ok {
-                rejected += 1;
-                *rejected_by_reason.entry(reason(t)).or_insert(0) += 1;
-            }
-        } else if !q.ok {
+        }
+        if q.ok && !held {
+            rejected += 1;
+            *rejected_by_reason.entry(reason(t)).or_insert(0) += 1;
+        } else if held && !q.ok {
             held_failing += 1;
         }
     }
@@ -502,7 +506,7 @@ pub fn markdown(b: &GraspBench) -> String {
         b.plan_ms_max
     );
     let held_head = match &b.physics {
-        Some(p) => format!(" held in MuJoCo (friction {}) |", p.friction),
+        Some(p) => format!(" held in MuJoCo, on target (friction {}) |", p.friction),
         None => String::new(),
     };
     let _ = writeln!(

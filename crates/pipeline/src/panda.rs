@@ -137,6 +137,27 @@ pub struct ScanOptions {
 }
 
 /// Plans the scan; returns the plan and its one-line summary.
+/// [`scan`], then `scan.json` written to `out` (atomically) with a summary of it returned, or
+/// without `out` the plan itself returned (for stdout); the one-line summary is logged.
+pub fn scan_to(o: &ScanOptions, out: Option<&Path>) -> Result<Value> {
+    let (plan, summary) = scan(o)?;
+    let Some(out) = out else {
+        tracing::info!("{summary}");
+        return serde_json::to_value(&plan).map_err(|e| invalid!("scan plan: {e}"));
+    };
+    clipgrasp_core::write_json_atomic(out, &plan)?;
+    tracing::info!("{summary} -> {}", out.display());
+    Ok(json!({
+        "out": out,
+        "views_requested": plan.views_requested,
+        "views_planned": plan.views_planned,
+        "complete": plan.complete,
+        "note": plan.note,
+        "counts": plan.counts,
+        "duration_s": plan.trajectory.duration_s,
+    }))
+}
+
 pub fn scan(o: &ScanOptions) -> Result<(ScanPlanFile, String)> {
     let [x, y, z] = o.target[..] else {
         return Err(invalid!(

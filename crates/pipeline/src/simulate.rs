@@ -36,6 +36,18 @@ pub struct Simulation {
     pub trial: Trial,
 }
 
+/// The trial's settings with pad friction `friction`, a coefficient in (0, 2].
+pub fn trial_config(friction: f64) -> Result<TrialConfig> {
+    if !(friction.is_finite() && friction > 0.0 && friction <= 2.0) {
+        return Err(invalid!(
+            "--friction {friction}: give a coefficient in (0, 2]"
+        ));
+    }
+    let mut t = TrialConfig::default();
+    t.hand.friction = friction;
+    Ok(t)
+}
+
 /// The generated scene folder a run was trained on.
 pub fn scene_of_run(run: &Path) -> Result<PathBuf> {
     let cfg = clipgrasp_field::read_run_config(run)?;

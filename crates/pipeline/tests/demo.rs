@@ -220,7 +220,9 @@ fn demo_runs_every_stage_then_reuses_them() {
     let md = std::fs::read_to_string(dir.path().join("grasp_bench.md")).expect("md");
     assert!(md.contains("| object |") && md.contains("| part |"), "{md}");
     if let Some(p) = &b.physics {
-        assert!(md.contains("held in MuJoCo") && md.contains("Physics against the checks"));
+        assert!(
+            md.contains("held in MuJoCo, on target") && md.contains("Physics against the checks")
+        );
         let replayed = b.queries.iter().filter(|q| q.physics.is_some()).count();
         let failed = b
             .queries

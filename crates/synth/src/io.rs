@@ -16,6 +16,7 @@ use clipgrasp_core::{rigid_from_rows, Camera};
 
 use crate::error::SynthError;
 use crate::gt::{self, ClassEntry, Encodings, IntrinsicsGt, PartEntry, SceneGt, ViewEntry};
+use crate::mjcf::SCENE_XML;
 use crate::objects::ClassKind;
 use crate::render::{render_view, ViewRender};
 use crate::scene::{cameras, generate, Scene, SynthConfig, TABLE_HEIGHT};
@@ -347,7 +348,7 @@ pub fn write_dataset(
         })?;
     let gt = scene_gt(&scene, cfg, &cams);
     write_transforms(dir, &gt)?;
-    crate::mjcf::write_xml(&scene, dir)?;
+    write_xml(&scene, dir)?;
     let p = dir.join("scene.json");
     write_atomic(&p, &to_json_bytes(&p, &gt)?)?;
     let test_views = gt.views.iter().filter(|v| v.split == "test").count();
@@ -530,4 +531,51 @@ pub fn read_view(dir: &Path, gt: &SceneGt, index: usize) -> Result<ViewGt, Synth
         class,
         part,
     })
+}
+
+/// Writes `scene.xml` of `scene` into `dir` (atomically, as `scene.json`).
+pub(crate) fn write_xml(scene: &Scene, dir: &Path) -> Result<PathBuf, SynthError> {
+    let p = dir.join(SCENE_XML);
+    write_atomic(&p, crate::mjcf::scene_mjcf(scene).as_bytes())?;
+    Ok(p)
+}
+
+/// Regenerates the scene of `cfg` (nothing is rendered) and writes only its `scene.xml` into
+/// `dir`, for scene folders written before `scene.xml` existed. When `dir` holds a
+/// `scene.json`, it must describe the same scene (seed, classes and poses), else nothing is
+/// written.
+pub fn write_scene_mjcf(cfg: &SynthConfig, dir: &Path) -> Result<PathBuf, SynthError> {
+    let scene = generate(cfg)?;
+    let json = dir.join("scene.json");
+    if json.is_file() {
+        let gt = read_scene(dir)?;
+        let mismatch = |reason: String| SynthError::BadFile {
+            path: json.clone(),
+            reason: format!("{reason}; {SCENE_XML} not written"),
+        };
+        if gt.seed != scene.seed || gt.objects.len() != scene.objects.len() {
+            return Err(mismatch(format!(
+                "holds seed {} with {} objects, the configuration gives seed {} with {}",
+                gt.seed,
+                gt.objects.len(),
+                scene.seed,
+                scene.objects.len()
+            )));
+        }
+        for (a, b) in gt.objects.iter().zip(&scene.objects) {
+            let moved = a
+                .world_from_object
+                .iter()
+                .flatten()
+                .zip(b.world_from_object.iter().flatten())
+                .any(|(x, y)| (x - y).abs() > 1e-5);
+            if a.id != b.id || a.class != b.class || moved {
+                return Err(mismatch(format!(
+                    "object {} ({}) differs from the regenerated object {} ({})",
+                    a.id, a.class, b.id, b.class
+                )));
+            }
+        }
+    }
+    write_xml(&scene, dir)
 }

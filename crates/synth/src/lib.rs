@@ -36,11 +36,10 @@ pub use error::SynthError;
 pub use gt::{LightGt, Obb, ObjectGt, PartGt, SceneGt, TargetGt};
 pub use io::{
     read_depth_png, read_scene, read_u16_png, read_view, scene_gt, view_camera, write_dataset,
-    write_view, DatasetSummary, DepthMap, U16Map, ViewGt,
+    write_scene_mjcf, write_view, DatasetSummary, DepthMap, U16Map, ViewGt,
 };
 pub use mjcf::{
-    class_density, physical_scene, scene_mjcf, write_scene_mjcf, GeomKind, PhysBody, PhysGeom,
-    PhysScene, SCENE_XML,
+    class_density, physical_scene, scene_mjcf, GeomKind, PhysBody, PhysGeom, PhysScene, SCENE_XML,
 };
 pub use objects::{ClassKind, PartGeom};
 pub use palette::Colour;

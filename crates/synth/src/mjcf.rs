@@ -13,7 +13,7 @@
 //!
 //! [`physical_scene`] gives the decomposition as data (one free body per object, in the order
 //! of `scene.json`'s `objects`, so `qpos` holds 7 numbers per object in that order: position,
-//! then the quaternion w x y z); [`scene_mjcf`] writes it as MJCF text, [`write_scene_mjcf`]
+//! then the quaternion w x y z); [`scene_mjcf`] writes it as MJCF text, [`write_scene_mjcf`](crate::write_scene_mjcf)
 //! writes `scene.xml` for an existing scene folder. Masses: MuJoCo gives each geom its density
 //! times its volume, and pieces overlap (the bottle's shoulder sinks into its body, the
 //! handle's capsules into each other, the bowl's boxes inside the shell), so every geom of an
@@ -26,14 +26,12 @@ mod convex;
 mod tests;
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
 
 use glam::{Affine3A, Quat, Vec3};
 
-use crate::error::SynthError;
 use crate::objects::ClassKind;
 use crate::rng::Rng;
-use crate::scene::{generate, Placement, Scene, SynthConfig};
+use crate::scene::{Placement, Scene};
 use crate::shapes::{placed_box, union};
 
 /// File name of the MuJoCo model in a scene folder.
@@ -481,51 +479,4 @@ pub fn scene_mjcf(scene: &Scene) -> String {
     line(1, "</worldbody>");
     line(0, "</mujoco>");
     s
-}
-
-/// Writes `scene.xml` of `scene` into `dir` (atomically, as `scene.json`).
-pub(crate) fn write_xml(scene: &Scene, dir: &Path) -> Result<PathBuf, SynthError> {
-    let p = dir.join(SCENE_XML);
-    crate::io::write_atomic(&p, scene_mjcf(scene).as_bytes())?;
-    Ok(p)
-}
-
-/// Regenerates the scene of `cfg` (nothing is rendered) and writes only its `scene.xml` into
-/// `dir`, for scene folders written before `scene.xml` existed. When `dir` holds a
-/// `scene.json`, it must describe the same scene (seed, classes and poses), else nothing is
-/// written.
-pub fn write_scene_mjcf(cfg: &SynthConfig, dir: &Path) -> Result<PathBuf, SynthError> {
-    let scene = generate(cfg)?;
-    let json = dir.join("scene.json");
-    if json.is_file() {
-        let gt = crate::io::read_scene(dir)?;
-        let mismatch = |reason: String| SynthError::BadFile {
-            path: json.clone(),
-            reason: format!("{reason}; {SCENE_XML} not written"),
-        };
-        if gt.seed != scene.seed || gt.objects.len() != scene.objects.len() {
-            return Err(mismatch(format!(
-                "holds seed {} with {} objects, the configuration gives seed {} with {}",
-                gt.seed,
-                gt.objects.len(),
-                scene.seed,
-                scene.objects.len()
-            )));
-        }
-        for (a, b) in gt.objects.iter().zip(&scene.objects) {
-            let moved = a
-                .world_from_object
-                .iter()
-                .flatten()
-                .zip(b.world_from_object.iter().flatten())
-                .any(|(x, y)| (x - y).abs() > 1e-5);
-            if a.id != b.id || a.class != b.class || moved {
-                return Err(mismatch(format!(
-                    "object {} ({}) differs from the regenerated object {} ({})",
-                    a.id, a.class, b.id, b.class
-                )));
-            }
-        }
-    }
-    write_xml(&scene, dir)
 }

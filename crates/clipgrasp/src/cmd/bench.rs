@@ -49,16 +49,9 @@ pub struct GraspBenchArgs {
 pub fn run(c: BenchCommand) -> Result<()> {
     match c {
         BenchCommand::Grasp(a) => {
-            if !(a.friction.is_finite() && a.friction > 0.0 && a.friction <= 2.0) {
-                anyhow::bail!("--friction {}: give a coefficient in (0, 2]", a.friction);
-            }
-            let physics = a.physics.then(|| {
-                let mut t = clipgrasp_eval::TrialConfig::default();
-                t.hand.friction = a.friction;
-                t
-            });
+            let trial = clipgrasp_pipeline::simulate::trial_config(a.friction)?;
             let o = GraspBenchOptions {
-                physics,
+                physics: a.physics.then_some(trial),
                 seeds: a.seeds,
                 out: a.out.clone(),
                 demo: DemoOptions {

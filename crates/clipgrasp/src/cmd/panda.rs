@@ -14,7 +14,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use clipgrasp_grasp::panda::EndFrame;
 use clipgrasp_grasp::ScanConfig;
 use clipgrasp_pipeline::panda::{self as pipeline_panda, ScanOptions};
-use serde_json::{json, Value};
+use serde_json::Value;
 
 /// `clipgrasp panda ...`
 #[derive(Args, Debug)]
@@ -124,8 +124,8 @@ impl From<FrameArg> for EndFrame {
     }
 }
 
-fn scan(a: ScanArgs) -> Result<Option<Value>> {
-    let (plan, summary) = pipeline_panda::scan(&ScanOptions {
+fn scan(a: ScanArgs) -> Result<Value> {
+    let o = ScanOptions {
         target: a.target,
         hand_eye: a.hand_eye,
         calibration: a.calibration,
@@ -140,37 +140,15 @@ fn scan(a: ScanArgs) -> Result<Option<Value>> {
             dwell_s: a.dwell,
             ..ScanConfig::default()
         },
-    })?;
-    match a.out {
-        Some(out) => {
-            clipgrasp_core::write_json_atomic(&out, &plan)?;
-            tracing::info!("{summary} -> {}", out.display());
-            Ok(Some(json!({
-                "out": out,
-                "views_requested": plan.views_requested,
-                "views_planned": plan.views_planned,
-                "complete": plan.complete,
-                "note": plan.note,
-                "counts": plan.counts,
-                "duration_s": plan.trajectory.duration_s,
-            })))
-        }
-        None => {
-            tracing::info!("{summary}");
-            println!("{}", serde_json::to_string_pretty(&plan)?);
-            Ok(None)
-        }
-    }
+    };
+    Ok(pipeline_panda::scan_to(&o, a.out.as_deref())?)
 }
 
 /// Run `clipgrasp panda`.
 pub fn run(args: PandaArgs) -> Result<()> {
     let out = match args.command {
         PandaCommand::HandEye(a) => pipeline_panda::hand_eye(&a.pairs, &a.out)?,
-        PandaCommand::Scan(a) => match scan(a)? {
-            Some(v) => v,
-            None => return Ok(()),
-        },
+        PandaCommand::Scan(a) => scan(a)?,
         PandaCommand::Fk { q } => pipeline_panda::fk(&q)?,
         PandaCommand::Ik {
             pose,

@@ -5,8 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Args;
-use clipgrasp_eval::TrialConfig;
-use clipgrasp_pipeline::simulate::{simulate, SimulateOptions};
+use clipgrasp_pipeline::simulate::{simulate, trial_config, SimulateOptions};
 
 #[derive(Args, Debug)]
 #[command(group(clap::ArgGroup::new("on").required(true).args(["run", "scene"])))]
@@ -32,19 +31,16 @@ pub struct SimulateArgs {
 }
 
 pub fn run(a: SimulateArgs) -> Result<()> {
-    if !(a.friction.is_finite() && a.friction > 0.0 && a.friction <= 2.0) {
-        anyhow::bail!("--friction {}: give a coefficient in (0, 2]", a.friction);
-    }
-    let mut trial = TrialConfig::default();
-    trial.hand.friction = a.friction;
-    let (sim, out) = simulate(&SimulateOptions {
+    let trial = trial_config(a.friction)?;
+    let o = SimulateOptions {
         run: a.run,
         scene: a.scene,
         plan: a.plan,
         target: a.target,
         trial,
         out: a.out,
-    })?;
+    };
+    let (sim, out) = simulate(&o)?;
     let t = &sim.trial;
     println!(
         "object {}: {} ({} steps, {:.1} s simulated in {:.0} ms)",

@@ -7,6 +7,7 @@ use glam::{Affine3A, Mat4, Vec3};
 
 use super::*;
 use crate::gt::LightGt;
+use crate::scene::{generate, SynthConfig};
 use crate::objects::{build, PartGeom};
 use crate::palette::Colour;
 use crate::shapes::{Shape, Solid};
