@@ -40,8 +40,9 @@ pub struct GraspConfig {
     /// Maximum object width between the contacts (m, at most the hand's 0.08): a wider pair
     /// leaves the open fingers less than `(0.08 - width) / 2` each side of the object on the
     /// way in, where σ1 places a surface a few millimetres off (a mug held across a cavity σ1
-    /// fills lands a finger on its rim). 0.065 by the physics replay on the tuning seeds
-    /// (docs/BENCHMARKS.md, "Grasps judged by physics").
+    /// fills lands a finger on its rim). 0.08 by default: 0.065 held more grasps in the physics
+    /// replay on the tuning seeds and fewer on five held-out seeds (docs/BENCHMARKS.md, "Grasps
+    /// judged by physics").
     pub max_width: f64,
     /// Extra opening beyond the object width when approaching (m), capped at 0.08; when the
     /// hand collides at that opening, the full 0.08 m is tried.
@@ -66,14 +67,9 @@ pub struct GraspConfig {
     /// Candidates (best first by the geometric score) passed to collision and IK checks.
     pub max_checked: usize,
     /// Score weight of relevancy (normalised over the target points). 0.25 with `w_patch` 2
-    /// (from 1 and 1) by the physics replay on the tuning seeds: a colour grounding brightest on
-    /// an object's top otherwise ranks first a pinch across its top edge, which slips
-    /// (docs/BENCHMARKS.md, "Grasps judged by physics").
+    /// held more object and colour grasps in the physics replay on the tuning seeds and fewer
+    /// on five held-out seeds, so it stays 1 (docs/BENCHMARKS.md, "Grasps judged by physics").
     pub w_relevancy: f64,
-    /// Score weight of relevancy for a part (a grounding "X within Y" or "X minus Y"; the
-    /// pipeline's service applies it): 1, since a part's grasp must stay on the part, where
-    /// the object's weight of 0.25 lost part grasps on the tuning seeds.
-    pub part_w_relevancy: f64,
     /// Score weight of antipodal quality.
     pub w_antipodal: f64,
     /// Score weight of the clearance.
@@ -104,7 +100,8 @@ pub struct GraspConfig {
     /// The open fingers are also checked swept back along the approach by this distance (m):
     /// the way in from the pre-grasp, where a finger would land on the object's wider part
     /// above the contacts (a ball held below its equator, a seat from the side) or push it
-    /// (0: only the grasp pose is checked).
+    /// (0, the default: only the grasp pose is checked; 0.1 with `max_width` 0.065 did not
+    /// hold more grasps on held-out seeds, docs/BENCHMARKS.md).
     pub approach_sweep: f64,
     /// Each pad must press on a surface that holds: where the surface under the pad touches it
     /// (four points at this fraction of the pad's size from the contact), its normal must lie
@@ -134,7 +131,7 @@ impl Default for GraspConfig {
             widen_radius: 0.05,
             friction: 0.5,
             min_width: 0.004,
-            max_width: 0.065,
+            max_width: 0.08,
             opening_margin: 0.02,
             march_step: 0.001,
             surface_snap: 0.01,
@@ -142,17 +139,16 @@ impl Default for GraspConfig {
             collision_margin: 0.0,
             clearance_margin: 0.01,
             max_checked: 300,
-            w_relevancy: 0.25,
-            part_w_relevancy: 1.0,
+            w_relevancy: 1.0,
             w_antipodal: 1.0,
             w_clearance: 0.5,
             w_top_down: 0.5,
-            w_patch: 2.0,
+            w_patch: 1.0,
             pad: [0.018, 0.02],
             patch_depth: 0.002,
             max_deepen: 0.006,
             min_patch: 0.15,
-            approach_sweep: 0.10,
+            approach_sweep: 0.0,
             pad_normal_offset: 0.0,
             depth_backoffs: vec![0.0, 0.004, 0.008],
             arm: ArmModel::default(),

@@ -288,14 +288,12 @@ impl Service {
                 grounding.query
             ));
         }
-        let part = grounding.within.is_some() || grounding.minus.is_some();
         self.plan_points(
             &grounding.query,
             grounding.minus.as_deref(),
             target,
             Some(grounding.clone()),
             &points,
-            part,
         )
     }
 
@@ -306,21 +304,10 @@ impl Service {
         target: String,
         grounding: Option<Grounding>,
         points: &[TargetPoint],
-        part: bool,
     ) -> Result<Answer> {
         let p = self.planner()?;
         let t = Instant::now();
-        // A part's grasp weighs relevancy as `part_w_relevancy`.
-        let part_cfg;
-        let cfg = if part {
-            let mut c = p.cfg.clone();
-            c.grasp.w_relevancy = c.grasp.part_w_relevancy;
-            part_cfg = c;
-            &part_cfg
-        } else {
-            &p.cfg
-        };
-        let plan = plan_pick(p.geometry.scene(), points, &p.calib, cfg).map_err(|cause| {
+        let plan = plan_pick(p.geometry.scene(), points, &p.calib, &p.cfg).map_err(|cause| {
             PipelineError::NoPick {
                 query: text.to_string(),
                 cause: Box::new(cause),
@@ -365,7 +352,7 @@ impl Service {
                     .get(object)
                     .cloned()
                     .unwrap_or_else(|| "?".into());
-                self.plan_points(&q.text, None, name, None, &points, false)
+                self.plan_points(&q.text, None, name, None, &points)
             }
             _ => {
                 let g = self.ground(q, progress)?;

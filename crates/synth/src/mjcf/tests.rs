@@ -7,9 +7,9 @@ use glam::{Affine3A, Mat4, Vec3};
 
 use super::*;
 use crate::gt::LightGt;
-use crate::scene::{generate, SynthConfig};
 use crate::objects::{build, PartGeom};
 use crate::palette::Colour;
+use crate::scene::{generate, SynthConfig};
 use crate::shapes::{Shape, Solid};
 
 fn light() -> LightGt {
