@@ -574,20 +574,22 @@ pub fn run_trial(
             f.phrase(),
             shift_on_close.max(pushed) * 100.0
         ),
-        Some(f @ (Failure::SlippedOnLift | Failure::DroppedOnShake)) => format!(
-            "{}: lifted {:.1} cm, {} pad(s) on it",
-            f.phrase(),
-            if *f == Failure::SlippedOnLift {
-                lifted
+        Some(f @ (Failure::SlippedOnLift | Failure::DroppedOnShake)) => {
+            let (h, pads) = if *f == Failure::SlippedOnLift {
+                (lifted, pads_after_lift)
             } else {
-                lifted_after_shake
-            } * 100.0,
-            if *f == Failure::SlippedOnLift {
-                pads_after_lift
+                (lifted_after_shake, pads_at_end)
+            };
+            if h < -0.05 {
+                format!("{}: it fell off the table, {pads} pad(s) on it", f.phrase())
             } else {
-                pads_at_end
+                format!(
+                    "{}: lifted {:.1} cm, {pads} pad(s) on it",
+                    f.phrase(),
+                    h * 100.0
+                )
             }
-        ),
+        }
         Some(f) => format!(
             "{}: fingers closed to {:.1} mm",
             f.phrase(),
