@@ -216,7 +216,6 @@ pub struct Sim {
     nv: usize,
     nu: usize,
     nmocap: usize,
-    buf: Vec<f64>,
 }
 
 // SAFETY: a Sim owns its model and data; MuJoCo keeps no thread-local state for them.
@@ -267,7 +266,6 @@ impl Sim {
             nv,
             nu,
             nmocap,
-            buf: Vec::new(),
         };
         sim.forward();
         Ok(sim)
@@ -339,11 +337,9 @@ impl Sim {
     }
 
     /// `qpos` (a copy).
-    pub fn qpos(&mut self) -> Vec<f64> {
-        let mut b = std::mem::take(&mut self.buf);
-        self.get(STATE_QPOS, &mut b);
-        let out = b.clone();
-        self.buf = b;
+    pub fn qpos(&self) -> Vec<f64> {
+        let mut out = Vec::new();
+        self.get(STATE_QPOS, &mut out);
         out
     }
 

@@ -281,7 +281,6 @@ struct Run<'a> {
     sim: Sim,
     cfg: &'a TrialConfig,
     n: usize,
-    target: usize,
     pads: [usize; 2],
     table: usize,
     target_geoms: Vec<usize>,
@@ -310,8 +309,8 @@ impl Run<'_> {
         self.sim.set(STATE_MOCAP_QUAT, &[q.w, q.i, q.j, q.k])
     }
 
-    /// Steps for `secs` with the hand along `path(s)`, s in [0, 1]; after each step `watch`
-    /// sees the object positions.
+    /// Steps for `secs` with the hand along `path(s)`, s in [0, 1]; every fifth step and after
+    /// the last, `watch` sees the object positions.
     fn phase(
         &mut self,
         secs: f64,
@@ -354,21 +353,22 @@ impl Run<'_> {
             .map(|&g| self.sim.geom_distance(t, g, 0.05))
             .fold(f64::INFINITY, f64::min)
     }
+}
 
-    /// Largest move from rest of an object other than the target, and which.
-    fn neighbour_shift(&self, p: &[Vector3<f64>]) -> (f64, Option<usize>) {
-        let mut best = (0.0, None);
-        for (i, (a, b)) in p.iter().zip(&self.rest).enumerate() {
-            if i == self.target {
-                continue;
-            }
-            let d = (a - b).norm();
-            if d > best.0 {
-                best = (d, Some(i));
-            }
+/// Largest move from `rest` of an object other than `target` in `p`, and which.
+fn neighbour_shift(
+    p: &[Vector3<f64>],
+    rest: &[Vector3<f64>],
+    target: usize,
+) -> (f64, Option<usize>) {
+    let mut best = (0.0, None);
+    for (i, (a, b)) in p.iter().zip(rest).enumerate() {
+        let d = (a - b).norm();
+        if i != target && d > best.0 {
+            best = (d, Some(i));
         }
-        best
     }
+    best
 }
 
 /// The simulation time step of a generator scene (its `<option timestep>`, else MuJoCo's 2 ms).
@@ -419,7 +419,6 @@ pub fn run_trial(
         sim,
         cfg,
         n,
-        target,
         pads,
         table,
         target_geoms,
@@ -447,12 +446,9 @@ pub fn run_trial(
     let rest = run.rest.clone();
     let (mut near, mut near_id) = (0.0f64, None);
     let track = |p: &[Vector3<f64>], near: &mut f64, near_id: &mut Option<usize>| {
-        for (i, (a, b)) in p.iter().zip(&rest).enumerate() {
-            let d = (a - b).norm();
-            if i != target && d > *near {
-                *near = d;
-                *near_id = Some(i);
-            }
+        let (d, i) = neighbour_shift(p, &rest, target);
+        if d > *near {
+            (*near, *near_id) = (d, i);
         }
     };
     let mut pushed = 0.0f64;
@@ -515,7 +511,7 @@ pub fn run_trial(
     let lifted_after_shake = end[target].z - rest_target.z;
     let pads_at_end = run.pads_touching();
     let clear_at_end = run.above_table();
-    let (far, far_id) = run.neighbour_shift(&end);
+    let (far, far_id) = neighbour_shift(&end, &run.rest, target);
 
     // Lifted: off the table by more than `clear_m` (the object's origin may sink below the
     // grip when it turns in the hand, a bowl held by its rim).
