@@ -4,8 +4,11 @@
 //! space is back the same command with `--resume` (training) or as is (encode) finishes, with
 //! the result of a run that never hit the wall.
 //!
-//! Mounting a tmpfs needs root (or CAP_SYS_ADMIN); where `mount` fails the tests say so on
-//! stderr and pass without checking anything. CI runs as root.
+//! Mounting a tmpfs needs root (or CAP_SYS_ADMIN). Where `mount` is refused, each test runs
+//! itself again inside a user and mount namespace (`unshare -rm`, open to unprivileged users
+//! on most Linux kernels), where the tmpfs may be mounted. Where that is refused too, the test
+//! fails in CI (`CI` set, as `.ci/run` does) with both reasons, and outside CI says in one
+//! line that it skipped.
 
 mod common;
 
@@ -23,32 +26,99 @@ fn model() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/clipgrasp-tiny")
 }
 
+/// Set in the copy of a test that runs inside its own user and mount namespace.
+const IN_NAMESPACE: &str = "CLIPGRASP_FULL_DISK_NAMESPACE";
+
 /// A tmpfs of `mb` MiB mounted on a fresh folder, unmounted on drop.
 struct SmallDisk {
     dir: tempfile::TempDir,
 }
 
+/// Where a full-disk test runs.
+enum Disk {
+    /// A small tmpfs mounted here: run the test in this process.
+    Here(SmallDisk),
+    /// The test already ran, and passed, in a copy of this process inside its own user and
+    /// mount namespace (`unshare --user --map-root-user --mount`), where an unprivileged user
+    /// may mount a tmpfs.
+    RanInNamespace,
+    /// Neither works here (outside CI only: in CI this is a failure).
+    Skipped,
+}
+
+/// `mount -t tmpfs` on `dir`: `Err` with what `mount` said.
+fn mount_tmpfs(prefix: &[&str], mb: u32, dir: &Path) -> Result<(), String> {
+    let (cmd, pre) = prefix
+        .split_first()
+        .map_or(("mount", &[][..]), |(c, rest)| (*c, rest));
+    let mut c = Command::new(cmd);
+    c.args(pre);
+    if !prefix.is_empty() {
+        c.arg("mount");
+    }
+    let o = c
+        .args(["-t", "tmpfs", "-o", &format!("size={mb}m"), "tmpfs"])
+        .arg(dir)
+        .output()
+        .map_err(|e| format!("{cmd}: {e}"))?;
+    if o.status.success() {
+        Ok(())
+    } else {
+        let said = String::from_utf8_lossy(&o.stderr);
+        let words: Vec<&str> = said.split_whitespace().collect();
+        Err(if words.is_empty() {
+            format!("{cmd} failed ({})", o.status)
+        } else {
+            words.join(" ")
+        })
+    }
+}
+
 impl SmallDisk {
-    fn mount(mb: u32) -> Option<SmallDisk> {
+    /// A small disk for the test `name`: mounted here when this process may mount (root or
+    /// CAP_SYS_ADMIN); else the test is run again in a user and mount namespace; where both
+    /// are refused the test fails in CI (`CI` set: `.ci/run` sets it) with the reason, and
+    /// elsewhere says in one line that it skipped.
+    fn mount(mb: u32, name: &str) -> Disk {
         let dir = tempfile::tempdir().expect("tmp");
-        let o = Command::new("mount")
-            .args(["-t", "tmpfs", "-o", &format!("size={mb}m"), "tmpfs"])
-            .arg(dir.path())
-            .output();
-        match o {
-            Ok(o) if o.status.success() => Some(SmallDisk { dir }),
-            Ok(o) => {
-                eprintln!(
-                    "full_disk: SKIPPED, cannot mount a tmpfs here ({}); run as root",
-                    String::from_utf8_lossy(&o.stderr).trim()
-                );
-                None
-            }
-            Err(e) => {
-                eprintln!("full_disk: SKIPPED, no mount command ({e})");
-                None
-            }
+        let refused = match mount_tmpfs(&[], mb, dir.path()) {
+            Ok(()) => return Disk::Here(SmallDisk { dir }),
+            Err(e) => e,
+        };
+        if std::env::var_os(IN_NAMESPACE).is_some() {
+            panic!("full_disk: cannot mount a tmpfs even in a user namespace: {refused}");
         }
+        let ns = ["unshare", "--user", "--map-root-user", "--mount"];
+        let unshared = match mount_tmpfs(&ns, 1, dir.path()) {
+            Ok(()) => {
+                let exe = std::env::current_exe().expect("test binary");
+                let o = Command::new(ns[0])
+                    .args(&ns[1..])
+                    .arg(exe)
+                    .args(["--exact", name, "--nocapture", "--test-threads", "1"])
+                    .env(IN_NAMESPACE, "1")
+                    .output()
+                    .expect("unshare");
+                let out = String::from_utf8_lossy(&o.stdout);
+                let err = String::from_utf8_lossy(&o.stderr);
+                eprintln!("full_disk: {refused}; ran {name} in a user namespace instead");
+                eprint!("{err}");
+                assert!(
+                    o.status.success(),
+                    "{name} in a user namespace:\n{out}\n{err}"
+                );
+                assert!(out.contains("1 passed"), "{name} did not run:\n{out}");
+                return Disk::RanInNamespace;
+            }
+            Err(e) => e,
+        };
+        let why = format!(
+            "cannot mount a tmpfs here ({refused}) nor in a user namespace ({unshared}): \
+             needs root, CAP_SYS_ADMIN or unprivileged user namespaces"
+        );
+        assert!(std::env::var_os("CI").is_none(), "full_disk: {why}");
+        eprintln!("full_disk: SKIPPED (not in CI), {why}");
+        Disk::Skipped
     }
 
     fn path(&self) -> &Path {
@@ -155,7 +225,9 @@ fn wait_for(child: &mut Child, p: &Path, what: &str) {
 
 #[test]
 fn training_on_a_full_disk_stops_cleanly_and_resumes() {
-    let Some(disk) = SmallDisk::mount(48) else {
+    let Disk::Here(disk) =
+        SmallDisk::mount(48, "training_on_a_full_disk_stops_cleanly_and_resumes")
+    else {
         return;
     };
     let d = tempfile::tempdir().expect("tmp");
@@ -253,7 +325,9 @@ fn training_on_a_full_disk_stops_cleanly_and_resumes() {
 
 #[test]
 fn encoding_on_a_full_disk_stops_cleanly_and_completes() {
-    let Some(disk) = SmallDisk::mount(8) else {
+    let Disk::Here(disk) =
+        SmallDisk::mount(8, "encoding_on_a_full_disk_stops_cleanly_and_completes")
+    else {
         return;
     };
     let d = tempfile::tempdir().expect("tmp");
