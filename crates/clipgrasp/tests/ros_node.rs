@@ -7,12 +7,15 @@
 //! query must give a pose in `panda_link0` inside the target's box; the viewer's robot link
 //! (`clipgrasp_ros::QueryClient`) must get the node's status lines back. The second test
 //! records a simulated wrist camera with `clipgrasp capture` (issue 17). The third restarts the
-//! master under a running node (issue 19 item 4): it must re-register and answer again.
+//! master under a running node (issue 19 item 4): it must re-register and answer again. The
+//! fourth stops the master with SIGSTOP under a running node and query client (issue 41): both
+//! must say it is not answering, keep working, and recover when it goes on.
 #![cfg(feature = "ros")]
 
-use std::io::Read;
+use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 /// A child process stopped with SIGINT (so roscore takes its rosmaster and rosout down), then
@@ -268,8 +271,8 @@ fn node_answers_queries_over_a_real_master() {
     drop(node);
 }
 
-/// Processes whose command line names `rosmaster` and `-p <port>`.
-fn rosmasters_on(port: u16) -> Vec<String> {
+/// Processes (pid, command line) whose command line names `rosmaster` and `-p <port>`.
+fn rosmasters_on(port: u16) -> Vec<(u32, String)> {
     let port = port.to_string();
     let mut found = Vec::new();
     for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
@@ -281,8 +284,12 @@ fn rosmasters_on(port: u16) -> Vec<String> {
             .map(|a| String::from_utf8_lossy(a).to_string())
             .collect();
         let on_port = args.windows(2).any(|w| w[0] == "-p" && w[1] == port);
-        if on_port && args.iter().any(|a| a.ends_with("rosmaster")) {
-            found.push(args.join(" "));
+        let pid = entry.file_name().to_string_lossy().parse::<u32>();
+        match pid {
+            Ok(pid) if on_port && args.iter().any(|a| a.ends_with("rosmaster")) => {
+                found.push((pid, args.join(" ")));
+            }
+            _ => {}
         }
     }
     found
@@ -395,6 +402,254 @@ fn node_survives_a_master_restart() {
         rereg_s - up_s,
         started.elapsed().as_secs_f64()
     );
+    drop(node);
+}
+
+/// Set in the environment of this test binary when it runs as the query client of
+/// [`node_and_query_client_survive_a_stopped_master`]: rosrust joins one master once per
+/// process, and the first test's client does so in this one.
+const CLIENT_ROLE: &str = "CLIPGRASP_TEST_QUERY_CLIENT";
+const STOPPED_MASTER_TEST: &str = "node_and_query_client_survive_a_stopped_master";
+
+/// A process stopped with SIGSTOP, continued (SIGCONT) when dropped, a failed assertion
+/// included: no stopped rosmaster outlives the test.
+struct Stopped(String);
+
+impl Stopped {
+    fn new(pid: u32) -> Stopped {
+        let pid = pid.to_string();
+        let status = Command::new("kill")
+            .args(["-STOP", &pid])
+            .status()
+            .expect("kill -STOP");
+        assert!(status.success(), "kill -STOP {pid}: {status}");
+        Stopped(pid)
+    }
+}
+
+impl Drop for Stopped {
+    fn drop(&mut self) {
+        let _ = Command::new("kill").args(["-CONT", &self.0]).status();
+    }
+}
+
+/// This test binary run again as a `QueryClient` in a process of its own, driven by lines on
+/// its stdin (`ask <message>`, `health`); it answers each with one line `client: <reply>`.
+struct ClientProcess {
+    child: Child,
+    stdin: Option<ChildStdin>,
+    replies: mpsc::Receiver<String>,
+}
+
+impl ClientProcess {
+    fn start(env: &Env) -> ClientProcess {
+        let exe = std::env::current_exe().expect("the test binary");
+        let mut child = env
+            .cmd(exe.to_str().expect("utf-8 path"))
+            .args([STOPPED_MASTER_TEST, "--exact", "--nocapture"])
+            .env(CLIENT_ROLE, "1")
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("start the query client");
+        let stdout = child.stdout.take().expect("client stdout");
+        let (tx, replies) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                // The test harness may print "test ... " on the same line first.
+                if let Some((_, reply)) = line.split_once("client: ") {
+                    if tx.send(reply.to_string()).is_err() {
+                        break;
+                    }
+                }
+            }
+        });
+        let stdin = child.stdin.take();
+        let client = ClientProcess {
+            child,
+            stdin,
+            replies,
+        };
+        assert_eq!(client.reply(), "connected");
+        client
+    }
+
+    /// The next reply; a generous bound that only catches a hang.
+    fn reply(&self) -> String {
+        self.replies
+            .recv_timeout(Duration::from_secs(60))
+            .expect("the query client answers (it hung or exited)")
+    }
+
+    fn request(&mut self, line: &str) -> String {
+        let stdin = self.stdin.as_mut().expect("client stdin");
+        writeln!(stdin, "{line}")
+            .and_then(|()| stdin.flush())
+            .expect("write to the query client");
+        self.reply()
+    }
+
+    /// Asks for the client's view of the master until it contains `want`.
+    fn wait_health(&mut self, want: &str) -> String {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let health = self.request("health");
+            if health.contains(want) {
+                return health;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "the client never saw {want:?}: {health}"
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+}
+
+impl Drop for ClientProcess {
+    fn drop(&mut self) {
+        // End of its input: its loop ends, and the process with it.
+        drop(self.stdin.take());
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The client side of [`node_and_query_client_survive_a_stopped_master`].
+fn query_client_role() {
+    let client = clipgrasp_ros::QueryClient::connect(&clipgrasp_ros::RosOptions {
+        name: "stopped_master_client".into(),
+        max_wait_s: 60.0,
+        ..clipgrasp_ros::RosOptions::default()
+    })
+    .expect("query client");
+    let say = |s: &str| {
+        println!("client: {}", s.replace('\n', " "));
+        let _ = std::io::stdout().flush();
+    };
+    say("connected");
+    for line in std::io::stdin().lines() {
+        let line = line.expect("client stdin");
+        if let Some(message) = line.strip_prefix("ask ") {
+            match client.ask(message, Duration::from_secs(30)) {
+                Ok(status) => say(&format!("ok {status}")),
+                Err(e) => say(&format!("err {e}")),
+            }
+        } else if line == "health" {
+            say(&client.master_health().to_string());
+        } else {
+            say(&format!("unknown request {line:?}"));
+        }
+    }
+}
+
+/// Issue 41: the master hangs (its rosmaster stopped with SIGSTOP: it accepts connections and
+/// never answers) under a running node and a query client. The node keeps running and says the
+/// master is not answering, once its call took the master timeout (3 s); the client's watchdog
+/// says so too, and the node still answers the client (topics are peer to peer). When the
+/// master goes on (SIGCONT) both see it answer again, nothing is registered anew, and a query
+/// goes through the master end to end again.
+#[test]
+fn node_and_query_client_survive_a_stopped_master() {
+    if std::env::var_os(CLIENT_ROLE).is_some() {
+        query_client_role();
+        return;
+    }
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (geom, calib, port, env) = node_fixture(dir.path());
+
+    // 1. A master, the node, the client, one answer.
+    let _core = start_roscore(&env, port);
+    let log = dir.path().join("node.log");
+    let mut node = start_node(&env, &geom, &calib, &log, "60");
+    let pid = node.0.id();
+    wait_log(&log, "serving /clipgrasp/query", 60);
+    env.wait_status(|s| s.contains("ok: ready"), "ready");
+    let mut client = ClientProcess::start(&env);
+    assert_eq!(client.request("health"), "ROS master answering");
+    let r = client.request("ask the red can");
+    assert!(r.starts_with("ok ok:") && r.contains("red can"), "{r}");
+
+    // 2. The master hangs.
+    let masters = rosmasters_on(port);
+    assert_eq!(masters.len(), 1, "{masters:?}");
+    let stopped = Stopped::new(masters[0].0);
+    let stopped_at = Instant::now();
+    let hung = wait_log(&log, "not answering", 30);
+    let hung_s = stopped_at.elapsed().as_secs_f64();
+    let said = format!("ROS master at {} not answering (", env.master);
+    assert!(
+        hung.contains(&said) && hung.contains("keeping state, waiting for it"),
+        "{hung}"
+    );
+    // Said only once the call took the timeout (the seconds it names).
+    let waited: f64 = hung
+        .split(&said)
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no seconds in {hung}"));
+    assert!(waited >= 3.0, "{hung}");
+    assert!(
+        matches!(node.0.try_wait(), Ok(None)),
+        "the node exited with a hung master:\n{}",
+        read_log(&log)
+    );
+    let health = client.wait_health("not answering (");
+    assert!(health.contains(&env.master), "{health}");
+    // The node still answers the client it is connected to, without the master.
+    let r = client.request(r#"ask {"query": "the green box"}"#);
+    assert!(r.starts_with("ok ok:") && r.contains("green box"), "{r}");
+    let r = client.request("ask a banana");
+    assert!(r.starts_with("ok error:"), "{r}");
+
+    // 3. The master goes on: both see it answer, and a query goes through it end to end.
+    let stop_s = stopped_at.elapsed().as_secs_f64();
+    drop(stopped);
+    let continued = Instant::now();
+    let back = wait_log(&log, "answers again", 30);
+    let back_s = continued.elapsed().as_secs_f64();
+    assert!(
+        back.contains(&format!("ROS master at {} answers again", env.master)),
+        "{back}"
+    );
+    assert_eq!(client.wait_health("answering"), "ROS master answering");
+    env.publish_query("the red can");
+    env.wait_status(
+        |s| s.contains("ok:") && s.contains("red can"),
+        "the answer after the master went on",
+    );
+    let r = client.request("ask the green box");
+    assert!(r.starts_with("ok ok:") && r.contains("green box"), "{r}");
+
+    // 4. The same process throughout; the master kept its registrations.
+    assert!(matches!(node.0.try_wait(), Ok(None)), "{}", read_log(&log));
+    assert_eq!(node.0.id(), pid);
+    let text = read_log(&log);
+    for (line, count) in [
+        ("connected to the ROS master", 1),
+        ("re-registered", 0),
+        ("went away", 0),
+    ] {
+        assert_eq!(text.matches(line).count(), count, "{line}: {text}");
+    }
+    let said: Vec<&str> = text
+        .lines()
+        .filter(|l| l.contains("not answering") || l.contains("answers again"))
+        .collect();
+    eprintln!(
+        "stopped master: the node said so {hung_s:.1} s after SIGSTOP, stopped {stop_s:.1} s, \
+         answered again {back_s:.1} s after SIGCONT:\n{}",
+        said.join("\n")
+    );
+    drop(client);
     drop(node);
 }
 

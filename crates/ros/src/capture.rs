@@ -2,7 +2,8 @@
 //! camera and `sensor_msgs/JointState` from the arm, fed to the transport-free
 //! [`clipgrasp_pipeline::capture::Capture`] (pairing, blur and duplicate skips, writing); and
 //! the simulated wrist camera that publishes the same three topics from rendered views along a
-//! joint trajectory (tests, and trying a setup without a robot).
+//! joint trajectory (tests, and trying a setup without a robot). Their registrations with the
+//! master are bounded by the master timeout (`crate::ros_node::bounded`).
 
 use std::collections::VecDeque;
 use std::sync::mpsc;
@@ -14,6 +15,7 @@ use clipgrasp_pipeline::capture::{
 };
 use rosrust_msg::{sensor_msgs, std_msgs};
 
+use crate::ros_node::{bounded, Registered};
 use crate::{CaptureOptions, RosError, SimCameraOptions};
 
 enum Msg {
@@ -90,25 +92,21 @@ fn rgb_of(m: &sensor_msgs::Image) -> Result<Vec<u8>, String> {
 
 /// Records until `max_frames` kept, `duration_s` passed, or ROS shuts down.
 pub(crate) fn capture(opts: &CaptureOptions, mut cap: Capture) -> Result<CaptureRecord, RosError> {
+    let timeout = opts.ros.master_timeout()?;
     crate::ros_node::connect(&opts.ros)?;
     let ros = |e: rosrust::error::Error| RosError::Ros(e.to_string());
     let (tx, rx) = mpsc::channel::<Msg>();
     let t = tx.clone();
-    let _joints = rosrust::subscribe(
-        &opts.joint_topic,
-        5000,
-        move |m: sensor_msgs::JointState| {
-            if let Some(q) = arm_joints(&m) {
-                let _ = t.send(Msg::Joints(JointSample {
-                    stamp_s: stamp_s(&m.header.stamp),
-                    positions: q,
-                }));
-            }
-        },
-    )
-    .map_err(ros)?;
+    let on_joints = move |m: sensor_msgs::JointState| {
+        if let Some(q) = arm_joints(&m) {
+            let _ = t.send(Msg::Joints(JointSample {
+                stamp_s: stamp_s(&m.header.stamp),
+                positions: q,
+            }));
+        }
+    };
     let t = tx.clone();
-    let _info = rosrust::subscribe(&opts.info_topic, 10, move |m: sensor_msgs::CameraInfo| {
+    let on_info = move |m: sensor_msgs::CameraInfo| {
         let _ = t.send(Msg::Info(camera_from_info(
             m.width,
             m.height,
@@ -116,18 +114,35 @@ pub(crate) fn capture(opts: &CaptureOptions, mut cap: Capture) -> Result<Capture
             &m.distortion_model,
             &m.D,
         )));
-    })
-    .map_err(ros)?;
+    };
     let t = tx;
-    let _image = rosrust::subscribe(&opts.image_topic, 200, move |m: sensor_msgs::Image| {
+    let on_image = move |m: sensor_msgs::Image| {
         let _ = t.send(Msg::Image {
             stamp_s: stamp_s(&m.header.stamp),
             width: m.width,
             height: m.height,
             rgb: rgb_of(&m),
         });
-    })
-    .map_err(ros)?;
+    };
+    let topics = [
+        opts.joint_topic.clone(),
+        opts.info_topic.clone(),
+        opts.image_topic.clone(),
+    ];
+    // Registered with the master on a helper thread (at most the master timeout), and
+    // unregistered the same way on every way out.
+    let _subscribers = Registered::new(
+        "unregistering the capture's subscribers",
+        timeout,
+        bounded("subscribing the capture's topics", timeout, move || {
+            let [joints, info, image] = &topics;
+            Ok((
+                rosrust::subscribe(joints, 5000, on_joints).map_err(ros)?,
+                rosrust::subscribe(info, 10, on_info).map_err(ros)?,
+                rosrust::subscribe(image, 200, on_image).map_err(ros)?,
+            ))
+        })?,
+    );
     tracing::info!(
         "capturing {} + {} with joints from {}",
         opts.image_topic,
@@ -262,12 +277,31 @@ pub(crate) fn simulate(
     trajectory: &[(f64, Joints)],
     render: &dyn Fn(&Joints) -> (Camera, Vec<u8>),
 ) -> Result<Vec<(f64, Joints)>, RosError> {
+    let timeout = opts.ros.master_timeout()?;
     crate::ros_node::connect(&opts.ros)?;
     let ros = |e: rosrust::error::Error| RosError::Ros(e.to_string());
-    let joints =
-        rosrust::publish::<sensor_msgs::JointState>(&opts.joint_topic, 1000).map_err(ros)?;
-    let image = rosrust::publish::<sensor_msgs::Image>(&opts.image_topic, 100).map_err(ros)?;
-    let info = rosrust::publish::<sensor_msgs::CameraInfo>(&opts.info_topic, 100).map_err(ros)?;
+    let topics = [
+        opts.joint_topic.clone(),
+        opts.image_topic.clone(),
+        opts.info_topic.clone(),
+    ];
+    let publishers = Registered::new(
+        "unregistering the simulated camera's publishers",
+        timeout,
+        bounded(
+            "advertising the simulated camera's topics",
+            timeout,
+            move || {
+                let [joints, image, info] = &topics;
+                Ok((
+                    rosrust::publish::<sensor_msgs::JointState>(joints, 1000).map_err(ros)?,
+                    rosrust::publish::<sensor_msgs::Image>(image, 100).map_err(ros)?,
+                    rosrust::publish::<sensor_msgs::CameraInfo>(info, 100).map_err(ros)?,
+                ))
+            },
+        )?,
+    );
+    let (joints, image, info) = &*publishers;
     // Wait for the capture to subscribe to the camera (its joint subscription is not
     // required: a capture listening elsewhere must fail on its own).
     let deadline = Instant::now() + Duration::from_secs_f64(opts.wait_subscribers_s);

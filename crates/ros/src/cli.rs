@@ -253,6 +253,7 @@ pub fn run_ros(a: RosArgs) -> Result<(), RosError> {
         retry_s: a.retry_s,
         max_wait_s: a.max_wait_s,
         max_queries: a.max_queries,
+        ..RosOptions::default()
     };
     let service = Service::open(&ServiceOptions {
         pick: pick_config(a.config.as_deref())?,

@@ -10,8 +10,15 @@
 //! or `error: ...`). All four outputs are latched. A bad query gives an error status and the
 //! node keeps serving; a master that is not up yet is retried with a log line.
 //!
+//! Every call to the master (`rosrust::init`, registering and unregistering topics, the
+//! watchdog's system state) runs on a helper thread and is waited for at most
+//! [`RosOptions::master_timeout_s`]: a master that accepts connections and never answers (a
+//! `rosmaster` sent SIGSTOP) is reported as "not answering (N s)" and waited for, while the
+//! node keeps serving the clients already connected to it (topics are peer to peer).
+//!
 //! [`QueryClient`] is the other side: it publishes query messages to a running node and waits
-//! for its status line (the web viewer's "send to robot").
+//! for its status line (the web viewer's "send to robot"), with a watchdog of its own
+//! ([`QueryClient::master_health`]).
 //!
 //! [`capture`] records a wrist camera (`sensor_msgs/Image` + `CameraInfo`) posed by the arm's
 //! `sensor_msgs/JointState` into a dataset in the base frame; [`simulate_wrist_camera`]
@@ -39,6 +46,28 @@ pub struct RosOptions {
     pub max_wait_s: f64,
     /// Exit after answering this many queries (0: serve until shut down).
     pub max_queries: usize,
+    /// Seconds one call to the ROS master (`rosrust::init`, a registration, the watchdog's
+    /// system state) may take before the master counts as not answering.
+    pub master_timeout_s: f64,
+}
+
+impl RosOptions {
+    /// Checks the retry period and the master timeout.
+    fn check(&self) -> Result<(), RosError> {
+        if !(self.retry_s.is_finite() && self.retry_s > 0.0) {
+            return Err(RosError::Retry(self.retry_s));
+        }
+        self.master_timeout().map(|_| ())
+    }
+
+    /// [`RosOptions::master_timeout_s`] as a duration.
+    fn master_timeout(&self) -> Result<std::time::Duration, RosError> {
+        let s = self.master_timeout_s;
+        if !(s.is_finite() && s > 0.0) {
+            return Err(RosError::MasterTimeoutOption(s));
+        }
+        std::time::Duration::try_from_secs_f64(s).map_err(|_| RosError::MasterTimeoutOption(s))
+    }
 }
 
 impl Default for RosOptions {
@@ -48,6 +77,7 @@ impl Default for RosOptions {
             retry_s: 1.0,
             max_wait_s: 0.0,
             max_queries: 0,
+            master_timeout_s: 3.0,
         }
     }
 }
@@ -59,6 +89,15 @@ pub enum RosError {
     NotBuilt,
     #[error("--retry-s must be a positive number of seconds, got {0}")]
     Retry(f64),
+    #[error("the ROS master timeout must be a positive number of seconds, got {0}")]
+    MasterTimeoutOption(f64),
+    /// A call to the master that did not come back in time (it may still come back later).
+    #[error("ROS master at {master} not answering: {call} took more than {timeout_s:.1} s")]
+    MasterTimeout {
+        call: String,
+        master: String,
+        timeout_s: f64,
+    },
     #[error("no ROS master at {master} after {waited_s:.0} s: {cause}")]
     NoMaster {
         master: String,
@@ -73,6 +112,40 @@ pub enum RosError {
     /// What was being done when `cause` happened ("capture into data/scan").
     #[error("{what}: {cause}")]
     Into { what: String, cause: Box<RosError> },
+}
+
+/// What a watchdog last saw of the ROS master.
+#[derive(Clone, Debug, PartialEq)]
+pub enum MasterHealth {
+    /// Its last call came back (or none was due yet).
+    Answering,
+    /// `call` has gone unanswered for `waited_s`, longer than the master timeout.
+    NotAnswering {
+        master: String,
+        call: String,
+        waited_s: f64,
+    },
+    /// It refused the last call (not running, or not reachable): `cause`.
+    Gone { master: String, cause: String },
+}
+
+impl std::fmt::Display for MasterHealth {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            MasterHealth::Answering => write!(f, "ROS master answering"),
+            MasterHealth::NotAnswering {
+                master,
+                call,
+                waited_s,
+            } => write!(
+                f,
+                "ROS master at {master} not answering ({waited_s:.0} s, {call})"
+            ),
+            MasterHealth::Gone { master, cause } => {
+                write!(f, "ROS master at {master} gone ({cause})")
+            }
+        }
+    }
 }
 
 impl From<clipgrasp_pipeline::PipelineError> for RosError {
@@ -167,9 +240,7 @@ impl Default for SimCameraOptions {
 /// Records the wrist camera into `cap` until it is full, `duration_s` passed, the topics
 /// went idle, or ROS shuts down; writes the dataset and returns its record.
 pub fn capture(opts: &CaptureOptions, cap: Capture) -> Result<CaptureRecord, RosError> {
-    if !(opts.ros.retry_s.is_finite() && opts.ros.retry_s > 0.0) {
-        return Err(RosError::Retry(opts.ros.retry_s));
-    }
+    opts.ros.check()?;
     #[cfg(feature = "ros")]
     {
         capture::capture(opts, cap)
@@ -189,6 +260,7 @@ pub fn simulate_wrist_camera(
     trajectory: &[(f64, Joints)],
     render: &dyn Fn(&Joints) -> (Camera, Vec<u8>),
 ) -> Result<Vec<(f64, Joints)>, RosError> {
+    opts.ros.check()?;
     if !(opts.image_rate_hz > 0.0 && opts.joint_rate_hz > 0.0 && opts.speed > 0.0) {
         return Err(RosError::Ros(format!(
             "image rate {} Hz, joint rate {} Hz and speed {} must be positive",
@@ -209,9 +281,7 @@ pub fn simulate_wrist_camera(
 /// Serves `service` over ROS until shut down (or `max_queries` answers); returns the number
 /// of queries answered.
 pub fn serve(opts: &RosOptions, service: &Service) -> Result<usize, RosError> {
-    if !(opts.retry_s.is_finite() && opts.retry_s > 0.0) {
-        return Err(RosError::Retry(opts.retry_s));
-    }
+    opts.check()?;
     serve_ros(opts, service)
 }
 
@@ -232,11 +302,12 @@ pub struct QueryClient {
 }
 
 impl QueryClient {
-    /// Joins the ROS master as node `opts.name` (retrying as [`serve`] does).
+    /// Joins the ROS master as node `opts.name` (retrying as [`serve`] does), and starts the
+    /// client's watchdog: every second it asks the master (at most `opts.master_timeout_s`
+    /// per call) whether it still knows the client, and registers it again after a master
+    /// restart.
     pub fn connect(opts: &RosOptions) -> Result<QueryClient, RosError> {
-        if !(opts.retry_s.is_finite() && opts.retry_s > 0.0) {
-            return Err(RosError::Retry(opts.retry_s));
-        }
+        opts.check()?;
         #[cfg(feature = "ros")]
         {
             Ok(QueryClient {
@@ -251,7 +322,8 @@ impl QueryClient {
 
     /// Publishes `message` (plain text or the query JSON) and returns the node's next status
     /// line; an error when no node subscribes or none answers within `timeout`. Queries sent
-    /// by other clients at the same moment may answer first: the status is the next one.
+    /// by other clients at the same moment may answer first: the status is the next one. It
+    /// does not need the master: a node already connected answers while the master hangs.
     pub fn ask(&self, message: &str, timeout: std::time::Duration) -> Result<String, RosError> {
         #[cfg(feature = "ros")]
         {
@@ -261,6 +333,18 @@ impl QueryClient {
         {
             let _ = (message, timeout);
             Err(RosError::NotBuilt)
+        }
+    }
+
+    /// What the client's watchdog last saw of the master.
+    pub fn master_health(&self) -> MasterHealth {
+        #[cfg(feature = "ros")]
+        {
+            self.inner.health()
+        }
+        #[cfg(not(feature = "ros"))]
+        {
+            MasterHealth::Answering
         }
     }
 }

@@ -1,7 +1,14 @@
 //! The rosrust side of the node: connection, publishers, messages, and the watchdog that
-//! registers the node's topics again with a restarted master.
+//! registers the node's topics again with a restarted master; the query client's side.
+//!
+//! Every call to the master goes through [`Pending`]/[`bounded`]: rosrust's XML-RPC client has
+//! no timeout, and a stopped master (SIGSTOP) accepts connections and never answers, so a call
+//! runs on a helper thread and is waited for at most the master timeout. The watchdog never
+//! waits at all: it polls its one call in flight and says "not answering (N s)" until the
+//! master answers again.
 
-use std::sync::mpsc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use clipgrasp_grasp::nalgebra::{Isometry3, Point3};
@@ -10,33 +17,185 @@ use clipgrasp_grasp::Calibration;
 use clipgrasp_pipeline::service::{Answer, Service};
 use rosrust_msg::{geometry_msgs, std_msgs, trajectory_msgs, visualization_msgs};
 
-use crate::{RosError, RosOptions};
+use crate::{MasterHealth, RosError, RosOptions};
 
 const BASE_FRAME: &str = "panda_link0";
 
+/// A call to the master running on its own thread; its answer comes on `rx`.
+pub(crate) struct Pending<T> {
+    call: String,
+    since: Instant,
+    rx: mpsc::Receiver<T>,
+}
+
+impl<T: Send + 'static> Pending<T> {
+    /// Starts `f` (`call`, as messages name it) on a helper thread.
+    pub(crate) fn start(
+        call: &str,
+        f: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<Pending<T>, RosError> {
+        let (tx, rx) = mpsc::sync_channel(1);
+        std::thread::Builder::new()
+            .name("ros-master-call".into())
+            .spawn(move || {
+                // Nobody listens when the call came back too late: its answer is dropped here.
+                let _ = tx.send(f());
+            })
+            .map_err(|e| RosError::Ros(format!("{call}: cannot start a thread: {e}")))?;
+        Ok(Pending {
+            call: call.into(),
+            since: Instant::now(),
+            rx,
+        })
+    }
+}
+
+impl<T> Pending<T> {
+    /// The answer if it comes within `wait` (`None`: not yet, still waiting for the master).
+    pub(crate) fn wait(&self, wait: Duration) -> Result<Option<T>, RosError> {
+        match self.rx.recv_timeout(wait) {
+            Ok(v) => Ok(Some(v)),
+            Err(mpsc::RecvTimeoutError::Timeout) => Ok(None),
+            Err(mpsc::RecvTimeoutError::Disconnected) => Err(RosError::Ros(format!(
+                "{}: the call ended without an answer (rosrust panicked)",
+                self.call
+            ))),
+        }
+    }
+
+    fn waited(&self) -> Duration {
+        self.since.elapsed()
+    }
+}
+
+fn timed_out(call: &str, timeout: Duration) -> RosError {
+    RosError::MasterTimeout {
+        call: call.into(),
+        master: master_uri(),
+        timeout_s: timeout.as_secs_f64(),
+    }
+}
+
+/// Runs `f`, a call to the master, on a helper thread and waits for it at most `timeout`. A
+/// call that does not come back in time goes on alone, and what it returns late is dropped.
+pub(crate) fn bounded<T: Send + 'static>(
+    call: &str,
+    timeout: Duration,
+    f: impl FnOnce() -> Result<T, RosError> + Send + 'static,
+) -> Result<T, RosError> {
+    Pending::start(call, f)?
+        .wait(timeout)?
+        .ok_or_else(|| timed_out(call, timeout))?
+}
+
+/// Drops `value` (publishers, subscribers: dropping them unregisters them with the master) on
+/// a helper thread, waiting at most `timeout`; a master that does not answer is logged.
+pub(crate) fn release<T: Send + 'static>(what: &str, timeout: Duration, value: T) {
+    if let Err(e) = bounded(what, timeout, move || {
+        drop(value);
+        Ok(())
+    }) {
+        tracing::warn!("{e}; not waiting for it");
+    }
+}
+
+/// Publishers or subscribers that [`release`] drops, on every way out of a scope.
+pub(crate) struct Registered<T: Send + 'static> {
+    what: &'static str,
+    timeout: Duration,
+    value: Option<T>,
+}
+
+impl<T: Send + 'static> Registered<T> {
+    pub(crate) fn new(what: &'static str, timeout: Duration, value: T) -> Registered<T> {
+        Registered {
+            what,
+            timeout,
+            value: Some(value),
+        }
+    }
+}
+
+impl<T: Send + 'static> std::ops::Deref for Registered<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        self.value.as_ref().expect("taken only when dropped")
+    }
+}
+
+impl<T: Send + 'static> Drop for Registered<T> {
+    fn drop(&mut self) {
+        if let Some(v) = self.value.take() {
+            release(self.what, self.timeout, v);
+        }
+    }
+}
+
+/// `rosrust::init` in flight. It holds rosrust's global lock until the master answers, so a
+/// second attempt would only queue behind it: a later [`connect`] waits on this one instead.
+type Init = Pending<Result<(), String>>;
+static INIT: Mutex<Option<Init>> = Mutex::new(None);
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// How often a master that still does not answer is said again.
+const REPORT_EVERY: Duration = Duration::from_secs(10);
+
 pub(crate) fn connect(args: &RosOptions) -> Result<(), RosError> {
     let master = master_uri();
+    let timeout = args.master_timeout()?;
+    let retry =
+        Duration::try_from_secs_f64(args.retry_s).map_err(|_| RosError::Retry(args.retry_s))?;
     let start = Instant::now();
+    let over = || args.max_wait_s > 0.0 && start.elapsed().as_secs_f64() >= args.max_wait_s;
+    let give_up = |cause: String| RosError::NoMaster {
+        master: master.clone(),
+        waited_s: start.elapsed().as_secs_f64(),
+        cause,
+    };
+    let mut init = lock(&INIT);
+    let mut said: Option<Instant> = None;
     loop {
-        match rosrust::try_init_with_options(&args.name, true) {
-            Ok(()) => {
+        let pending = match init.take() {
+            Some(p) => p,
+            None => {
+                let name = args.name.clone();
+                Pending::start("rosrust::init", move || {
+                    rosrust::try_init_with_options(&name, true).map_err(|e| e.to_string())
+                })?
+            }
+        };
+        match pending.wait(timeout)? {
+            Some(Ok(())) => {
                 tracing::info!("connected to the ROS master at {master} as /{}", args.name);
                 return Ok(());
             }
-            Err(e) => {
-                let waited = start.elapsed().as_secs_f64();
-                if args.max_wait_s > 0.0 && waited >= args.max_wait_s {
-                    return Err(RosError::NoMaster {
-                        master,
-                        waited_s: waited,
-                        cause: e.to_string(),
-                    });
+            Some(Err(e)) => {
+                if over() {
+                    return Err(give_up(e));
                 }
                 tracing::warn!(
                     "ROS master at {master} not reachable ({e}); retrying in {:.1} s",
                     args.retry_s
                 );
-                std::thread::sleep(Duration::from_secs_f64(args.retry_s));
+                std::thread::sleep(retry);
+            }
+            None => {
+                let waited = pending.waited();
+                // Still in flight: the next attempt (or the next connect) waits on it.
+                *init = Some(pending);
+                if over() {
+                    return Err(give_up(timed_out("rosrust::init", timeout).to_string()));
+                }
+                if said.is_none_or(|t| t.elapsed() >= REPORT_EVERY) {
+                    tracing::warn!(
+                        "ROS master at {master} not answering ({:.0} s, rosrust::init); waiting for it",
+                        waited.as_secs_f64()
+                    );
+                    said = Some(Instant::now());
+                }
             }
         }
     }
@@ -304,10 +463,15 @@ impl Endpoints {
     }
 }
 
-/// Whether the master lists `me` as the subscriber of the query topic and the publisher of
-/// the four others (a restarted master lists none of them).
-fn registered(state: &rosrust::api::SystemState, me: &str) -> bool {
-    let by_topic = |topics: &[(&str, &[String])], topic: &str| {
+/// Whether the master lists `me` as a subscriber of each of `subscribes` and a publisher of
+/// each of `publishes` (a restarted master lists none of them).
+fn registered(
+    state: &rosrust::api::SystemState,
+    me: &str,
+    subscribes: &[&str],
+    publishes: &[&str],
+) -> bool {
+    let listed = |topics: &[(&str, &[String])], topic: &str| {
         topics
             .iter()
             .any(|(name, nodes)| *name == topic && nodes.iter().any(|n| n == me))
@@ -322,110 +486,228 @@ fn registered(state: &rosrust::api::SystemState, me: &str) -> bool {
         .iter()
         .map(|t| (t.name.as_str(), t.connections.as_slice()))
         .collect();
-    by_topic(&subscribers, QUERY_TOPIC)
-        && [POSE_TOPIC, TRAJECTORY_TOPIC, MARKERS_TOPIC, STATUS_TOPIC]
-            .iter()
-            .all(|t| by_topic(&publishers, t))
+    subscribes.iter().all(|t| listed(&subscribers, t))
+        && publishes.iter().all(|t| listed(&publishers, t))
 }
 
-/// Watches the master: says once when it went away, registers the endpoints again when it
-/// answers without knowing them. Never fails: what goes wrong is logged and tried again.
-struct Watchdog {
+/// What the watchdog keeps registered with the master, and how it registers it again.
+struct Registration<E> {
+    subscribes: &'static [&'static str],
+    publishes: &'static [&'static str],
+    register: Arc<dyn Fn() -> Result<E, RosError> + Send + Sync>,
+}
+
+/// The watchdog's one call to the master in flight.
+enum Call<E> {
+    State(Pending<Result<rosrust::api::SystemState, String>>),
+    Register(Pending<Result<E, RosError>>),
+}
+
+/// Watches the master: says once when it went away, says (every [`REPORT_EVERY`]) that it
+/// does not answer while a call hangs, registers the endpoints again when it answers without
+/// knowing them. It never waits for the master (its calls run on helper threads, one at a
+/// time) and never fails: what goes wrong is logged and tried again.
+struct Watchdog<E> {
     master: String,
     me: String,
+    timeout: Duration,
+    what: Registration<E>,
     gone: bool,
     failures: usize,
     next: Instant,
+    call: Option<Call<E>>,
+    /// When "not answering" was last said (`None`: the master answers).
+    said: Option<Instant>,
+    health: MasterHealth,
 }
 
-impl Watchdog {
-    fn new(master: String) -> Watchdog {
+impl<E: Send + 'static> Watchdog<E> {
+    fn new(master: String, timeout: Duration, what: Registration<E>) -> Watchdog<E> {
         Watchdog {
             master,
             me: rosrust::name(),
+            timeout,
+            what,
             gone: false,
             failures: 0,
             next: Instant::now() + WATCHDOG_PERIOD,
+            call: None,
+            said: None,
+            health: MasterHealth::Answering,
         }
     }
 
-    fn due(&self) -> bool {
-        Instant::now() >= self.next
-    }
-
-    fn tick(
-        &mut self,
-        endpoints: &mut Option<Endpoints>,
-        tx: &mpsc::Sender<String>,
-        latched: &Latched,
-    ) {
-        self.next = Instant::now() + WATCHDOG_PERIOD;
-        let master = &self.master;
-        let state = match rosrust::state() {
-            Ok(s) => s,
-            Err(e) => {
-                if !self.gone {
-                    tracing::warn!(
-                        "ROS master at {master} went away ({e}); keeping state, waiting for it"
-                    );
-                    self.gone = true;
+    /// Looks at the call in flight, or starts the next one when due; returns at once. True
+    /// when `endpoints` were registered anew (the caller republishes what they carried).
+    fn tick(&mut self, endpoints: &mut Option<E>) -> bool {
+        let Some(call) = self.call.take() else {
+            if Instant::now() >= self.next {
+                self.next = Instant::now() + WATCHDOG_PERIOD;
+                match Pending::start("getSystemState", || {
+                    rosrust::state().map_err(|e| e.to_string())
+                }) {
+                    Ok(p) => self.call = Some(Call::State(p)),
+                    Err(e) => tracing::warn!("{e}"),
                 }
-                return;
             }
+            return false;
         };
-        if self.gone {
-            tracing::info!("ROS master at {master} answers again");
-            self.gone = false;
+        match call {
+            Call::State(p) => match p.wait(Duration::ZERO) {
+                Ok(None) => {
+                    self.waiting(&p);
+                    self.call = Some(Call::State(p));
+                }
+                Ok(Some(Ok(state))) => {
+                    self.answered(&p);
+                    let (subs, pubs) = (self.what.subscribes, self.what.publishes);
+                    if endpoints.is_none() || !registered(&state, &self.me, subs, pubs) {
+                        self.register(endpoints);
+                    }
+                }
+                Ok(Some(Err(e))) => self.refused(e),
+                Err(e) => tracing::warn!("{e}"),
+            },
+            Call::Register(p) => match p.wait(Duration::ZERO) {
+                Ok(None) => {
+                    self.waiting(&p);
+                    self.call = Some(Call::Register(p));
+                }
+                Ok(Some(Ok(e))) => {
+                    self.answered(&p);
+                    *endpoints = Some(e);
+                    tracing::info!("re-registered with the ROS master at {}", self.master);
+                    self.failures = 0;
+                    return true;
+                }
+                Ok(Some(Err(e))) => {
+                    self.said = None;
+                    self.failures += 1;
+                    if self.failures == 1 {
+                        tracing::warn!(
+                            "cannot re-register with the ROS master at {} ({e}); retrying every {:.0} s",
+                            self.master,
+                            WATCHDOG_PERIOD.as_secs_f64()
+                        );
+                    } else {
+                        tracing::debug!("re-registering failed again ({e})");
+                    }
+                }
+                Err(e) => tracing::warn!("{e}"),
+            },
         }
-        if endpoints.is_some() && registered(&state, &self.me) {
+        false
+    }
+
+    /// Starts registering anew, on a helper thread that first drops the old endpoints: the new
+    /// ones share their topics in rosrust, and the old ones' unregistering would take the new
+    /// ones' registration with it.
+    fn register(&mut self, endpoints: &mut Option<E>) {
+        let old = endpoints.take();
+        let register = Arc::clone(&self.what.register);
+        match Pending::start("registering topics", move || {
+            drop(old);
+            register()
+        }) {
+            Ok(p) => self.call = Some(Call::Register(p)),
+            Err(e) => tracing::warn!("{e}"),
+        }
+    }
+
+    /// A call still in flight: past the timeout, the master is not answering.
+    fn waiting<T>(&mut self, p: &Pending<T>) {
+        let waited = p.waited();
+        if waited < self.timeout {
             return;
         }
-        // Drop the old endpoints first: the new ones share their topics in rosrust, and the
-        // old ones' unregistering would take the new ones' registration with it.
-        *endpoints = None;
-        match Endpoints::register(tx) {
-            Ok(e) => {
-                e.republish(latched);
-                *endpoints = Some(e);
-                tracing::info!("re-registered with the ROS master at {master}");
-                self.failures = 0;
-            }
-            Err(e) => {
-                self.failures += 1;
-                if self.failures == 1 {
-                    tracing::warn!(
-                        "cannot re-register with the ROS master at {master} ({e}); retrying every {:.0} s",
-                        WATCHDOG_PERIOD.as_secs_f64()
-                    );
-                } else {
-                    tracing::debug!("re-registering failed again ({e})");
-                }
-            }
+        self.health = MasterHealth::NotAnswering {
+            master: self.master.clone(),
+            call: p.call.clone(),
+            waited_s: waited.as_secs_f64(),
+        };
+        if self.said.is_none_or(|t| t.elapsed() >= REPORT_EVERY) {
+            tracing::warn!(
+                "ROS master at {} not answering ({:.0} s, {}); keeping state, waiting for it",
+                self.master,
+                waited.as_secs_f64(),
+                p.call
+            );
+            self.said = Some(Instant::now());
         }
+    }
+
+    fn answered<T>(&mut self, p: &Pending<T>) {
+        if self.said.take().is_some() {
+            tracing::info!(
+                "ROS master at {} answers again ({} came back after {:.0} s)",
+                self.master,
+                p.call,
+                p.waited().as_secs_f64()
+            );
+        } else if self.gone {
+            tracing::info!("ROS master at {} answers again", self.master);
+        }
+        self.gone = false;
+        self.health = MasterHealth::Answering;
+    }
+
+    fn refused(&mut self, e: String) {
+        self.said = None;
+        if !self.gone {
+            tracing::warn!(
+                "ROS master at {} went away ({e}); keeping state, waiting for it",
+                self.master
+            );
+            self.gone = true;
+        }
+        self.health = MasterHealth::Gone {
+            master: self.master.clone(),
+            cause: e,
+        };
     }
 }
 
+const NODE_PUBLISHES: &[&str] = &[POSE_TOPIC, TRAJECTORY_TOPIC, MARKERS_TOPIC, STATUS_TOPIC];
+
 pub(crate) fn serve(args: &RosOptions, service: &Service) -> Result<usize, RosError> {
     let calib = &service.planner()?.calib;
+    let timeout = args.master_timeout()?;
     connect(args)?;
     let (tx, rx) = mpsc::channel::<String>();
     let mut latched = Latched {
         status: "ok: ready".into(),
         answer: None,
     };
-    let first = Endpoints::register(&tx)?;
+    let first = {
+        let tx = tx.clone();
+        bounded("registering the node's topics", timeout, move || {
+            Endpoints::register(&tx)
+        })?
+    };
     first.send_status(&latched.status);
     let mut endpoints = Some(first);
-    let mut watchdog = Watchdog::new(master_uri());
+    let register_tx = tx.clone();
+    let mut watchdog = Watchdog::new(
+        master_uri(),
+        timeout,
+        Registration {
+            subscribes: &[QUERY_TOPIC],
+            publishes: NODE_PUBLISHES,
+            register: Arc::new(move || Endpoints::register(&register_tx)),
+        },
+    );
     tracing::info!("serving {QUERY_TOPIC}: {}", service.describe());
     let mut answered = 0usize;
     let mut seq = 0u32;
     while rosrust::is_ok() {
-        if watchdog.due() {
-            watchdog.tick(&mut endpoints, &tx, &latched);
+        if watchdog.tick(&mut endpoints) {
+            if let Some(e) = &endpoints {
+                e.republish(&latched);
+            }
         }
         let Some(ends) = &endpoints else {
-            // Not registered (a re-registration failed): queries wait in the channel.
+            // Not registered (a re-registration failed or is in flight): queries wait in the
+            // channel.
             std::thread::sleep(POLL);
             continue;
         };
@@ -470,54 +752,139 @@ pub(crate) fn serve(args: &RosOptions, service: &Service) -> Result<usize, RosEr
         }
     }
     tracing::info!("shutting down after {answered} queries");
+    release("unregistering the node's topics", timeout, endpoints);
     Ok(answered)
 }
 
-/// The query client's publisher and status subscription.
-pub(crate) struct Client {
+/// The query client's registration: its query publisher and status subscription.
+struct ClientEnds {
     publisher: rosrust::Publisher<std_msgs::String>,
-    status: std::sync::Mutex<mpsc::Receiver<String>>,
     _sub: rosrust::Subscriber,
+}
+
+impl ClientEnds {
+    /// Registers both; the status lines go to `tx`.
+    fn register(tx: &mpsc::Sender<String>) -> Result<ClientEnds, RosError> {
+        let ros = |topic: &'static str| {
+            move |e: rosrust::error::Error| RosError::Ros(format!("{topic}: {e}"))
+        };
+        let publisher =
+            rosrust::publish::<std_msgs::String>(QUERY_TOPIC, 10).map_err(ros(QUERY_TOPIC))?;
+        let tx = tx.clone();
+        let sub = rosrust::subscribe(STATUS_TOPIC, 10, move |m: std_msgs::String| {
+            let _ = tx.send(m.data);
+        })
+        .map_err(ros(STATUS_TOPIC))?;
+        Ok(ClientEnds {
+            publisher,
+            _sub: sub,
+        })
+    }
+}
+
+/// The query client: its registration (kept by its watchdog thread), the status lines, and
+/// what the watchdog last saw of the master.
+pub(crate) struct Client {
+    ends: Arc<Mutex<Option<ClientEnds>>>,
+    status: Mutex<mpsc::Receiver<String>>,
+    health: Arc<Mutex<MasterHealth>>,
+    stop: Arc<AtomicBool>,
 }
 
 impl Client {
     pub(crate) fn connect(args: &RosOptions) -> Result<Client, RosError> {
+        let timeout = args.master_timeout()?;
         connect(args)?;
-        let ros = |e: rosrust::error::Error| RosError::Ros(e.to_string());
-        let publisher =
-            rosrust::publish::<std_msgs::String>("/clipgrasp/query", 10).map_err(ros)?;
         let (tx, rx) = mpsc::channel::<String>();
-        let sub = rosrust::subscribe("/clipgrasp/status", 10, move |m: std_msgs::String| {
-            let _ = tx.send(m.data);
-        })
-        .map_err(ros)?;
+        let first = {
+            let tx = tx.clone();
+            bounded("registering the query client", timeout, move || {
+                ClientEnds::register(&tx)
+            })?
+        };
+        let ends = Arc::new(Mutex::new(Some(first)));
+        let health = Arc::new(Mutex::new(MasterHealth::Answering));
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut watchdog = Watchdog::new(
+            master_uri(),
+            timeout,
+            Registration {
+                subscribes: &[STATUS_TOPIC],
+                publishes: &[QUERY_TOPIC],
+                register: Arc::new(move || ClientEnds::register(&tx)),
+            },
+        );
+        let (e, h, s) = (Arc::clone(&ends), Arc::clone(&health), Arc::clone(&stop));
+        let spawned = std::thread::Builder::new()
+            .name("ros-client-watchdog".into())
+            .spawn(move || {
+                while !s.load(Ordering::Relaxed) {
+                    watchdog.tick(&mut lock(&e));
+                    *lock(&h) = watchdog.health.clone();
+                    std::thread::sleep(POLL);
+                }
+                let last = lock(&e).take();
+                release("unregistering the query client", timeout, last);
+            });
+        if let Err(err) = spawned {
+            let last = lock(&ends).take();
+            release("unregistering the query client", timeout, last);
+            return Err(RosError::Ros(format!(
+                "cannot start the query client's watchdog: {err}"
+            )));
+        }
         Ok(Client {
-            publisher,
-            status: std::sync::Mutex::new(rx),
-            _sub: sub,
+            ends,
+            status: Mutex::new(rx),
+            health,
+            stop,
         })
+    }
+
+    pub(crate) fn health(&self) -> MasterHealth {
+        lock(&self.health).clone()
+    }
+
+    /// Subscribers of the query publisher (0 while the watchdog registers it again).
+    fn subscribers(&self) -> usize {
+        lock(&self.ends)
+            .as_ref()
+            .map_or(0, |e| e.publisher.subscriber_count())
     }
 
     pub(crate) fn ask(&self, message: &str, timeout: Duration) -> Result<String, RosError> {
         let deadline = Instant::now() + timeout;
-        let rx = self.status.lock().unwrap_or_else(|e| e.into_inner());
+        let rx = lock(&self.status);
         // The node's subscriber connects to our publisher asynchronously.
-        while self.publisher.subscriber_count() == 0 {
+        while self.subscribers() == 0 {
             if Instant::now() >= deadline {
-                return Err(RosError::Ros(
-                    "no node subscribes to /clipgrasp/query: is `clipgrasp ros` running?".into(),
-                ));
+                let master = match self.health() {
+                    MasterHealth::Answering => String::new(),
+                    h => format!(" ({h})"),
+                };
+                return Err(RosError::Ros(format!(
+                    "no node subscribes to {QUERY_TOPIC}{master}: is `clipgrasp ros` running?"
+                )));
             }
             std::thread::sleep(Duration::from_millis(50));
         }
         // Statuses that came before this query (the latched one among them) are not its answer.
         std::thread::sleep(Duration::from_millis(100));
         while rx.try_recv().is_ok() {}
-        self.publisher
-            .send(std_msgs::String {
+        let sent = lock(&self.ends).as_ref().map(|e| {
+            e.publisher.send(std_msgs::String {
                 data: message.to_string(),
             })
-            .map_err(|e| RosError::Ros(format!("publishing /clipgrasp/query: {e}")))?;
+        });
+        match sent {
+            Some(Ok(())) => {}
+            Some(Err(e)) => return Err(RosError::Ros(format!("publishing {QUERY_TOPIC}: {e}"))),
+            None => {
+                return Err(RosError::Ros(format!(
+                    "publishing {QUERY_TOPIC}: the client is registering with the master again"
+                )))
+            }
+        }
         let left = deadline.saturating_duration_since(Instant::now());
         rx.recv_timeout(left).map_err(|_| {
             RosError::Ros(format!(
@@ -525,6 +892,13 @@ impl Client {
                 timeout.as_secs_f64()
             ))
         })
+    }
+}
+
+impl Drop for Client {
+    fn drop(&mut self) {
+        // The watchdog thread unregisters the client (waiting at most the master timeout).
+        self.stop.store(true, Ordering::Relaxed);
     }
 }
 
