@@ -1,16 +1,17 @@
 //! The viewer end to end on a small trained run (two cans and a mug; oracle features from the
 //! bag-of-words test CLIP): the JSON API over real HTTP, its refusals (malformed JSON, bad
 //! poses, empty and huge texts, huge bodies, unknown paths: a 4xx with a JSON message, and the
-//! server keeps serving), 8 concurrent clients and a slow reader (no error, memory flat,
-//! the slow reader stalls nobody), and the page in a real headless browser (chromium driven by
-//! playwright-core, `tests/browser/viewer_test.cjs`; installed by `.ci/browser-setup.sh`).
+//! server keeps serving), 8 concurrent clients beside a slow reader (every answer well-formed,
+//! the slow reader served; latency and memory under this load are `bench/viewer_load.sh`'s),
+//! and the page in a real headless browser (chromium driven by playwright-core,
+//! `tests/browser/viewer_test.cjs`; installed by `.ci/browser-setup.sh`).
 
 use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use clipgrasp_encoder::{DenseParams, WindowParams};
 use clipgrasp_pipeline::encode::{encode, EncodeMode, EncodeOptions};
@@ -451,113 +452,170 @@ fn bad_requests_get_a_4xx_with_a_message_and_the_server_keeps_serving() {
     assert_eq!(ok.status, 200);
 }
 
-/// Resident memory of this process (the server runs in it), in bytes.
-fn rss() -> u64 {
-    let s = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    s.lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
-        .map_or(0, |kb| kb * 1024)
+/// Whether one answer of the load is what its request asks for: the status, the content type,
+/// a PNG of the size asked or JSON of the right shape.
+fn check_answer(kind: usize, side: u32, query: &str, r: &Reply) -> Result<(), String> {
+    let want = match kind {
+        0 | 1 => (200, "image/png"),
+        2 => (200, "application/json"),
+        _ => (400, "application/json"),
+    };
+    if (r.status, r.content_type.as_str()) != want {
+        return Err(format!(
+            "kind {kind}: {} {} (want {want:?}): {}",
+            r.status,
+            r.content_type,
+            String::from_utf8_lossy(&r.body[..r.body.len().min(120)])
+        ));
+    }
+    let json = || serde_json::from_slice::<serde_json::Value>(&r.body).map_err(|e| e.to_string());
+    match kind {
+        0 | 1 => {
+            let img = image::load_from_memory(&r.body).map_err(|e| format!("not a PNG: {e}"))?;
+            if (img.width(), img.height()) != (side, side) {
+                return Err(format!("{}x{}, want {side}", img.width(), img.height()));
+            }
+            if kind == 1 && !r.header.contains_key("x-relevancy-max") {
+                return Err("a render with the query without its relevancy range".into());
+            }
+        }
+        2 => {
+            let a = json()?;
+            if a["grounding"]["query"] != query
+                || a["display"]["points"]
+                    .as_array()
+                    .is_none_or(|p| p.is_empty())
+            {
+                return Err(format!("not the grounding of {query:?}: {a}"));
+            }
+        }
+        _ => {
+            let e = json()?;
+            if !e["error"]
+                .as_str()
+                .is_some_and(|m| m.contains("request JSON"))
+            {
+                return Err(format!("not the parse error: {e}"));
+            }
+        }
+    }
+    Ok(())
 }
 
+/// The end of the head of a raw HTTP answer and its Content-Length.
+fn head_of(raw: &[u8]) -> Option<(usize, Option<usize>)> {
+    let end = raw.windows(4).position(|w| w == b"\r\n\r\n")? + 4;
+    let head = String::from_utf8_lossy(&raw[..end]).to_ascii_lowercase();
+    let len = head
+        .lines()
+        .find_map(|l| l.strip_prefix("content-length:"))
+        .and_then(|v| v.trim().parse().ok());
+    Some((end, len))
+}
+
+/// The load of `bench/viewer_load.sh` (which times it and watches the server's memory), held
+/// to what does not depend on the machine's speed: 8 clients, each a fixed number of rounds of
+/// a 48 px render, a 128 px render with the query, the query and a malformed query, all while
+/// a slow reader holds a 512 px answer, at most half read; every answer well-formed, and the
+/// slow reader, once the clients are done, gets all its bytes.
 #[test]
-fn eight_clients_and_a_slow_reader_get_no_error_and_memory_stays_flat() {
+fn eight_clients_and_a_slow_reader_all_get_well_formed_answers() {
+    const CLIENTS: usize = 8;
+    const ROUNDS: usize = 2;
     let _ = fixture();
-    let seconds: u64 = std::env::var("CLIPGRASP_VIEWER_LOAD_S")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(12);
-    let q = serde_json::json!({ "query": mug_query() });
+    let text = mug_query();
+    let q = serde_json::json!({ "query": text });
     let small = serde_json::json!({ "camera": camera(48) }).to_string();
     let full = serde_json::json!({ "camera": camera(128), "query": q }).to_string();
-    // Warm-up: every cache (surface cloud, grounding, text) filled once.
-    assert_eq!(post("/api/render", &full).status, 200);
-    assert_eq!(post("/api/query", &q.to_string()).status, 200);
-    let rss_start = rss();
-    // The slow reader: asks for a large image and reads 256 bytes every 100 ms.
+    // The slow reader: asks for a large image and reads 256 bytes every 100 ms, never past
+    // half of the body while the clients run; then the rest.
     let addr = fixture().server.addr();
     let big = serde_json::json!({ "camera": camera(512) }).to_string();
-    let slow = std::thread::spawn(move || {
-        let mut s = TcpStream::connect(addr).expect("connect");
-        write!(
-            s,
-            "POST /api/render HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{big}",
-            big.len()
-        )
-        .expect("send");
-        let mut buf = [0u8; 256];
-        let mut read = 0usize;
-        let t = Instant::now();
-        while t.elapsed() < Duration::from_secs(seconds) {
-            match s.read(&mut buf) {
-                Ok(0) => break,
-                Ok(n) => read += n,
-                Err(_) => break,
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        read
-    });
-    let errors = Arc::new(AtomicUsize::new(0));
-    let done = Arc::new(AtomicUsize::new(0));
-    let deadline = Instant::now() + Duration::from_secs(seconds);
-    let clients: Vec<_> = (0..8)
-        .map(|i| {
-            let (errors, done) = (errors.clone(), done.clone());
-            let (small, full, q) = (small.clone(), full.clone(), q.to_string());
-            std::thread::spawn(move || {
-                let mut worst = Duration::ZERO;
-                let mut k = i;
-                while Instant::now() < deadline {
-                    let t = Instant::now();
-                    let r = match k % 4 {
-                        0 => post("/api/render", &small),
-                        1 => post("/api/render", &full),
-                        2 => post("/api/query", &q),
-                        _ => post("/api/query", "{broken"),
-                    };
-                    let want = if k % 4 == 3 { 400 } else { 200 };
-                    if r.status != want {
-                        errors.fetch_add(1, Ordering::Relaxed);
+    let clients_done = Arc::new(AtomicBool::new(false));
+    let (started, answer_started) = std::sync::mpsc::channel::<()>();
+    let slow = {
+        let clients_done = clients_done.clone();
+        std::thread::spawn(move || {
+            let mut s = TcpStream::connect(addr).expect("connect");
+            write!(
+                s,
+                "POST /api/render HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nConnection: close\r\nContent-Length: {}\r\n\r\n{big}",
+                big.len()
+            )
+            .expect("send");
+            let (mut raw, mut buf, mut limit) = (Vec::new(), [0u8; 256], None);
+            while !clients_done.load(Ordering::Acquire) {
+                if limit.is_none_or(|l| raw.len() < l) {
+                    let n = s.read(&mut buf).expect("read");
+                    assert!(n > 0, "the answer ended early: {} bytes", raw.len());
+                    raw.extend_from_slice(&buf[..n]);
+                    if limit.is_none() {
+                        if let Some((end, len)) = head_of(&raw) {
+                            limit = Some(end + len.unwrap_or(0) / 2);
+                            started.send(()).expect("signal");
+                        }
                     }
-                    worst = worst.max(t.elapsed());
-                    done.fetch_add(1, Ordering::Relaxed);
-                    k += 1;
                 }
-                worst
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            let pending = raw.len();
+            s.read_to_end(&mut raw).expect("the rest of the answer");
+            (pending, raw)
+        })
+    };
+    // The clients start once the slow reader's answer has.
+    answer_started
+        .recv()
+        .expect("the slow reader got the head of its answer");
+    let clients: Vec<_> = (0..CLIENTS)
+        .map(|i| {
+            let (small, full, q, text) = (small.clone(), full.clone(), q.to_string(), text.clone());
+            std::thread::spawn(move || {
+                let mut failures = Vec::new();
+                for k in i..i + 4 * ROUNDS {
+                    let (r, side) = match k % 4 {
+                        0 => (post("/api/render", &small), 48),
+                        1 => (post("/api/render", &full), 128),
+                        2 => (post("/api/query", &q), 0),
+                        _ => (post("/api/query", "{broken"), 0),
+                    };
+                    if let Err(e) = check_answer(k % 4, side, &text, &r) {
+                        failures.push(e);
+                    }
+                }
+                failures
             })
         })
         .collect();
-    let worst: Vec<Duration> = clients
+    let failures: Vec<String> = clients
         .into_iter()
-        .map(|c| c.join().expect("client"))
+        .flat_map(|c| c.join().expect("client"))
         .collect();
-    let read = slow.join().expect("slow reader");
-    let rss_end = rss();
-    let n = done.load(Ordering::Relaxed);
-    let worst = worst.iter().max().copied().unwrap_or_default();
+    clients_done.store(true, Ordering::Release);
+    let (pending, raw) = slow.join().expect("slow reader");
     eprintln!(
-        "load: {n} requests in {seconds} s by 8 clients, {} errors, worst {:.2} s; slow reader got {read} bytes; RSS {:.0} -> {:.0} MB",
-        errors.load(Ordering::Relaxed),
-        worst.as_secs_f64(),
-        rss_start as f64 / 1e6,
-        rss_end as f64 / 1e6
+        "load: {} answers to {CLIENTS} clients, {} wrong; the slow reader had {pending} of its {} bytes when they were done",
+        CLIENTS * ROUNDS * 4,
+        failures.len(),
+        raw.len()
     );
-    assert_eq!(errors.load(Ordering::Relaxed), 0);
-    assert!(n >= 8 * 3, "{n} requests: the clients were stalled");
-    assert!(read > 0, "the slow reader got nothing");
-    // The others were not stalled behind the slow reader: each request finished well before
-    // the run did.
     assert!(
-        worst < Duration::from_secs(seconds.max(8) / 2),
-        "a request took {worst:?}"
+        failures.is_empty(),
+        "{} of {} answers wrong: {:?}",
+        failures.len(),
+        CLIENTS * ROUNDS * 4,
+        &failures[..failures.len().min(5)]
     );
-    // Memory flat: no growth beyond transient buffers (caches are bounded).
-    assert!(
-        rss_end < rss_start + 200_000_000,
-        "RSS grew {} MB",
-        (rss_end as i64 - rss_start as i64) / 1_000_000
-    );
+    // The slow reader: its answer was half taken while the clients were served, and whole now.
+    let (end, len) = head_of(&raw).expect("an HTTP head");
+    let head = String::from_utf8_lossy(&raw[..end]).to_ascii_lowercase();
+    assert!(head.starts_with("http/1.1 200"), "{head}");
+    assert!(head.contains("content-type: image/png"), "{head}");
+    let body = &raw[end..];
+    assert_eq!(len, Some(body.len()), "{head}");
+    assert!(pending < raw.len(), "{pending} of {} bytes", raw.len());
+    assert_eq!(png_size(body), (512, 512));
+    assert_eq!(get("/api/health").json()["ok"], true);
 }
 
 fn browser_env() -> Option<(PathBuf, PathBuf)> {
