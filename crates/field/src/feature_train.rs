@@ -242,10 +242,11 @@ pub fn load_feature_field(path: &Path) -> Result<(FeatureField, Vec<Pca>, TrainS
         .map_err(|_| bad("missing tensor `params`".into()))?
         .shape()
         .to_vec();
-    if shape.len() != 4 || shape[..3].iter().any(|&d| d < 2) || shape[3] != dim + 1 {
+    // `dim` comes from text: "1e999" reads as usize::MAX, so `dim + 1` must not overflow.
+    let stride = dim.saturating_add(1);
+    if shape.len() != 4 || shape[..3].iter().any(|&d| d < 2) || shape[3] != stride {
         return Err(bad(format!(
-            "tensor `params` has shape {shape:?}, expected [nx, ny, nz, {}]",
-            dim + 1
+            "tensor `params` has shape {shape:?}, expected [nx, ny, nz, {stride}]"
         )));
     }
     let geom = checkpoint::geom_from_meta(&meta, [shape[0], shape[1], shape[2]], path)?;
@@ -557,5 +558,43 @@ impl<'a> FeatureTrainer<'a> {
             meta,
         )
         .map_err(FieldError::from)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Found by the fuzzer in a build with overflow checks (`dim` "1e999" panicked on
+    /// `dim + 1`): a dimension no tensor can have is refused.
+    #[test]
+    fn a_huge_dim_in_the_metadata_is_refused() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let p = dir.path().join("feature.safetensors");
+        let meta: HashMap<String, String> = [
+            ("format", FEATURE_FORMAT),
+            ("aabb_min", "-0.5 -0.5 -0.5"),
+            ("voxel", "0.5"),
+            ("dim", "1e999"),
+            ("clip_dim", "6"),
+            ("density_shift", "-4"),
+            ("ref_len", "0.5"),
+            ("levels", "2"),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+        let params = vec![0.0f32; 2 * 2 * 2 * 5];
+        let background = vec![0.0f32; 4];
+        let tensors: Vec<(&str, Vec<usize>, &[f32])> = vec![
+            ("params", vec![2, 2, 2, 5], &params),
+            ("background", vec![4], &background),
+        ];
+        checkpoint::write_tensors(&p, &tensors, meta).expect("write");
+        let e = match load_feature_field(&p) {
+            Ok(_) => panic!("a dim of 1e999 was accepted"),
+            Err(e) => e.to_string(),
+        };
+        assert!(e.contains("tensor `params` has shape"), "{e}");
     }
 }

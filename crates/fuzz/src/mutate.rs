@@ -643,8 +643,10 @@ impl Mutator {
 
     // Safetensors ---------------------------------------------------------------------------
 
-    /// Safetensors: the JSON header mutated and re-framed (most often), the length prefix
-    /// replaced, the data cut or filled with special floats, or plain bytes.
+    /// Safetensors: the JSON header mutated and re-framed (most often), a mutation that keeps
+    /// the header a valid safetensors header (so that the parser's own checks of metadata,
+    /// names, dtypes and shapes are reached), the length prefix replaced, the data cut or
+    /// filled with special floats, or plain bytes.
     fn mutate_safetensors(&mut self, b: &mut Vec<u8>, donor: Option<&[u8]>) {
         let Some((header, data)) = split_safetensors(b) else {
             return self.mutate_bytes(b, donor);
@@ -652,7 +654,12 @@ impl Mutator {
         let (mut header, mut data) = (header.to_vec(), data.to_vec());
         let donor_header = donor.and_then(split_safetensors).map(|(h, _)| h.to_vec());
         let mut prefix: Option<u64> = None;
-        match self.rng.below(8) {
+        match self.rng.below(11) {
+            8..=10 => {
+                if let Some((h, d)) = self.mutate_safetensors_entry(&header, &data) {
+                    (header, data) = (h, d);
+                }
+            }
             0..=4 => {
                 if !self.mutate_json(&mut header, donor_header.as_deref()) {
                     self.mutate_bytes(&mut header, None);
@@ -685,6 +692,70 @@ impl Mutator {
         out.extend_from_slice(&header);
         out.extend_from_slice(&data);
         *b = out;
+    }
+
+    /// One change that keeps a safetensors header valid: a `__metadata__` value replaced by a
+    /// special string or number, removed or added, or a tensor's dtype or one of its
+    /// dimensions replaced (then re-framed). `None` when the header is not an object.
+    fn mutate_safetensors_entry(
+        &mut self,
+        header: &[u8],
+        data: &[u8],
+    ) -> Option<(Vec<u8>, Vec<u8>)> {
+        let mut v: Value = serde_json::from_slice(header).ok()?;
+        let m = v.as_object_mut()?;
+        let tensors: Vec<String> = m.keys().filter(|k| *k != "__metadata__").cloned().collect();
+        if tensors.is_empty() || self.rng.one_in(2) {
+            let meta = m
+                .entry("__metadata__")
+                .or_insert_with(|| Value::Object(Map::new()))
+                .as_object_mut()?;
+            let keys: Vec<String> = meta.keys().cloned().collect();
+            match self.rng.below(6) {
+                0 if !keys.is_empty() => {
+                    meta.remove(self.rng.pick(&keys));
+                }
+                1 => {
+                    let k = self.rng.pick(STRINGS).to_string();
+                    meta.insert(k, Value::String(self.rng.pick(NUMBERS).to_string()));
+                }
+                _ if !keys.is_empty() => {
+                    let k = self.rng.pick(&keys).clone();
+                    let value = if self.rng.one_in(2) {
+                        self.rng.pick(NUMBERS).to_string()
+                    } else {
+                        self.rng.pick(STRINGS).to_string()
+                    };
+                    meta.insert(k, Value::String(value));
+                }
+                _ => {}
+            }
+            let header = serde_json::to_vec(&v).ok()?;
+            return Some((header, data.to_vec()));
+        }
+        let name = self.rng.pick(&tensors).clone();
+        let t = m.get_mut(&name)?.as_object_mut()?;
+        if self.rng.one_in(3) {
+            let d = *self
+                .rng
+                .pick(&["F32", "F16", "BF16", "F64", "U8", "I32", "I64", "BOOL"]);
+            t.insert("dtype".into(), Value::String(d.into()));
+        } else {
+            let shape = t.get_mut("shape")?.as_array_mut()?;
+            let dim = *self.rng.pick(&[0u64, 1, 2, 3, 4, 7, 16, 255]);
+            match self.rng.below(4) {
+                0 => shape.push(dim.into()),
+                1 if !shape.is_empty() => {
+                    shape.remove(self.rng.below(shape.len()));
+                }
+                _ if !shape.is_empty() => {
+                    let i = self.rng.below(shape.len());
+                    shape[i] = dim.into();
+                }
+                _ => shape.push(dim.into()),
+            }
+        }
+        reframe(&serde_json::to_vec(&v).ok()?, data, self.max_file)
     }
 
     // PNG ---------------------------------------------------------------------------------
@@ -989,6 +1060,19 @@ mod tests {
             framed += usize::from(split_safetensors(&b).is_some());
         }
         assert!(framed > 50, "{framed}");
+        // The schema-keeping mutation leaves a file safetensors itself accepts.
+        let mut changed = 0;
+        for _ in 0..100 {
+            let (h, d) = m
+                .mutate_safetensors_entry(header, &1.0f32.to_le_bytes())
+                .expect("a header of tensors");
+            let mut b = (h.len() as u64).to_le_bytes().to_vec();
+            b.extend_from_slice(&h);
+            b.extend_from_slice(&d);
+            safetensors::SafeTensors::deserialize(&b).expect("still a safetensors file");
+            changed += usize::from(b != st);
+        }
+        assert!(changed > 50, "{changed}");
         let png = png_bytes(&[(*b"IHDR", vec![0; 13]), (*b"IEND", vec![])]);
         assert_eq!(png_chunks(&png).unwrap().len(), 2);
         let mut b = png.clone();

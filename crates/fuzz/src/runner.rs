@@ -3,7 +3,7 @@
 //! [`replay`]).
 
 use std::cell::RefCell;
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::time::{Duration, Instant};
@@ -33,9 +33,11 @@ pub struct RunConfig {
     pub budget: Budget,
     /// An input running longer than this is a hang.
     pub time_limit: Duration,
-    /// Findings go to `<out_dir>/findings/<target>/`, the work folder is
-    /// `<out_dir>/work/<target>/`.
+    /// Findings go to `<out_dir>/findings/<target>/`.
     pub out_dir: PathBuf,
+    /// The work folder is `<work_dir>/<target>/` (`<out_dir>/work` by default; two runs at
+    /// once need two).
+    pub work_dir: PathBuf,
     /// Most inputs kept in the corpus (seeds included).
     pub max_corpus: usize,
     /// Largest file a mutation may produce, in bytes (at least the largest seed file).
@@ -51,6 +53,7 @@ impl RunConfig {
             seed,
             budget,
             time_limit: Duration::from_secs(2),
+            work_dir: out_dir.join("work"),
             out_dir,
             max_corpus: 256,
             max_file: 256 << 10,
@@ -78,6 +81,17 @@ pub struct Finding {
     pub dir: PathBuf,
 }
 
+/// How often mutated inputs had one outcome.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct OutcomeCount {
+    /// `ok`, or the message without its digits and quoted text (see `signature`).
+    pub signature: String,
+    /// Mutated inputs with this outcome.
+    pub count: u64,
+    /// Whether the first input with this outcome got past the first check.
+    pub past_first: bool,
+}
+
 /// What a run of one target did.
 #[derive(Clone, Debug, Default)]
 pub struct Stats {
@@ -89,12 +103,22 @@ pub struct Stats {
     pub seconds: f64,
     /// Executions that returned `Ok`.
     pub ok: u64,
+    /// Executions of mutated inputs (the seeds' excluded).
+    pub mutants: u64,
+    /// Mutated inputs that got past the target's first check ([`Target::first_check`]):
+    /// `Ok`, or an error of a later stage.
+    pub past_first: u64,
     /// Distinct outcomes seen (error messages without their digits).
     pub outcomes: usize,
+    /// The most frequent outcomes of mutated inputs (seeds excluded), most frequent first.
+    pub top_outcomes: Vec<OutcomeCount>,
     /// Inputs in the corpus at the end.
     pub corpus: usize,
     pub panics: u64,
+    /// Inputs past the time limit on two runs (the second with [`CONFIRM`] times the limit).
     pub hangs: u64,
+    /// Inputs past the time limit on the first run only (a stalled machine, or slow inputs).
+    pub slow: u64,
     /// The saved inputs (one per distinct failure message).
     pub findings: Vec<Finding>,
 }
@@ -103,6 +127,11 @@ impl Stats {
     /// Executions per second.
     pub fn execs_per_second(&self) -> f64 {
         self.execs as f64 / self.seconds.max(1e-9)
+    }
+
+    /// The fraction of mutated inputs that got past the first check (0 without mutants).
+    pub fn past_first_fraction(&self) -> f64 {
+        self.past_first as f64 / self.mutants.max(1) as f64
     }
 }
 
@@ -180,6 +209,34 @@ impl Worker {
     }
 }
 
+/// An input past the time limit runs again with this many times the limit before it counts as
+/// a hang.
+const CONFIRM: u32 = 5;
+
+/// Runs the target on `dir` on `worker`: its outcome, or `None` past `limit` (the worker is then
+/// left to finish on its own and a new one takes its place).
+fn execute(
+    worker: &mut Worker,
+    run: fn(&Path) -> Result<(), String>,
+    dir: &Path,
+    limit: Duration,
+) -> Result<Option<Outcome>, FuzzError> {
+    worker
+        .tx
+        .send(dir.to_path_buf())
+        .map_err(|_| FuzzError::Worker("the worker thread stopped".into()))?;
+    match worker.rx.recv_timeout(limit) {
+        Ok(o) => Ok(Some(o)),
+        Err(RecvTimeoutError::Timeout) => {
+            *worker = Worker::spawn(run)?;
+            Ok(None)
+        }
+        Err(RecvTimeoutError::Disconnected) => {
+            Err(FuzzError::Worker("the worker thread died".into()))
+        }
+    }
+}
+
 fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
     p.downcast_ref::<&str>()
         .map(|s| s.to_string())
@@ -235,7 +292,7 @@ impl Runner {
             path: p.to_path_buf(),
             cause,
         };
-        let work = cfg.out_dir.join("work").join(target.name);
+        let work = cfg.work_dir.join(target.name);
         if work.exists() {
             std::fs::remove_dir_all(&work).map_err(|e| io("cannot clear", &work, e))?;
         }
@@ -263,11 +320,13 @@ impl Runner {
             target: target.name.into(),
             ..Stats::default()
         };
-        let mut seen: HashSet<String> = HashSet::new();
+        // Outcome signature -> (mutants with it, whether the first got past the first check).
+        let mut seen: HashMap<String, (u64, bool)> = HashMap::new();
         let mut saved: HashSet<String> = HashSet::new();
         let mut corpus: Vec<Input> = seeds.clone();
         let n_seeds = seeds.len();
         let mut worker = Worker::spawn(target.run)?;
+        let confirm_limit = cfg.time_limit * CONFIRM;
         let start = Instant::now();
         let mut queue: std::collections::VecDeque<Input> = seeds.into();
         loop {
@@ -299,25 +358,28 @@ impl Runner {
                 .write_to(&current)
                 .map_err(|e| io("cannot write the input to", &current, e))?;
             stats.execs += 1;
-            worker
-                .tx
-                .send(current.clone())
-                .map_err(|_| FuzzError::Worker("the worker thread stopped".into()))?;
-            let (result, failure) = match worker.rx.recv_timeout(cfg.time_limit) {
-                Ok(Outcome::Returned(r)) => (Some(r), None),
-                Ok(Outcome::Panicked(msg)) => {
+            let mutant = stats.execs > n_seeds as u64;
+            stats.mutants += u64::from(mutant);
+            let mut outcome = execute(&mut worker, target.run, &current, cfg.time_limit)?;
+            if outcome.is_none() {
+                // Past the limit: run it again on a fresh worker with a longer one, so that a
+                // stalled machine is not taken for a hang.
+                outcome = execute(&mut worker, target.run, &current, confirm_limit)?;
+                stats.slow += u64::from(outcome.is_some());
+            }
+            let (result, failure) = match outcome {
+                Some(Outcome::Returned(r)) => (Some(r), None),
+                Some(Outcome::Panicked(msg)) => {
                     stats.panics += 1;
                     (None, Some((FindingKind::Panic, msg)))
                 }
-                Err(RecvTimeoutError::Timeout) => {
+                None => {
                     stats.hangs += 1;
-                    // The old worker is left to finish on its own; a new one takes over.
-                    worker = Worker::spawn(target.run)?;
-                    let msg = format!("no result within {:?}", cfg.time_limit);
+                    let msg = format!(
+                        "no result within {:?}, nor within {confirm_limit:?} on a second run",
+                        cfg.time_limit
+                    );
                     (None, Some((FindingKind::Hang, msg)))
-                }
-                Err(RecvTimeoutError::Disconnected) => {
-                    return Err(FuzzError::Worker("the worker thread died".into()));
                 }
             };
             if let Some((kind, message)) = failure {
@@ -345,7 +407,13 @@ impl Runner {
             }
             let Some(result) = result else { continue };
             stats.ok += u64::from(result.is_ok());
-            if seen.insert(signature(&result, &work_text)) && stats.execs > n_seeds as u64 {
+            let stripped = result.clone().map_err(|e| e.replace(&work_text, ""));
+            let passed = target.first_check.passed(&input, &stripped);
+            stats.past_first += u64::from(mutant && passed);
+            let sig = signature(&result, &work_text);
+            let new = !seen.contains_key(&sig);
+            seen.entry(sig).or_insert((0, passed)).0 += u64::from(mutant);
+            if new && mutant {
                 // A new behaviour: keep the input to mutate further.
                 if corpus.len() < cfg.max_corpus {
                     corpus.push(input);
@@ -357,6 +425,18 @@ impl Runner {
         }
         stats.seconds = start.elapsed().as_secs_f64();
         stats.outcomes = seen.len();
+        let mut top: Vec<OutcomeCount> = seen
+            .into_iter()
+            .filter(|(_, (n, _))| *n > 0)
+            .map(|(signature, (count, past_first))| OutcomeCount {
+                signature,
+                count,
+                past_first,
+            })
+            .collect();
+        top.sort_by(|a, b| (b.count.cmp(&a.count)).then_with(|| a.signature.cmp(&b.signature)));
+        top.truncate(32);
+        stats.top_outcomes = top;
         stats.corpus = corpus.len();
         Ok(stats)
     }
@@ -413,6 +493,11 @@ mod tests {
             about: "test",
             seeds,
             run: picky,
+            first_check: crate::stage::FirstCheck {
+                files: &["x.txt"],
+                formats: &[],
+                messages: &[],
+            },
         };
         let mut cfg = RunConfig::new(
             1,
@@ -422,6 +507,7 @@ mod tests {
             },
             out.path().to_path_buf(),
         );
+        // The 3 s sleep is past 200 ms and past the second run's 1 s.
         cfg.time_limit = Duration::from_millis(200);
         cfg.max_hangs = 2;
         let s = Runner::run(&t, &cfg).unwrap();
@@ -434,5 +520,51 @@ mod tests {
         assert!(p.message.contains("found a minus"), "{}", p.message);
         let replayed = std::panic::catch_unwind(|| replay(&t, &p.dir));
         assert!(replayed.is_err(), "the saved input panics again");
+    }
+
+    fn no_letters(dir: &Path) -> Result<(), String> {
+        let s = std::fs::read(dir.join("x.txt")).map_err(|e| format!("x.txt: cannot read: {e}"))?;
+        if s.iter().any(u8::is_ascii_alphabetic) {
+            return Err("a letter where digits belong".into());
+        }
+        if s.contains(&b'7') {
+            return Err("no sevens".into());
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn mutants_past_the_first_check_are_counted() {
+        let out = tempfile::tempdir().unwrap();
+        let t = Target {
+            name: "no_letters",
+            about: "test",
+            seeds,
+            run: no_letters,
+            first_check: crate::stage::FirstCheck {
+                files: &["x.txt"],
+                formats: &[],
+                messages: &["a letter where"],
+            },
+        };
+        let budget = Budget {
+            execs: Some(2000),
+            seconds: None,
+        };
+        let s = Runner::run(&t, &RunConfig::new(7, budget, out.path().to_path_buf())).unwrap();
+        assert_eq!(s.mutants, s.execs - 1, "{s:?}");
+        // Letters (and an emptied or missing file) stop some, the rest get past: `Ok` or the
+        // later "no sevens".
+        assert!(s.past_first > s.ok && s.past_first < s.mutants, "{s:?}");
+        let sevens = s.top_outcomes.iter().find(|o| o.signature == "no sevens");
+        assert!(
+            sevens.is_some_and(|o| o.past_first && o.count <= s.past_first),
+            "{s:?}"
+        );
+        let letters = s
+            .top_outcomes
+            .iter()
+            .find(|o| o.signature.starts_with("a letter"));
+        assert!(letters.is_some_and(|o| !o.past_first), "{s:?}");
     }
 }

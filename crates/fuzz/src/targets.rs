@@ -6,6 +6,7 @@ use std::path::Path;
 
 use crate::input::Input;
 use crate::seeds;
+use crate::stage::{FirstCheck, Format};
 
 /// A fuzz target.
 #[derive(Clone, Copy, Debug)]
@@ -18,6 +19,17 @@ pub struct Target {
     pub seeds: fn(&Path) -> Result<Vec<Input>, String>,
     /// Parses the input written in the folder given.
     pub run: fn(&Path) -> Result<(), String>,
+    /// Its parser's first check (the runner counts the mutated inputs that got past it).
+    pub first_check: FirstCheck,
+}
+
+/// The first check of a parser of one JSON file: the file read, its JSON syntax.
+const fn json(files: &'static [&'static str]) -> FirstCheck {
+    FirstCheck {
+        files,
+        formats: &[Format::Json],
+        messages: &[],
+    }
 }
 
 fn text(dir: &Path, name: &str) -> Result<String, String> {
@@ -182,102 +194,166 @@ pub fn targets() -> Vec<Target> {
             about: "transforms.json (Blender, nerfstudio) and the images it names: load_transforms, load_images",
             seeds: seeds::transforms,
             run: transforms,
+            first_check: json(&["transforms.json"]),
         },
         Target {
             name: "image",
             about: "PNG/JPEG decoding: load_rgba, load_rgb",
             seeds: seeds::images,
             run: image,
+            first_check: FirstCheck {
+                files: &["image.png", "image.jpg"],
+                formats: &[Format::ImageHeader],
+                messages: &["no image file"],
+            },
         },
         Target {
             name: "colmap",
             about: "COLMAP models (cameras/images/points3D, .txt and .bin): ColmapModel::read",
             seeds: seeds::colmap,
             run: colmap,
+            first_check: FirstCheck {
+                // The model's files found and read (text as UTF-8), and the binary files'
+                // record counts within their length.
+                files: &["cameras.", "images.", "points3D."],
+                formats: &[],
+                messages: &[
+                    "holds no COLMAP model",
+                    "is not a folder",
+                    "truncated or not a COLMAP file",
+                ],
+            },
         },
         Target {
             name: "clip_config",
             about: "CLIP config.json: ClipConfig::from_json_str",
             seeds: seeds::clip_config,
             run: clip_config,
+            first_check: json(&["config.json"]),
         },
         Target {
             name: "clip_folder",
             about: "a CLIP folder (config, safetensors weights, tokenizer, preprocessor, training words): Clip::from_dir",
             seeds: seeds::clip_folder,
             run: clip_folder,
+            first_check: FirstCheck {
+                files: &[
+                    "config.json",
+                    "vocab.json",
+                    "merges.txt",
+                    "tokenizer.json",
+                    "preprocessor_config.json",
+                    "training_words.json",
+                    "model.safetensors",
+                ],
+                formats: &[Format::Json, Format::Safetensors],
+                messages: &["no model.safetensors or pytorch_model.bin", "no config.json"],
+            },
         },
         Target {
             name: "feature_index",
             about: "the feature folder's index.json: FeatureIndex::read",
             seeds: seeds::feature_index,
             run: feature_index,
+            first_check: json(&["index.json"]),
         },
         Target {
             name: "feature_file",
             about: "feature files (maps, levels, region tables): load_feature_levels",
             seeds: seeds::feature_file,
             run: feature_file,
+            first_check: FirstCheck {
+                files: &["features.safetensors"],
+                formats: &[Format::Safetensors],
+                messages: &[],
+            },
         },
         Target {
             name: "rgb_checkpoint",
             about: "a run folder's rgb_config.json + rgb.safetensors: open_rgb, then a 4x3 render",
             seeds: seeds::rgb_folder,
             run: rgb_checkpoint,
+            first_check: FirstCheck {
+                files: &["rgb_config.json", "rgb.safetensors"],
+                formats: &[Format::Json, Format::Safetensors],
+                messages: &["not a clipgrasp run folder", "no trained radiance field yet"],
+            },
         },
         Target {
             name: "feature_checkpoint",
             about: "feature.safetensors + feature_config.json: load_feature_field, open_feature",
             seeds: seeds::run_folder,
             run: feature_checkpoint,
+            first_check: FirstCheck {
+                files: &[
+                    "rgb_config.json",
+                    "rgb.safetensors",
+                    "feature_config.json",
+                    "feature.safetensors",
+                ],
+                formats: &[Format::Json, Format::Safetensors],
+                messages: &[
+                    "not a clipgrasp run folder",
+                    "no trained radiance field yet",
+                    "no feature field yet",
+                ],
+            },
         },
         Target {
             name: "grounding",
             about: "grounding.json: Grounding::load",
             seeds: seeds::grounding,
             run: grounding,
+            first_check: json(&["grounding.json"]),
         },
         Target {
             name: "calibration",
             about: "calibration.json / scene.json: Calibration::load_with_table",
             seeds: seeds::calibration,
             run: calibration,
+            first_check: json(&["calibration.json"]),
         },
         Target {
             name: "eval_queries",
             about: "the queries file of `eval grounding`: read_queries",
             seeds: seeds::eval_queries,
             run: eval_queries,
+            first_check: json(&["queries.json"]),
         },
         Target {
             name: "ros_query",
             about: "the ROS node's and the viewer's query message: Query::parse",
             seeds: seeds::ros_query,
             run: ros_query,
+            first_check: json(&["query.json"]),
         },
         Target {
             name: "grasp_plan",
             about: "grasp.json: PickPlanFile::load",
             seeds: seeds::grasp_plan,
             run: grasp_plan,
+            first_check: json(&["grasp.json"]),
         },
         Target {
             name: "hand_eye",
             about: "hand_eye.json: HandEye::load",
             seeds: seeds::hand_eye,
             run: hand_eye,
+            first_check: json(&["hand_eye.json"]),
         },
         Target {
             name: "hand_eye_pairs",
             about: "the hand-eye pairs file: load_pairs",
             seeds: seeds::hand_eye_pairs,
             run: hand_eye_pairs,
+            first_check: json(&["pairs.json"]),
         },
         Target {
             name: "geometry",
             about: "grasp --geometry and --config files: analytic_geometry, pick_config",
             seeds: seeds::geometry,
             run: geometry,
+            first_check: json(&["geometry.json", "pick.json"]),
         },
     ]
 }

@@ -1,9 +1,12 @@
 //! `fuzz`: runs the fuzz targets for longer than CI does and prints, per target, executions,
-//! executions per second, panics and hangs; or replays a saved finding.
+//! executions per second, the fraction of mutated inputs past the parser's first check
+//! (`past1st`), panics and hangs (with `--outcomes N`, also its N most frequent outcomes, each
+//! marked `1st` when it is a first-check rejection); or replays a saved finding.
+//! `bench/fuzz.sh` runs a campaign with it.
 //!
 //! ```text
 //! cargo run --release -p clipgrasp-fuzz --bin fuzz -- --seconds 60 [--target NAME]...
-//!     [--execs N] [--seed N] [--out DIR] [--time-limit-ms MS]
+//!     [--execs N] [--seed N] [--out DIR] [--time-limit-ms MS] [--outcomes N]
 //! cargo run --release -p clipgrasp-fuzz --bin fuzz -- --list
 //! cargo run --release -p clipgrasp-fuzz --bin fuzz -- --target NAME --replay DIR
 //! cargo run --release -p clipgrasp-fuzz --bin fuzz -- [--target NAME] --write-seeds DIR
@@ -27,6 +30,7 @@ struct Args {
     replay: Option<PathBuf>,
     write_seeds: Option<PathBuf>,
     list: bool,
+    outcomes: usize,
 }
 
 fn parse_u64(s: &str) -> Option<u64> {
@@ -47,6 +51,7 @@ fn parse() -> Result<Args, String> {
         replay: None,
         write_seeds: None,
         list: false,
+        outcomes: 0,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -73,9 +78,13 @@ fn parse() -> Result<Args, String> {
             "--replay" => a.replay = Some(PathBuf::from(value()?)),
             "--write-seeds" => a.write_seeds = Some(PathBuf::from(value()?)),
             "--list" => a.list = true,
+            "--outcomes" => {
+                let v = value()?;
+                a.outcomes = v.parse().map_err(|_| format!("--outcomes {v}: not a count"))?;
+            }
             "-h" | "--help" => {
                 return Err("usage: fuzz [--seconds S] [--execs N] [--target NAME[,NAME]]... \
-                     [--seed N] [--out DIR] [--time-limit-ms MS] | --list | --target NAME --replay DIR | --write-seeds DIR"
+                     [--seed N] [--out DIR] [--time-limit-ms MS] [--outcomes N] | --list | --target NAME --replay DIR | --write-seeds DIR"
                     .into())
             }
             other => return Err(format!("unknown argument {other:?} (see --help)")),
@@ -99,6 +108,7 @@ fn main() -> ExitCode {
     if args.list {
         for t in &all {
             println!("{:<20} {}", t.name, t.about);
+            println!("{:<20} first check: {}", "", t.first_check.describe());
         }
         return ExitCode::SUCCESS;
     }
@@ -117,7 +127,12 @@ fn main() -> ExitCode {
     if let Some(dir) = &args.write_seeds {
         for t in &chosen {
             let d = dir.join(t.name);
-            let seeds = match (t.seeds)(&d.join("scratch")) {
+            let scratch = d.join("scratch");
+            if let Err(e) = std::fs::create_dir_all(&scratch) {
+                eprintln!("error: {}: {e}", scratch.display());
+                return ExitCode::from(2);
+            }
+            let seeds = match (t.seeds)(&scratch) {
                 Ok(s) => s,
                 Err(e) => {
                     eprintln!("error: {}: {e}", t.name);
@@ -167,25 +182,45 @@ fn main() -> ExitCode {
         args.seconds
     );
     println!(
-        "{:<20} {:>9} {:>9} {:>7} {:>8} {:>8} {:>6} {:>6} {:>5}",
-        "target", "execs", "exec/s", "time s", "ok", "outcomes", "corpus", "panics", "hangs"
+        "{:<20} {:>9} {:>9} {:>7} {:>8} {:>7} {:>8} {:>6} {:>6} {:>5}",
+        "target",
+        "execs",
+        "exec/s",
+        "time s",
+        "ok",
+        "past1st",
+        "outcomes",
+        "corpus",
+        "panics",
+        "hangs"
     );
     let mut failed = false;
     for t in chosen {
         match Runner::run(t, &cfg) {
             Ok(s) => {
                 println!(
-                    "{:<20} {:>9} {:>9.0} {:>7.1} {:>8} {:>8} {:>6} {:>6} {:>5}",
+                    "{:<20} {:>9} {:>9.0} {:>7.1} {:>8} {:>6.1}% {:>8} {:>6} {:>6} {:>5}",
                     s.target,
                     s.execs,
                     s.execs_per_second(),
                     s.seconds,
                     s.ok,
+                    100.0 * s.past_first_fraction(),
                     s.outcomes,
                     s.corpus,
                     s.panics,
                     s.hangs
                 );
+                if s.slow > 0 {
+                    println!(
+                        "  {} inputs past the time limit once, within it on a second run",
+                        s.slow
+                    );
+                }
+                for o in s.top_outcomes.iter().take(args.outcomes) {
+                    let stage = if o.past_first { "past" } else { "1st " };
+                    println!("  {:>9} {stage} {}", o.count, o.signature);
+                }
                 for f in &s.findings {
                     failed = true;
                     println!(
