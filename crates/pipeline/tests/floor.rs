@@ -2,9 +2,9 @@
 //! generated scenes, and `bench grasp` on one of them, must still find what they find today.
 //! Everything is step-budgeted (radiance field, feature field, encoder windows), so a seed
 //! gives the same figures on every machine; the floors sit a few points under the figures
-//! measured when they were set (in the table below, with the command that measured them).
+//! measured when they were set (each constant below says what was measured).
 //! A change that breaks grounding (the relevancy's sign flipped) or grasping (the closing
-//! direction turned) fails here, while the structural tests in `demo.rs` still pass.
+//! direction turned) fails here (measured: docs/BENCHMARKS.md, "Real-model floor").
 //!
 //! Measured, and re-measured whenever a floor moves, with
 //! `cargo test --workspace --release --features clipgrasp/ros --test floor -- --nocapture`
