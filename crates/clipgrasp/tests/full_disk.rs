@@ -47,15 +47,21 @@ enum Disk {
 }
 
 /// `mount -t tmpfs` on `dir`: `Err` with what `mount` said.
-fn mount_tmpfs(prefix: &[&str], mb: u32, dir: &Path) -> Result<(), String> {
-    let (cmd, pre) = prefix
-        .split_first()
-        .map_or(("mount", &[][..]), |(c, rest)| (*c, rest));
-    let mut c = Command::new(cmd);
-    c.args(pre);
-    if !prefix.is_empty() {
+/// `unshare` with the flags of a user and mount namespace in which the caller is root.
+fn unshare() -> Command {
+    let mut c = Command::new("unshare");
+    c.args(["--user", "--map-root-user", "--mount"]);
+    c
+}
+
+fn mount_tmpfs(in_namespace: bool, mb: u32, dir: &Path) -> Result<(), String> {
+    let (cmd, mut c) = if in_namespace {
+        let mut c = unshare();
         c.arg("mount");
-    }
+        ("unshare", c)
+    } else {
+        ("mount", Command::new("mount"))
+    };
     let o = c
         .args(["-t", "tmpfs", "-o", &format!("size={mb}m"), "tmpfs"])
         .arg(dir)
@@ -81,19 +87,17 @@ impl SmallDisk {
     /// elsewhere says in one line that it skipped.
     fn mount(mb: u32, name: &str) -> Disk {
         let dir = tempfile::tempdir().expect("tmp");
-        let refused = match mount_tmpfs(&[], mb, dir.path()) {
+        let refused = match mount_tmpfs(false, mb, dir.path()) {
             Ok(()) => return Disk::Here(SmallDisk { dir }),
             Err(e) => e,
         };
         if std::env::var_os(IN_NAMESPACE).is_some() {
             panic!("full_disk: cannot mount a tmpfs even in a user namespace: {refused}");
         }
-        let ns = ["unshare", "--user", "--map-root-user", "--mount"];
-        let unshared = match mount_tmpfs(&ns, 1, dir.path()) {
+        let unshared = match mount_tmpfs(true, 1, dir.path()) {
             Ok(()) => {
                 let exe = std::env::current_exe().expect("test binary");
-                let o = Command::new(ns[0])
-                    .args(&ns[1..])
+                let o = unshare()
                     .arg(exe)
                     .args(["--exact", name, "--nocapture", "--test-threads", "1"])
                     .env(IN_NAMESPACE, "1")
